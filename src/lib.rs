@@ -1,5 +1,13 @@
 //! tello-yaw: fly a DJI/Ryze Tello with a learned vision yaw controller.
 //!
-//! Module map (lower modules never import higher ones):
+//! Module map (data flows socket -> reassembly -> decode -> preprocess -> model -> controller ->
+//! arbiter -> socket; lower modules never import higher ones):
 //! - [`tello`]: sans-IO Tello SDK protocol: commands, replies, state lines, the session state machine.
+//! - [`cli`], [`commands`]: the command line and the subcommand runners (the only users of `anyhow`).
+//! - [`link`]: the tokio UDP shell around [`tello::Session`]: command, state and video sockets.
+//! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
+pub mod cli;
+pub mod commands;
+pub mod link;
+pub mod sim;
 pub mod tello;

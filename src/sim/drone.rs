@@ -1,0 +1,891 @@
+//! The simulated Tello, sans IO: replies, quirks, kinematics, battery.
+//!
+//! It behaves like the real drone as far as a client can tell: nothing happens before `command`;
+//! `command` is answered to the sender's address and from then on state lines go to the sender's
+//! IP at 10 Hz (port 8890, or the one set by `port`); `takeoff` and `land` reply only when done;
+//! `rc` never replies and its values persist until the next `rc`; `emergency` cuts the motors and
+//! often gets no reply; flight commands on the ground get `error Motor stop`; unknown commands get
+//! `unknown command: X`; 15 s without any command while flying lands it. Time comes in as `now`;
+//! the UDP shell is [`super::server`].
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::tello::command::{Command, CommandError, Query};
+use crate::tello::{State, STATE_PORT, VIDEO_PORT};
+
+/// Simulator settings. Defaults follow the real drone where it is known.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    /// Time from `takeoff` to its `ok` (real: about 4-6 s).
+    pub takeoff_time: Duration,
+    /// Time from `land` to its `ok` (real: about 3-4 s).
+    pub land_time: Duration,
+    /// Without any command for this long while flying, the drone lands by itself (SDK: 15 s).
+    pub auto_land_after: Duration,
+    /// State line period (real: 100 ms).
+    pub state_interval: Duration,
+    /// Battery at start, %.
+    pub battery_start: f32,
+    /// Battery drain while the motors run, % per second (about 13 min of flight).
+    pub drain_flying: f32,
+    /// Battery drain on the ground, % per second.
+    pub drain_idle: f32,
+    /// Below this battery % `takeoff` is refused.
+    pub min_takeoff_battery: f32,
+    /// Send the EDU (mission pad) state format.
+    pub edu: bool,
+    /// Probability that `emergency` gets an `ok` (EDU drones often stay silent).
+    pub emergency_reply_probability: f64,
+    /// Seed for every random choice.
+    pub seed: u64,
+    /// Default state destination port (8890).
+    pub state_port: u16,
+    /// Default video destination port (11111).
+    pub video_port: u16,
+    /// Hover height after takeoff, cm.
+    pub takeoff_height: f32,
+    /// Yaw rate per unit of `rc` d, degrees/s (100 -> 100 °/s).
+    pub yaw_rate_per_stick: f32,
+    /// Speed per unit of `rc` a/b/c, cm/s (100 -> 100 cm/s).
+    pub speed_per_stick: f32,
+    /// Time constant of the speed response, s (inertia).
+    pub tau: f32,
+    /// Rotation rate of `cw`/`ccw`, degrees/s.
+    pub rotate_rate: f32,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            takeoff_time: Duration::from_millis(4000),
+            land_time: Duration::from_millis(3000),
+            auto_land_after: Duration::from_secs(15),
+            state_interval: Duration::from_millis(100),
+            battery_start: 87.0,
+            drain_flying: 0.12,
+            drain_idle: 0.005,
+            min_takeoff_battery: 10.0,
+            edu: false,
+            emergency_reply_probability: 0.5,
+            seed: 1,
+            state_port: STATE_PORT,
+            video_port: VIDEO_PORT,
+            takeoff_height: 80.0,
+            yaw_rate_per_stick: 1.0,
+            speed_per_stick: 1.0,
+            tau: 0.3,
+            rotate_rate: 90.0,
+        }
+    }
+}
+
+/// Flight phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Phase {
+    /// Motors off.
+    Ground,
+    /// Taking off; `ok` when done.
+    TakingOff,
+    /// In the air.
+    Flying,
+    /// Landing; `ok` (if asked) when done.
+    Landing,
+}
+
+/// Where the drone is. x east, y north (cm), z up (cm), yaw clockwise from north (degrees).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Pose {
+    /// East, cm.
+    pub x: f32,
+    /// North, cm.
+    pub y: f32,
+    /// Up, cm.
+    pub z: f32,
+    /// Heading, degrees clockwise, in (-180, 180].
+    pub yaw: f32,
+}
+
+/// What the drone sends.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    /// A reply on the command channel.
+    Reply {
+        /// Destination.
+        to: SocketAddr,
+        /// Text.
+        text: String,
+    },
+    /// A state line.
+    State {
+        /// Destination.
+        to: SocketAddr,
+        /// The line.
+        line: String,
+    },
+    /// Start the video stream to this address.
+    VideoOn {
+        /// Destination.
+        to: SocketAddr,
+    },
+    /// Stop the video stream.
+    VideoOff,
+}
+
+/// A notable event in the simulator's own log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimLog {
+    /// Seconds since the simulator started.
+    pub t: f64,
+    /// What happened.
+    pub what: String,
+}
+
+/// A snapshot for tests, the TUI of `demo` and the logs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimSnapshot {
+    /// Phase.
+    pub phase: Phase,
+    /// Pose.
+    pub pose: Pose,
+    /// The `rc` values in force.
+    pub rc: [i8; 4],
+    /// Battery, %.
+    pub battery: f32,
+    /// In SDK mode.
+    pub sdk_mode: bool,
+    /// Video on.
+    pub streaming: bool,
+    /// Datagrams received on the command port.
+    pub commands: u64,
+    /// Times the drone landed by itself after 15 s without a command.
+    pub auto_lands: u64,
+    /// Emergency stops.
+    pub emergencies: u64,
+    /// Times it was stopped by a wall (worlds).
+    pub collisions: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Maneuver {
+    done_at: Instant,
+    target: Pose,
+    reply_to: SocketAddr,
+}
+
+/// The simulated drone.
+#[derive(Debug)]
+pub struct SimDrone {
+    cfg: SimConfig,
+    rng: ChaCha8Rng,
+    start: Instant,
+    last_step: Instant,
+    sdk_mode: bool,
+    client: Option<SocketAddr>,
+    phase: Phase,
+    phase_done: Option<(Instant, Option<SocketAddr>)>,
+    maneuver: Option<Maneuver>,
+    pose: Pose,
+    vel: [f32; 3],
+    yaw_rate: f32,
+    rc: [i8; 4],
+    battery: f32,
+    motor_time: f32,
+    last_cmd: Instant,
+    streaming: bool,
+    state_port: u16,
+    video_port: u16,
+    speed: u8,
+    next_state: Instant,
+    out: VecDeque<Output>,
+    log: Vec<SimLog>,
+    commands: u64,
+    auto_lands: u64,
+    emergencies: u64,
+    collisions: u64,
+}
+
+/// Normalises degrees into (-180, 180].
+pub fn wrap_deg(d: f32) -> f32 {
+    let mut d = d % 360.0;
+    if d <= -180.0 {
+        d += 360.0;
+    }
+    if d > 180.0 {
+        d -= 360.0;
+    }
+    d
+}
+
+impl SimDrone {
+    /// A drone on the ground, switched on at `now`.
+    pub fn new(cfg: SimConfig, now: Instant) -> SimDrone {
+        SimDrone {
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            battery: cfg.battery_start,
+            state_port: cfg.state_port,
+            video_port: cfg.video_port,
+            cfg,
+            start: now,
+            last_step: now,
+            sdk_mode: false,
+            client: None,
+            phase: Phase::Ground,
+            phase_done: None,
+            maneuver: None,
+            pose: Pose::default(),
+            vel: [0.0; 3],
+            yaw_rate: 0.0,
+            rc: [0; 4],
+            motor_time: 0.0,
+            last_cmd: now,
+            streaming: false,
+            speed: 100,
+            next_state: now,
+            out: VecDeque::new(),
+            log: Vec::new(),
+            commands: 0,
+            auto_lands: 0,
+            emergencies: 0,
+            collisions: 0,
+        }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// Current state for inspection.
+    pub fn snapshot(&self) -> SimSnapshot {
+        SimSnapshot {
+            phase: self.phase,
+            pose: self.pose,
+            rc: self.rc,
+            battery: self.battery,
+            sdk_mode: self.sdk_mode,
+            streaming: self.streaming,
+            commands: self.commands,
+            auto_lands: self.auto_lands,
+            emergencies: self.emergencies,
+            collisions: self.collisions,
+        }
+    }
+
+    /// Notable events so far.
+    pub fn log(&self) -> &[SimLog] {
+        &self.log
+    }
+
+    /// The pose (for renderers).
+    pub fn pose(&self) -> Pose {
+        self.pose
+    }
+
+    /// Places the drone (worlds put it at a start pose).
+    pub fn set_pose(&mut self, pose: Pose) {
+        self.pose = pose;
+    }
+
+    /// Sets the battery level (fault injection: battery collapse).
+    pub fn set_battery(&mut self, pct: f32) {
+        self.battery = pct.clamp(0.0, 100.0);
+    }
+
+    fn note(&mut self, now: Instant, what: impl Into<String>) {
+        let t = now.saturating_duration_since(self.start).as_secs_f64();
+        self.log.push(SimLog {
+            t,
+            what: what.into(),
+        });
+    }
+
+    fn reply(&mut self, to: SocketAddr, text: impl Into<String>) {
+        self.out.push_back(Output::Reply {
+            to,
+            text: text.into(),
+        });
+    }
+
+    fn airborne(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Flying | Phase::TakingOff | Phase::Landing
+        )
+    }
+
+    /// One datagram on the command port.
+    pub fn handle(&mut self, now: Instant, from: SocketAddr, bytes: &[u8]) {
+        self.step(now);
+        self.commands += 1;
+        let Ok(text) = std::str::from_utf8(bytes) else {
+            return;
+        };
+        let text = text.trim();
+        if !self.sdk_mode {
+            if text == "command" {
+                self.sdk_mode = true;
+                self.client = Some(from);
+                self.next_state = now;
+                self.last_cmd = now;
+                self.reply(from, "ok");
+                self.note(now, format!("SDK mode entered by {from}"));
+            }
+            // Before `command` the drone speaks only its app protocol: text is ignored.
+            return;
+        }
+        // The drone answers whoever sent the command; state/video follow the newest client.
+        self.client = Some(from);
+        self.last_cmd = now;
+        let cmd = match Command::parse(text) {
+            Ok(c) => c,
+            Err(CommandError::Unknown(w)) => {
+                self.reply(from, format!("unknown command: {w}"));
+                return;
+            }
+            Err(_) => {
+                self.reply(from, "error");
+                return;
+            }
+        };
+        self.execute(now, from, cmd);
+    }
+
+    fn execute(&mut self, now: Instant, from: SocketAddr, cmd: Command) {
+        use Command as C;
+        let flying = self.phase == Phase::Flying;
+        match cmd {
+            C::Command => self.reply(from, "ok"),
+            C::Rc(rc) => {
+                // No reply, ever. Values persist until the next rc.
+                if flying {
+                    self.rc = rc.values();
+                }
+            }
+            C::Takeoff => {
+                if self.airborne() {
+                    self.reply(from, "error");
+                } else if self.battery < self.cfg.min_takeoff_battery {
+                    self.reply(from, "error Motor stop");
+                    self.note(now, "takeoff refused: battery low");
+                } else {
+                    self.phase = Phase::TakingOff;
+                    self.rc = [0; 4];
+                    self.phase_done = Some((now + self.cfg.takeoff_time, Some(from)));
+                    self.note(now, "takeoff");
+                }
+            }
+            C::Land => {
+                if self.phase == Phase::Ground {
+                    self.reply(from, "error");
+                } else {
+                    self.begin_landing(now, Some(from), "land");
+                }
+            }
+            C::Emergency => {
+                self.emergencies += 1;
+                self.cut_motors(now, "emergency: motors cut");
+                if self
+                    .rng
+                    .gen_bool(self.cfg.emergency_reply_probability.clamp(0.0, 1.0))
+                {
+                    self.reply(from, "ok");
+                }
+            }
+            C::Stop => {
+                if flying {
+                    self.rc = [0; 4];
+                    self.maneuver = None;
+                    self.reply(from, "ok");
+                } else {
+                    self.reply(from, "error Motor stop");
+                }
+            }
+            C::StreamOn => {
+                self.streaming = true;
+                self.out.push_back(Output::VideoOn {
+                    to: SocketAddr::new(from.ip(), self.video_port),
+                });
+                self.reply(from, "ok");
+            }
+            C::StreamOff => {
+                self.streaming = false;
+                self.out.push_back(Output::VideoOff);
+                self.reply(from, "ok");
+            }
+            C::Port(s, v) => {
+                self.state_port = s.get();
+                self.video_port = v.get();
+                if self.streaming {
+                    self.out.push_back(Output::VideoOn {
+                        to: SocketAddr::new(from.ip(), self.video_port),
+                    });
+                }
+                self.reply(from, "ok");
+            }
+            C::SetSpeed(s) => {
+                self.speed = s.get();
+                self.reply(from, "ok");
+            }
+            C::Query(q) => {
+                let v = self.query(q);
+                self.reply(from, v);
+            }
+            C::MotorOn | C::MotorOff | C::ThrowFly => {
+                if self.airborne() {
+                    self.reply(from, "error");
+                } else {
+                    self.reply(from, "ok");
+                }
+            }
+            C::Reboot => {
+                self.note(now, "reboot requested (simulated as a no-op)");
+            }
+            C::Mon
+            | C::Moff
+            | C::MDirection(_)
+            | C::SetFps(_)
+            | C::SetBitrate(_)
+            | C::SetResolution(_)
+            | C::DownVision(_)
+            | C::Wifi(..)
+            | C::Ap(..)
+            | C::Keepalive => self.reply(from, "ok"),
+            motion => {
+                if !flying || self.maneuver.is_some() {
+                    self.reply(from, if flying { "error" } else { "error Motor stop" });
+                    return;
+                }
+                let (target, secs) = self.maneuver_target(&motion);
+                self.rc = [0; 4];
+                self.maneuver = Some(Maneuver {
+                    done_at: now + Duration::from_secs_f32(secs.max(0.2)),
+                    target,
+                    reply_to: from,
+                });
+            }
+        }
+    }
+
+    fn maneuver_target(&self, c: &Command) -> (Pose, f32) {
+        use Command as C;
+        let p = self.pose;
+        let yaw = p.yaw.to_radians();
+        let (fx, fy) = (yaw.sin(), yaw.cos());
+        let (rx, ry) = (yaw.cos(), -yaw.sin());
+        let v = f32::from(self.speed.max(10));
+        let mv = |fwd: f32, right: f32, up: f32| {
+            let d = (fwd * fwd + right * right + up * up).sqrt();
+            (
+                Pose {
+                    x: p.x + fx * fwd + rx * right,
+                    y: p.y + fy * fwd + ry * right,
+                    z: (p.z + up).max(20.0),
+                    yaw: p.yaw,
+                },
+                d / v,
+            )
+        };
+        match c {
+            C::Forward(d) => mv(f32::from(d.get()), 0.0, 0.0),
+            C::Back(d) => mv(-f32::from(d.get()), 0.0, 0.0),
+            C::Right(d) => mv(0.0, f32::from(d.get()), 0.0),
+            C::Left(d) => mv(0.0, -f32::from(d.get()), 0.0),
+            C::Up(d) => mv(0.0, 0.0, f32::from(d.get())),
+            C::Down(d) => mv(0.0, 0.0, -f32::from(d.get())),
+            C::Cw(a) => (
+                Pose {
+                    yaw: wrap_deg(p.yaw + f32::from(a.get())),
+                    ..p
+                },
+                f32::from(a.get()) / self.cfg.rotate_rate,
+            ),
+            C::Ccw(a) => (
+                Pose {
+                    yaw: wrap_deg(p.yaw - f32::from(a.get())),
+                    ..p
+                },
+                f32::from(a.get()) / self.cfg.rotate_rate,
+            ),
+            C::Go(pt, s) | C::GoPad(pt, s, _) | C::Jump(pt, s, ..) => {
+                let (x, y, z) = pt.xyz();
+                let (fwd, left, up) = (f32::from(x), f32::from(y), f32::from(z));
+                let (t, _) = mv(fwd, -left, up);
+                let d = (fwd * fwd + left * left + up * up).sqrt();
+                (t, d / f32::from(s.get()))
+            }
+            C::Curve(_, pt, s) | C::CurvePad(_, pt, s, _) => {
+                let (x, y, z) = pt.xyz();
+                let (fwd, left, up) = (f32::from(x), f32::from(y), f32::from(z));
+                let (t, _) = mv(fwd, -left, up);
+                let d = (fwd * fwd + left * left + up * up).sqrt() * 1.3;
+                (t, d / f32::from(s.get()))
+            }
+            C::Flip(_) => (p, 1.5),
+            _ => (p, 0.2),
+        }
+    }
+
+    fn query(&mut self, q: Query) -> String {
+        match q {
+            Query::Speed => format!("{}.0", self.speed),
+            Query::Battery => format!("{}", self.battery.round() as i32),
+            Query::Time => format!("{}s", self.motor_time as i32),
+            Query::Wifi => "90".into(),
+            Query::Sdk => {
+                if self.cfg.edu {
+                    "30".into()
+                } else {
+                    "unknown command: sdk?".into()
+                }
+            }
+            Query::Serial => "0TQZSIMULATED01".into(),
+            Query::Height => format!("{}dm", (self.pose.z / 10.0).round() as i32),
+            Query::Temp => {
+                let (l, h) = self.temps();
+                format!("{l}~{h}C")
+            }
+            Query::Attitude => {
+                format!(
+                    "pitch:{};roll:{};yaw:{};",
+                    self.pitch(),
+                    self.roll(),
+                    self.pose.yaw.round() as i32
+                )
+            }
+            Query::Baro => format!("{:.2}", self.pose.z / 100.0),
+            Query::Acceleration => format!("agx:{:.2};agy:{:.2};agz:{:.2};", 0.0, 0.0, -1000.0),
+            Query::Tof => format!("{}mm", (self.tof() * 10.0) as i32),
+            Query::Hardware => "TELLO".into(),
+            Query::WifiVersion => "01.00.00.00".into(),
+            Query::Ap => "unknown command: ap?".into(),
+            Query::Ssid => "TELLO-SIM".into(),
+            Query::Active => "ok".into(),
+        }
+    }
+
+    fn temps(&self) -> (i32, i32) {
+        let base = 55.0 + (self.motor_time / 30.0).min(30.0);
+        (base as i32, base as i32 + 3)
+    }
+
+    fn pitch(&self) -> i32 {
+        (-(self.vel[0]) / 10.0).round() as i32
+    }
+
+    fn roll(&self) -> i32 {
+        (self.vel[1] / 10.0).round() as i32
+    }
+
+    fn tof(&self) -> f32 {
+        if self.airborne() {
+            self.pose.z + 10.0
+        } else {
+            10.0
+        }
+    }
+
+    fn begin_landing(&mut self, now: Instant, reply_to: Option<SocketAddr>, why: &str) {
+        self.phase = Phase::Landing;
+        self.rc = [0; 4];
+        self.maneuver = None;
+        self.phase_done = Some((now + self.cfg.land_time, reply_to));
+        self.note(now, why.to_owned());
+    }
+
+    fn cut_motors(&mut self, now: Instant, why: &str) {
+        self.phase = Phase::Ground;
+        self.phase_done = None;
+        self.maneuver = None;
+        self.rc = [0; 4];
+        self.vel = [0.0; 3];
+        self.yaw_rate = 0.0;
+        self.pose.z = 0.0;
+        self.note(now, why.to_owned());
+    }
+
+    /// A wall stopped the drone: it falls, as a real one would.
+    pub fn crash(&mut self, now: Instant, why: &str) {
+        self.collisions += 1;
+        self.cut_motors(now, why);
+    }
+
+    /// Advances physics and timed events to `now`.
+    pub fn step(&mut self, now: Instant) {
+        let dt = now.saturating_duration_since(self.last_step).as_secs_f32();
+        if dt <= 0.0 {
+            return;
+        }
+        self.last_step = now;
+        let motors = self.phase != Phase::Ground;
+        self.battery = (self.battery
+            - dt * if motors {
+                self.cfg.drain_flying
+            } else {
+                self.cfg.drain_idle
+            })
+        .max(0.0);
+        if motors {
+            self.motor_time += dt;
+        }
+        if let Some((at, to)) = self.phase_done {
+            if now >= at {
+                self.phase_done = None;
+                match self.phase {
+                    Phase::TakingOff => {
+                        self.phase = Phase::Flying;
+                        self.pose.z = self.cfg.takeoff_height;
+                        self.last_cmd = now;
+                    }
+                    Phase::Landing => {
+                        self.phase = Phase::Ground;
+                        self.pose.z = 0.0;
+                        self.vel = [0.0; 3];
+                        self.yaw_rate = 0.0;
+                        self.note(now, "landed");
+                    }
+                    _ => {}
+                }
+                if let Some(to) = to {
+                    self.reply(to, "ok");
+                }
+            }
+        }
+        if let Some(m) = self.maneuver {
+            if now >= m.done_at {
+                self.maneuver = None;
+                self.pose = m.target;
+                self.last_cmd = now;
+                self.reply(m.reply_to, "ok");
+            }
+        }
+        if self.phase == Phase::Flying {
+            self.integrate(dt);
+            if self.maneuver.is_none()
+                && now.saturating_duration_since(self.last_cmd) >= self.cfg.auto_land_after
+            {
+                self.auto_lands += 1;
+                self.begin_landing(now, None, "auto-land: 15 s without a command");
+            }
+            if self.battery <= 0.0 {
+                self.begin_landing(now, None, "battery empty: landing");
+            }
+        }
+    }
+
+    /// First-order response to the sticks, then integration of the pose.
+    fn integrate(&mut self, dt: f32) {
+        let k = 1.0 - (-dt / self.cfg.tau.max(1e-3)).exp();
+        let target = [
+            f32::from(self.rc[1]) * self.cfg.speed_per_stick,
+            f32::from(self.rc[0]) * self.cfg.speed_per_stick,
+            f32::from(self.rc[2]) * self.cfg.speed_per_stick,
+        ];
+        for (v, t) in self.vel.iter_mut().zip(target) {
+            *v += (t - *v) * k;
+        }
+        let target_rate = f32::from(self.rc[3]) * self.cfg.yaw_rate_per_stick;
+        let ky = 1.0 - (-dt / (self.cfg.tau * 0.5).max(1e-3)).exp();
+        self.yaw_rate += (target_rate - self.yaw_rate) * ky;
+        self.pose.yaw = wrap_deg(self.pose.yaw + self.yaw_rate * dt);
+        let yaw = self.pose.yaw.to_radians();
+        let (fwd, right, up) = (self.vel[0], self.vel[1], self.vel[2]);
+        self.pose.x += (yaw.sin() * fwd + yaw.cos() * right) * dt;
+        self.pose.y += (yaw.cos() * fwd - yaw.sin() * right) * dt;
+        self.pose.z = (self.pose.z + up * dt).clamp(20.0, 1000.0);
+    }
+
+    /// The state line as the drone would send it now.
+    pub fn state_line(&self) -> String {
+        let (templ, temph) = self.temps();
+        let s = State {
+            mid: self.cfg.edu.then_some(-1),
+            x: self.cfg.edu.then_some(-100),
+            y: self.cfg.edu.then_some(-100),
+            z: self.cfg.edu.then_some(-100),
+            mpry: self.cfg.edu.then_some([-1, -1, -1]),
+            pitch: Some(self.pitch()),
+            roll: Some(self.roll()),
+            yaw: Some(self.pose.yaw.round() as i32),
+            vgx: Some((self.vel[0] / 10.0).round() as i32),
+            vgy: Some((self.vel[1] / 10.0).round() as i32),
+            vgz: Some((self.vel[2] / 10.0).round() as i32),
+            templ: Some(templ),
+            temph: Some(temph),
+            tof: Some(self.tof().round() as i32),
+            h: Some(self.pose.z.round() as i32),
+            bat: Some(self.battery.round() as i32),
+            baro: Some(self.pose.z / 100.0 + 100.0),
+            time: Some(self.motor_time as i32),
+            agx: Some(0.0),
+            agy: Some(0.0),
+            agz: Some(-1000.0),
+            ..State::default()
+        };
+        s.encode(self.cfg.edu)
+    }
+
+    /// Emits the state line when due, then everything queued.
+    pub fn poll_output(&mut self, now: Instant) -> Option<Output> {
+        self.step(now);
+        if let (true, Some(c)) = (self.sdk_mode, self.client) {
+            if now >= self.next_state {
+                self.next_state = now.max(self.next_state + self.cfg.state_interval);
+                if self.next_state <= now {
+                    self.next_state = now + self.cfg.state_interval;
+                }
+                return Some(Output::State {
+                    to: SocketAddr::new(c.ip(), self.state_port),
+                    line: self.state_line(),
+                });
+            }
+        }
+        self.out.pop_front()
+    }
+
+    /// When [`SimDrone::poll_output`] should be called next.
+    pub fn next_deadline(&self, now: Instant) -> Instant {
+        let mut t = now + Duration::from_millis(50);
+        if self.sdk_mode {
+            t = t.min(self.next_state);
+        }
+        if let Some((at, _)) = self.phase_done {
+            t = t.min(at);
+        }
+        if let Some(m) = self.maneuver {
+            t = t.min(m.done_at);
+        }
+        t.max(now)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn addr() -> SocketAddr {
+        "127.0.0.1:9000".parse().unwrap()
+    }
+
+    fn drain(d: &mut SimDrone, now: Instant) -> Vec<Output> {
+        std::iter::from_fn(|| d.poll_output(now)).collect()
+    }
+
+    fn replies(out: &[Output]) -> Vec<String> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Reply { text, .. } => Some(text.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn ignores_text_before_command_then_streams_state_to_sender_ip() {
+        let t0 = Instant::now();
+        let mut d = SimDrone::new(SimConfig::default(), t0);
+        d.handle(t0, addr(), b"battery?");
+        assert!(drain(&mut d, t0).is_empty());
+        d.handle(t0, addr(), b"command");
+        let out = drain(&mut d, t0);
+        assert!(out.contains(&Output::Reply {
+            to: addr(),
+            text: "ok".into()
+        }));
+        let state_to: SocketAddr = "127.0.0.1:8890".parse().unwrap();
+        assert!(out.iter().any(|o| matches!(o, Output::State { to, line } if *to == state_to && line.ends_with(";\r\n"))));
+        // 10 Hz.
+        let n: usize = (1..=10)
+            .map(|i| {
+                drain(&mut d, t0 + Duration::from_millis(100 * i))
+                    .iter()
+                    .filter(|o| matches!(o, Output::State { .. }))
+                    .count()
+            })
+            .sum();
+        assert_eq!(n, 10);
+    }
+
+    #[test]
+    fn takeoff_replies_when_done_and_rc_turns() {
+        let t0 = Instant::now();
+        let cfg = SimConfig::default();
+        let mut d = SimDrone::new(cfg.clone(), t0);
+        d.handle(t0, addr(), b"command");
+        d.handle(t0, addr(), b"forward 50");
+        assert!(replies(&drain(&mut d, t0)).contains(&"error Motor stop".to_string()));
+        d.handle(t0, addr(), b"takeoff");
+        assert!(!replies(&drain(&mut d, t0 + cfg.takeoff_time / 2)).contains(&"ok".to_string()));
+        let t1 = t0 + cfg.takeoff_time;
+        assert_eq!(replies(&drain(&mut d, t1)), vec!["ok"]);
+        assert_eq!(d.snapshot().phase, Phase::Flying);
+        d.handle(t1, addr(), b"rc 0 0 0 50");
+        assert!(
+            replies(&drain(&mut d, t1)).is_empty(),
+            "rc is never answered"
+        );
+        let mut t = t1;
+        for _ in 0..20 {
+            t += Duration::from_millis(100);
+            d.step(t);
+        }
+        let yaw = d.snapshot().pose.yaw;
+        assert!(
+            (70.0..100.0).contains(&yaw),
+            "rc d=50 for 2 s turns clockwise ~90°, got {yaw}"
+        );
+        assert_eq!(d.snapshot().rc, [0, 0, 0, 50], "rc persists");
+    }
+
+    #[test]
+    fn auto_lands_after_15_s_without_commands() {
+        let t0 = Instant::now();
+        let cfg = SimConfig::default();
+        let mut d = SimDrone::new(cfg.clone(), t0);
+        d.handle(t0, addr(), b"command");
+        d.handle(t0, addr(), b"takeoff");
+        let t1 = t0 + cfg.takeoff_time;
+        d.step(t1);
+        d.step(t1 + Duration::from_secs(14));
+        assert_eq!(d.snapshot().phase, Phase::Flying);
+        d.step(t1 + Duration::from_secs(15));
+        assert_eq!(d.snapshot().phase, Phase::Landing);
+        d.step(t1 + Duration::from_secs(15) + cfg.land_time);
+        assert_eq!(d.snapshot().phase, Phase::Ground);
+        assert_eq!(d.snapshot().auto_lands, 1);
+    }
+
+    #[test]
+    fn unknown_and_bad_commands() {
+        let t0 = Instant::now();
+        let mut d = SimDrone::new(SimConfig::default(), t0);
+        d.handle(t0, addr(), b"command");
+        d.handle(t0, addr(), b"setbitrat 3");
+        d.handle(t0, addr(), b"rc 0 0 0 500");
+        d.handle(t0, addr(), &[0xff, 0xfe]);
+        let r = replies(&drain(&mut d, t0));
+        assert_eq!(r, vec!["ok", "unknown command: setbitrat", "error"]);
+    }
+
+    #[test]
+    fn port_moves_state_destination() {
+        let t0 = Instant::now();
+        let mut d = SimDrone::new(SimConfig::default(), t0);
+        d.handle(t0, addr(), b"command");
+        drain(&mut d, t0);
+        d.handle(t0, addr(), b"port 40000 40001");
+        d.handle(t0, addr(), b"streamon");
+        let out = drain(&mut d, t0 + Duration::from_millis(100));
+        assert!(out
+            .iter()
+            .any(|o| matches!(o, Output::State { to, .. } if to.port() == 40000)));
+        assert!(out
+            .iter()
+            .any(|o| matches!(o, Output::VideoOn { to } if to.port() == 40001)));
+    }
+}

@@ -1,0 +1,4 @@
+//! The one integration-test binary. Everything here talks to the simulator on 127.0.0.1 only.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod link_sim;
