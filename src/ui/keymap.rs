@@ -1,0 +1,364 @@
+//! Keys to actions: a pure mapping from crossterm key events.
+//!
+//! The table [`KEYMAP`] is the single source for the on-screen help line, the
+//! help overlay and the README. Entries with `" / "` in the key column pair up
+//! with the same number of `" / "`-separated descriptions.
+//!
+//! Semantics the app implements (the UI only reports the key):
+//! - **Manual sticks are held briefly.** Terminals send no key-release events,
+//!   so a stick key sets its stick for a short hold time
+//!   ([`SUGGESTED_STICK_HOLD_MS`]) after the last press; the terminal's key
+//!   auto-repeat (reported as `Repeat` or as repeated `Press` events) keeps it
+//!   held. `Space` zeroes all sticks at once.
+//! - **Emergency needs two presses.** The first `!` arms, a second within about
+//!   1.5 s cuts the motors; the view shows the armed state.
+//! - **Quit lands first** when airborne.
+//!
+//! Only `Press` events map; `Release` events are ignored, and `Repeat` events
+//! map only for stick keys (holding `t` or `!` must not fire twice).
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+
+/// How long the app should keep a manual stick deflected after the last
+/// press or repeat of its key, in milliseconds. Long enough to bridge the
+/// terminal's initial auto-repeat delay (typically 250..500 ms).
+pub const SUGGESTED_STICK_HOLD_MS: u64 = 500;
+
+/// A manual stick direction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Stick {
+    /// All sticks to zero.
+    Hover,
+    /// Pitch forward (rc b > 0).
+    Forward,
+    /// Pitch back (rc b < 0).
+    Back,
+    /// Roll left (rc a < 0).
+    Left,
+    /// Roll right (rc a > 0).
+    Right,
+    /// Climb (rc c > 0).
+    Up,
+    /// Descend (rc c < 0).
+    Down,
+    /// Yaw counter-clockwise (rc d < 0).
+    YawLeft,
+    /// Yaw clockwise (rc d > 0).
+    YawRight,
+}
+
+impl Stick {
+    /// The rc `[a, b, c, d]` for this stick alone at `speed` percent (clamped to 100).
+    pub fn rc(self, speed: u8) -> [i8; 4] {
+        let s = i8::try_from(speed.min(100)).unwrap_or(100);
+        match self {
+            Stick::Hover => [0, 0, 0, 0],
+            Stick::Forward => [0, s, 0, 0],
+            Stick::Back => [0, -s, 0, 0],
+            Stick::Left => [-s, 0, 0, 0],
+            Stick::Right => [s, 0, 0, 0],
+            Stick::Up => [0, 0, s, 0],
+            Stick::Down => [0, 0, -s, 0],
+            Stick::YawLeft => [0, 0, 0, -s],
+            Stick::YawRight => [0, 0, 0, s],
+        }
+    }
+}
+
+/// What a key asks the app to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Action {
+    /// Take off.
+    Takeoff,
+    /// Land.
+    Land,
+    /// Emergency key pressed (the app arms on the first press, fires on the second).
+    Emergency,
+    /// Switch between Manual and Auto.
+    ToggleAuto,
+    /// Manual stick input (also leaves Auto).
+    Manual(Stick),
+    /// Increase the manual (or Auto forward) speed.
+    SpeedUp,
+    /// Decrease the manual (or Auto forward) speed.
+    SpeedDown,
+    /// Start or stop recording.
+    ToggleRecording,
+    /// Quit (landing first if airborne).
+    Quit,
+    /// Show or hide the key help.
+    Help,
+}
+
+impl Action {
+    /// The description used in [`KEYMAP`] for this action.
+    pub fn description(self) -> &'static str {
+        match self {
+            Action::Takeoff => "take off",
+            Action::Land => "land",
+            Action::Emergency => "EMERGENCY (press twice)",
+            Action::ToggleAuto => "auto on/off",
+            Action::Manual(Stick::Hover) => "hover",
+            Action::Manual(Stick::Forward) => "forward",
+            Action::Manual(Stick::Back) => "back",
+            Action::Manual(Stick::Left) => "left",
+            Action::Manual(Stick::Right) => "right",
+            Action::Manual(Stick::Up) => "up",
+            Action::Manual(Stick::Down) => "down",
+            Action::Manual(Stick::YawLeft) => "yaw left",
+            Action::Manual(Stick::YawRight) => "yaw right",
+            Action::SpeedUp => "faster",
+            Action::SpeedDown => "slower",
+            Action::ToggleRecording => "record",
+            Action::Quit => "quit",
+            Action::Help => "help",
+        }
+    }
+}
+
+/// The keymap, `(keys, descriptions)`, most important first. Keys joined with
+/// `" / "` pair up with descriptions joined the same way.
+pub const KEYMAP: &[(&str, &str)] = &[
+    ("q", "quit"),
+    ("?", "help"),
+    ("!", "EMERGENCY (press twice)"),
+    ("t", "take off"),
+    ("l", "land"),
+    ("a", "auto on/off"),
+    ("Space", "hover"),
+    ("↑ / ↓", "forward / back"),
+    ("← / →", "yaw left / yaw right"),
+    ("w / s", "up / down"),
+    ("z / x", "left / right"),
+    ("+ / -", "faster / slower"),
+    ("r", "record"),
+    ("Ctrl-C", "quit"),
+];
+
+/// Map a key event to an action. Pure; `None` for unbound keys, releases,
+/// and repeats of non-stick keys.
+pub fn map_key(event: &KeyEvent) -> Option<Action> {
+    let action = match event.kind {
+        KeyEventKind::Release => return None,
+        KeyEventKind::Press | KeyEventKind::Repeat => base_action(event.code, event.modifiers)?,
+    };
+    if event.kind == KeyEventKind::Repeat && !matches!(action, Action::Manual(_)) {
+        return None;
+    }
+    Some(action)
+}
+
+fn base_action(code: KeyCode, mods: KeyModifiers) -> Option<Action> {
+    let chorded =
+        KeyModifiers::CONTROL | KeyModifiers::ALT | KeyModifiers::SUPER | KeyModifiers::META;
+    if mods.contains(KeyModifiers::CONTROL) {
+        // The only control chord: Ctrl-C quits (raw mode delivers it as a key).
+        return match code {
+            KeyCode::Char('c' | 'C') if !mods.intersects(chorded - KeyModifiers::CONTROL) => {
+                Some(Action::Quit)
+            }
+            _ => None,
+        };
+    }
+    if mods.intersects(chorded) {
+        return None;
+    }
+    let action = match code {
+        KeyCode::Up => Action::Manual(Stick::Forward),
+        KeyCode::Down => Action::Manual(Stick::Back),
+        KeyCode::Left => Action::Manual(Stick::YawLeft),
+        KeyCode::Right => Action::Manual(Stick::YawRight),
+        KeyCode::Char(c) => match c.to_ascii_lowercase() {
+            'q' => Action::Quit,
+            '?' => Action::Help,
+            '!' => Action::Emergency,
+            't' => Action::Takeoff,
+            'l' => Action::Land,
+            'a' => Action::ToggleAuto,
+            ' ' => Action::Manual(Stick::Hover),
+            'w' => Action::Manual(Stick::Up),
+            's' => Action::Manual(Stick::Down),
+            'z' => Action::Manual(Stick::Left),
+            'x' => Action::Manual(Stick::Right),
+            '+' | '=' => Action::SpeedUp,
+            '-' | '_' => Action::SpeedDown,
+            'r' => Action::ToggleRecording,
+            _ => return None,
+        },
+        _ => return None,
+    };
+    Some(action)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crossterm::event::KeyEventState;
+
+    fn key_for_label(label: &str) -> KeyEvent {
+        let (code, mods) = match label {
+            "Space" => (KeyCode::Char(' '), KeyModifiers::NONE),
+            "↑" => (KeyCode::Up, KeyModifiers::NONE),
+            "↓" => (KeyCode::Down, KeyModifiers::NONE),
+            "←" => (KeyCode::Left, KeyModifiers::NONE),
+            "→" => (KeyCode::Right, KeyModifiers::NONE),
+            "Ctrl-C" => (KeyCode::Char('c'), KeyModifiers::CONTROL),
+            other => {
+                let mut chars = other.chars();
+                let c = chars.next().unwrap();
+                assert!(chars.next().is_none(), "unknown key label {other:?}");
+                let mods = if c.is_ascii_punctuation() && !matches!(c, '-') {
+                    KeyModifiers::SHIFT
+                } else {
+                    KeyModifiers::NONE
+                };
+                (KeyCode::Char(c), mods)
+            }
+        };
+        KeyEvent::new(code, mods)
+    }
+
+    fn with_kind(mut ev: KeyEvent, kind: KeyEventKind) -> KeyEvent {
+        ev.kind = kind;
+        ev
+    }
+
+    fn entries() -> Vec<(&'static str, &'static str)> {
+        let mut out = Vec::new();
+        for (keys, descs) in KEYMAP {
+            let keys: Vec<&str> = keys.split(" / ").collect();
+            let descs: Vec<&str> = descs.split(" / ").collect();
+            assert_eq!(keys.len(), descs.len(), "{keys:?} vs {descs:?}");
+            out.extend(keys.into_iter().zip(descs));
+        }
+        out
+    }
+
+    #[test]
+    fn every_keymap_entry_maps_to_its_action() {
+        for (key, desc) in entries() {
+            let action = map_key(&key_for_label(key))
+                .unwrap_or_else(|| panic!("{key:?} ({desc}) maps to nothing"));
+            assert_eq!(action.description(), desc, "key {key:?} -> {action:?}");
+        }
+    }
+
+    #[test]
+    fn every_action_is_documented() {
+        let documented: Vec<Action> = entries()
+            .into_iter()
+            .filter_map(|(k, _)| map_key(&key_for_label(k)))
+            .collect();
+        let all = [
+            Action::Takeoff,
+            Action::Land,
+            Action::Emergency,
+            Action::ToggleAuto,
+            Action::SpeedUp,
+            Action::SpeedDown,
+            Action::ToggleRecording,
+            Action::Quit,
+            Action::Help,
+            Action::Manual(Stick::Hover),
+            Action::Manual(Stick::Forward),
+            Action::Manual(Stick::Back),
+            Action::Manual(Stick::Left),
+            Action::Manual(Stick::Right),
+            Action::Manual(Stick::Up),
+            Action::Manual(Stick::Down),
+            Action::Manual(Stick::YawLeft),
+            Action::Manual(Stick::YawRight),
+        ];
+        for a in all {
+            assert!(documented.contains(&a), "{a:?} has no key in KEYMAP");
+        }
+    }
+
+    #[test]
+    fn keys_are_not_bound_twice() {
+        let e = entries();
+        for (i, (k, _)) in e.iter().enumerate() {
+            assert!(!e[..i].iter().any(|(k2, _)| k2 == k), "{k:?} listed twice");
+        }
+    }
+
+    #[test]
+    fn release_events_are_ignored() {
+        for (key, _) in entries() {
+            let ev = with_kind(key_for_label(key), KeyEventKind::Release);
+            assert_eq!(map_key(&ev), None, "release of {key:?}");
+        }
+    }
+
+    #[test]
+    fn repeats_only_for_sticks() {
+        for (key, _) in entries() {
+            let press = map_key(&key_for_label(key));
+            let repeat = map_key(&with_kind(key_for_label(key), KeyEventKind::Repeat));
+            match press {
+                Some(Action::Manual(_)) => assert_eq!(repeat, press, "{key:?}"),
+                _ => assert_eq!(repeat, None, "{key:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn shift_and_caps_are_tolerated_but_chords_are_not() {
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::Char('T'), KeyModifiers::SHIFT)),
+            Some(Action::Takeoff)
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::Char('!'), KeyModifiers::NONE)),
+            Some(Action::Emergency)
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::Char('t'), KeyModifiers::ALT)),
+            None
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::Char('t'), KeyModifiers::CONTROL)),
+            None
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(
+                KeyCode::Char('c'),
+                KeyModifiers::CONTROL | KeyModifiers::ALT
+            )),
+            None
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::Char('1'), KeyModifiers::NONE)),
+            None,
+            "unshifted 1 is not the emergency key"
+        );
+        assert_eq!(
+            map_key(&KeyEvent::new(KeyCode::F(1), KeyModifiers::NONE)),
+            None
+        );
+    }
+
+    #[test]
+    fn event_state_does_not_matter() {
+        let mut ev = KeyEvent::new(KeyCode::Char('l'), KeyModifiers::NONE);
+        ev.state = KeyEventState::CAPS_LOCK;
+        assert_eq!(map_key(&ev), Some(Action::Land));
+    }
+
+    #[test]
+    fn stick_rc() {
+        assert_eq!(Stick::Forward.rc(40), [0, 40, 0, 0]);
+        assert_eq!(Stick::YawLeft.rc(200), [0, 0, 0, -100]);
+        assert_eq!(Stick::Hover.rc(50), [0; 4]);
+        for s in [
+            Stick::Left,
+            Stick::Right,
+            Stick::Up,
+            Stick::Down,
+            Stick::Back,
+        ] {
+            let rc = s.rc(100);
+            assert_eq!(rc.iter().filter(|v| **v != 0).count(), 1, "{s:?}");
+        }
+    }
+}
