@@ -135,6 +135,20 @@ pub const KEYMAP: &[(&str, &str)] = &[
     ("Ctrl-C", "quit"),
 ];
 
+/// [`KEYMAP`] as a Markdown table, for the README.
+pub fn keymap_markdown() -> String {
+    let mut out = String::from("| key | action |\n| --- | --- |\n");
+    for (keys, desc) in KEYMAP {
+        let keys = keys
+            .split(" / ")
+            .map(|k| format!("`{k}`"))
+            .collect::<Vec<_>>()
+            .join(" / ");
+        out.push_str(&format!("| {keys} | {desc} |\n"));
+    }
+    out
+}
+
 /// Map a key event to an action. Pure; `None` for unbound keys, releases,
 /// and repeats of non-stick keys.
 pub fn map_key(event: &KeyEvent) -> Option<Action> {
@@ -343,6 +357,14 @@ mod tests {
         let mut ev = KeyEvent::new(KeyCode::Char('l'), KeyModifiers::NONE);
         ev.state = KeyEventState::CAPS_LOCK;
         assert_eq!(map_key(&ev), Some(Action::Land));
+    }
+
+    #[test]
+    fn markdown_table_has_every_entry() {
+        let md = keymap_markdown();
+        assert_eq!(md.lines().count(), KEYMAP.len() + 2);
+        assert!(md.contains("| `↑` / `↓` | forward / back |"));
+        assert!(md.contains("| `!` | EMERGENCY (press twice) |"));
     }
 
     #[test]

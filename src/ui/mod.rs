@@ -14,7 +14,7 @@ pub mod keymap;
 pub mod render;
 pub mod view;
 
-pub use keymap::{map_key, Action, Stick, KEYMAP};
+pub use keymap::{keymap_markdown, map_key, Action, Stick, KEYMAP};
 pub use render::render;
 pub use view::{
     FlightPhase, LinkView, LogLevel, LogLine, Mode, Picture, Prediction, Telemetry, VideoStats,
