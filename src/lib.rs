@@ -6,8 +6,10 @@
 //! - [`cli`], [`commands`]: the command line and the subcommand runners (the only users of `anyhow`).
 //! - [`link`]: the tokio UDP shell around [`tello::Session`]: command, state and video sockets.
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
+//! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 pub mod cli;
 pub mod commands;
 pub mod link;
 pub mod sim;
 pub mod tello;
+pub mod ui;
