@@ -5,10 +5,12 @@
 //! - [`tello`]: sans-IO Tello SDK protocol: commands, replies, state lines, the session state machine.
 //! - [`cli`], [`commands`]: the command line and the subcommand runners (the only users of `anyhow`).
 //! - [`link`]: the tokio UDP shell around [`tello::Session`]: command, state and video sockets.
+//! - [`control`]: pure controller (prediction -> rc yaw) and arbiter (who commands the drone).
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 pub mod cli;
 pub mod commands;
+pub mod control;
 pub mod link;
 pub mod sim;
 pub mod tello;

@@ -165,6 +165,25 @@ impl Rc {
     }
 }
 
+impl serde::Serialize for Rc {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.values().serialize(s)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Rc {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Rc, D::Error> {
+        let v = <[i64; 4]>::deserialize(d)?;
+        let st = |x: i64| Stick::new(x).map_err(serde::de::Error::custom);
+        Ok(Rc {
+            a: st(v[0])?,
+            b: st(v[1])?,
+            c: st(v[2])?,
+            d: st(v[3])?,
+        })
+    }
+}
+
 /// A point for `go`/`curve`/`jump`: not all coordinates within -20..=20.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Point {

@@ -1,0 +1,252 @@
+//! Prediction -> `rc` yaw (pure).
+//!
+//! The network predicts the heading t of the way out in degrees (30..150, 90 = straight ahead).
+//! The yaw error is e = 90 - t; e > 0 means the way out is right of the image centre, so the drone
+//! turns clockwise (`rc` d > 0). The steps, each logged as a term:
+//! 1. exponential smoothing of e over frames (`smoothing` = weight of the newest frame);
+//! 2. deadband: |e| below `deadband_deg` counts as 0 (no hunting around straight ahead);
+//! 3. proportional gain, `rc` units per degree;
+//! 4. rate limit on the command, `rc` units per second (no jerks from one bad frame);
+//! 5. clamp to ±`max_yaw`.
+//!
+//! Forward speed is constant (`forward`), lateral and vertical are 0, as in the paper's test.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::tello::Rc;
+
+/// Controller settings. Defaults and why:
+/// - `gain` 1.0: a 30° error gives d = 30, about 30 °/s on a Tello, closing the error in ~1 s;
+/// - `deadband_deg` 3°: below the network's typical error on straight corridors;
+/// - `smoothing` 0.5: half the weight on the newest frame (~2 frames, 66 ms of memory at 30 fps);
+/// - `max_rate` 300 units/s: full swing (−60 -> 60) in 0.4 s;
+/// - `max_yaw` 60: keeps the turn rate within what the camera blurs little at;
+/// - `forward` 20: slow, constant forward speed (the paper's test flew slowly through a door).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControllerConfig {
+    /// `rc` yaw units per degree of error.
+    pub gain: f32,
+    /// Errors below this many degrees count as 0.
+    pub deadband_deg: f32,
+    /// Weight of the newest frame in the smoothing, 0 < s <= 1 (1 = no smoothing).
+    pub smoothing: f32,
+    /// Largest change of the yaw command per second.
+    pub max_rate: f32,
+    /// Largest |yaw command|.
+    pub max_yaw: i8,
+    /// Constant forward stick in Auto.
+    pub forward: i8,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            gain: 1.0,
+            deadband_deg: 3.0,
+            smoothing: 0.5,
+            max_rate: 300.0,
+            max_yaw: 60,
+            forward: 20,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks the values make sense.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite = [self.gain, self.deadband_deg, self.smoothing, self.max_rate]
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err("controller parameters must be finite".into());
+        }
+        if !(0.0..=10.0).contains(&self.gain) {
+            return Err(format!("gain {} outside 0..=10", self.gain));
+        }
+        if !(0.0..=60.0).contains(&self.deadband_deg) {
+            return Err(format!(
+                "deadband {} outside 0..=60 degrees",
+                self.deadband_deg
+            ));
+        }
+        if !(self.smoothing > 0.0 && self.smoothing <= 1.0) {
+            return Err(format!("smoothing {} outside (0, 1]", self.smoothing));
+        }
+        if self.max_rate <= 0.0 {
+            return Err("max rate must be positive".into());
+        }
+        if !(0..=100).contains(&self.max_yaw) || !(-100..=100).contains(&self.forward) {
+            return Err("max yaw must be 0..=100 and forward -100..=100".into());
+        }
+        Ok(())
+    }
+}
+
+/// Every intermediate value of one update, for the flight log.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControlTerms {
+    /// Predicted heading, degrees.
+    pub heading_deg: f32,
+    /// Raw error 90 - t.
+    pub error_deg: f32,
+    /// After smoothing.
+    pub smoothed_deg: f32,
+    /// After the deadband.
+    pub deadbanded_deg: f32,
+    /// Gain applied.
+    pub p_term: f32,
+    /// After rate limit and clamp.
+    pub yaw: f32,
+}
+
+/// The controller's memory between frames.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    smoothed: Option<f32>,
+    out: f32,
+    last: Option<Instant>,
+}
+
+impl Controller {
+    /// A controller at rest.
+    pub fn new(cfg: ControllerConfig) -> Controller {
+        Controller {
+            cfg,
+            smoothed: None,
+            out: 0.0,
+            last: None,
+        }
+    }
+
+    /// Settings.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// Changes the forward stick (speed keys).
+    pub fn set_forward(&mut self, forward: i8) {
+        self.cfg.forward = forward.clamp(-100, 100);
+    }
+
+    /// Forgets history (on leaving Auto, after a stall): the next frame starts from 0.
+    pub fn reset(&mut self) {
+        self.smoothed = None;
+        self.out = 0.0;
+        self.last = None;
+    }
+
+    /// One prediction (heading in degrees, its frame's time) -> `rc` and the terms.
+    pub fn update(&mut self, heading_deg: f32, frame_time: Instant) -> (Rc, ControlTerms) {
+        let t = if heading_deg.is_finite() {
+            heading_deg.clamp(30.0, 150.0)
+        } else {
+            90.0
+        };
+        let error = 90.0 - t;
+        let s = self.cfg.smoothing.clamp(f32::MIN_POSITIVE, 1.0);
+        let smoothed = match self.smoothed {
+            Some(prev) => prev + s * (error - prev),
+            None => error,
+        };
+        self.smoothed = Some(smoothed);
+        let deadbanded = if smoothed.abs() < self.cfg.deadband_deg {
+            0.0
+        } else {
+            smoothed
+        };
+        let p = self.cfg.gain * deadbanded;
+        let dt = self.last.map_or(0.0, |l| {
+            frame_time.saturating_duration_since(l).as_secs_f32()
+        });
+        // The first frame after a reset may move at most one frame's worth (33 ms).
+        let dt = if self.last.is_none() { 1.0 / 30.0 } else { dt };
+        self.last = Some(frame_time);
+        let step = self.cfg.max_rate * dt;
+        let limited = self.out + (p - self.out).clamp(-step, step);
+        let max = f32::from(self.cfg.max_yaw);
+        self.out = limited.clamp(-max, max);
+        let rc = Rc::saturating(0, i32::from(self.cfg.forward), 0, self.out.round() as i32);
+        let terms = ControlTerms {
+            heading_deg: t,
+            error_deg: error,
+            smoothed_deg: smoothed,
+            deadbanded_deg: deadbanded,
+            p_term: p,
+            yaw: self.out,
+        };
+        (rc, terms)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::time::Duration;
+
+    fn run(c: &mut Controller, t: f32, frames: u32) -> Rc {
+        let t0 = Instant::now();
+        let mut rc = Rc::HOVER;
+        for i in 0..frames {
+            rc = c.update(t, t0 + Duration::from_millis(33 * u64::from(i))).0;
+        }
+        rc
+    }
+
+    #[test]
+    fn way_out_on_the_right_turns_clockwise() {
+        let mut c = Controller::new(ControllerConfig::default());
+        // t = 60°: the way out lies 30° right of centre -> positive d.
+        let rc = run(&mut c, 60.0, 30);
+        assert_eq!(rc.d.get(), 30);
+        assert_eq!(rc.b.get(), 20, "constant forward speed");
+        assert_eq!((rc.a.get(), rc.c.get()), (0, 0));
+        let mut c = Controller::new(ControllerConfig::default());
+        assert_eq!(run(&mut c, 130.0, 30).d.get(), -40);
+    }
+
+    #[test]
+    fn deadband_and_clamp() {
+        let mut c = Controller::new(ControllerConfig::default());
+        assert_eq!(run(&mut c, 88.0, 30).d.get(), 0);
+        let mut c = Controller::new(ControllerConfig {
+            gain: 5.0,
+            ..ControllerConfig::default()
+        });
+        assert_eq!(run(&mut c, 30.0, 60).d.get(), 60);
+    }
+
+    #[test]
+    fn rate_limit_spreads_a_jump() {
+        let mut c = Controller::new(ControllerConfig {
+            smoothing: 1.0,
+            ..ControllerConfig::default()
+        });
+        let t0 = Instant::now();
+        let (rc, _) = c.update(30.0, t0);
+        assert!(rc.d.get() <= 10, "first frame moves at most 300/s * 33 ms");
+        let (rc, _) = c.update(30.0, t0 + Duration::from_millis(100));
+        assert!(rc.d.get() <= 40);
+    }
+
+    proptest! {
+        #[test]
+        fn output_always_in_range(heads in proptest::collection::vec(any::<f32>(), 1..50),
+                                  gain in 0.0f32..10.0, fwd in -100i8..=100, max_yaw in 0i8..=100) {
+            let cfg = ControllerConfig { gain, forward: fwd, max_yaw, ..ControllerConfig::default() };
+            let mut c = Controller::new(cfg);
+            let t0 = Instant::now();
+            for (i, h) in heads.iter().enumerate() {
+                let (rc, terms) = c.update(*h, t0 + Duration::from_millis(33 * i as u64));
+                for v in rc.values() {
+                    prop_assert!((-100..=100).contains(&v));
+                }
+                prop_assert!(rc.d.get().unsigned_abs() <= max_yaw.unsigned_abs());
+                prop_assert!(terms.yaw.is_finite());
+            }
+        }
+    }
+}
