@@ -1,0 +1,1 @@
+//! Decode worker thread (in progress).
