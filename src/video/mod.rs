@@ -46,3 +46,160 @@ pub(crate) fn ffmpeg_init() -> Result<(), ffmpeg_next::Error> {
         Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    //! End-to-end: libx264 → packetize at 1460 → reassemble → decode → pixel check.
+
+    use super::annexb::{AccessUnit, Reassembler, ReassemblerConfig};
+    use super::decode::{H264Decoder, PixelFormat, Rect, Target};
+    use super::encode::{packetize, read_test_pattern, test_pattern, EncoderConfig, H264Encoder};
+    use std::time::{Duration, Instant};
+
+    fn encode(n: u64, cfg: &EncoderConfig) -> Vec<Vec<u8>> {
+        let mut enc = H264Encoder::new(cfg.clone()).unwrap();
+        (0..n)
+            .map(|i| {
+                let rgb = test_pattern(i, cfg.width, cfg.height);
+                enc.encode_rgb(&rgb, cfg.width, cfg.height).unwrap()
+            })
+            .collect()
+    }
+
+    fn reassemble(aus: &[Vec<u8>], mtu: usize) -> Vec<(usize, AccessUnit)> {
+        let mut r = Reassembler::new(ReassemblerConfig {
+            datagram_size: Some(mtu),
+            ..Default::default()
+        });
+        let mut out = Vec::new();
+        let mut got = Vec::new();
+        for (i, au) in aus.iter().enumerate() {
+            for d in packetize(au, mtu) {
+                r.push(Instant::now(), d, &mut out);
+            }
+            // Zero delay: the frame is out as soon as its last datagram was pushed.
+            got.extend(out.drain(..).map(|a| (i, a)));
+        }
+        r.flush(&mut out);
+        got.extend(out.drain(..).map(|a| (aus.len(), a)));
+        got
+    }
+
+    fn end_to_end(cfg: &EncoderConfig, n: u64) -> (Duration, Duration) {
+        let aus = encode(n, cfg);
+        let got = reassemble(&aus, 1460);
+        assert_eq!(got.len(), aus.len());
+        let mut dec = H264Decoder::new().unwrap();
+        let (w, h) = (cfg.width, cfg.height);
+        let crop = Rect::centre_square(w, h);
+        let model = Target {
+            width: 101,
+            height: 101,
+            format: PixelFormat::Rgb24,
+            crop: Some(crop),
+        };
+        let (mut dt, mut ct) = (Vec::new(), Vec::new());
+        for (k, (emitted_at, au)) in got.iter().enumerate() {
+            assert_eq!(*emitted_at, k, "zero delay");
+            assert_eq!(au.data, aus[k], "bit-identical");
+            assert_eq!(au.is_idr, k as u32 % cfg.gop == 0);
+            let c = dec.decode_to(&au.data, &Target::full_rgb(w, h)).unwrap();
+            assert_eq!(
+                read_test_pattern(&c.image.data, w, h, w, h, None),
+                Some(k as u16),
+                "frame {k}"
+            );
+            dt.push(c.decode);
+            let (img, conv) = dec.convert(&model).unwrap();
+            ct.push(conv);
+            assert_eq!(
+                read_test_pattern(&img.data, 101, 101, w, h, Some(crop)),
+                Some(k as u16),
+                "model-size frame {k}"
+            );
+        }
+        dt.sort();
+        ct.sort();
+        (dt[dt.len() / 2], ct[ct.len() / 2])
+    }
+
+    #[test]
+    fn ninety_frames_end_to_end() {
+        let cfg = EncoderConfig {
+            width: 640,
+            height: 480,
+            ..Default::default()
+        };
+        end_to_end(&cfg, 90);
+    }
+
+    #[test]
+    fn multi_slice_end_to_end() {
+        let cfg = EncoderConfig {
+            width: 320,
+            height: 240,
+            slices: 4,
+            gop: 15,
+            ..Default::default()
+        };
+        end_to_end(&cfg, 40);
+    }
+
+    #[test]
+    fn drone_shaped_stream() {
+        // Main profile with CABAC (veryfast), 960x720, ~2.5 Mbit/s, GOP 30, repeated headers.
+        let cfg = EncoderConfig {
+            preset: "veryfast".to_owned(),
+            ..Default::default()
+        };
+        let aus = encode(61, &cfg);
+        assert_eq!(&aus[30][..5], &[0, 0, 0, 1, 0x67]);
+        assert_eq!(aus[0][5], 77, "profile_idc Main");
+        let (d, c) = end_to_end(&cfg, 61);
+        eprintln!("960x720 decode median {d:?}, convert to 101x101 median {c:?}");
+    }
+
+    #[test]
+    fn lost_datagrams_cost_frames_only_until_next_idr() {
+        let cfg = EncoderConfig {
+            width: 320,
+            height: 240,
+            gop: 10,
+            bitrate_kbps: 1500,
+            ..Default::default()
+        };
+        let aus = encode(30, &cfg);
+        // Drop the 2nd datagram of frame 3 (middle of the frame).
+        let mut r = Reassembler::new(ReassemblerConfig::default());
+        let mut out = Vec::new();
+        let mut got = Vec::new();
+        for (i, au) in aus.iter().enumerate() {
+            for (k, d) in packetize(au, 1460).enumerate() {
+                if !(i == 3 && k == 1) {
+                    r.push(Instant::now(), d, &mut out);
+                }
+            }
+            got.append(&mut out);
+        }
+        let mut dec = H264Decoder::new().unwrap();
+        let mut waiting = false;
+        let mut shown = Vec::new();
+        for au in &got {
+            if waiting && !au.is_idr {
+                continue;
+            }
+            waiting = false;
+            match dec.decode_to(&au.data, &Target::full_rgb(320, 240)) {
+                Ok(c) => shown.push(read_test_pattern(&c.image.data, 320, 240, 320, 240, None)),
+                Err(e) => {
+                    eprintln!("frame {}: {e}", au.index);
+                    waiting = true;
+                }
+            }
+        }
+        eprintln!("shown {shown:?}");
+        assert!(dec.stats().errors >= 1, "loss detected by the decoder");
+        let expect: Vec<Option<u16>> = (0..3).chain(10..30).map(Some).collect();
+        assert_eq!(shown, expect);
+    }
+}
