@@ -1,1 +1,709 @@
-//! Decode worker thread (in progress).
+//! The decode worker: a thread that turns access units into the latest model-size frame.
+//!
+//! [`DecodeWorker::spawn`] starts a thread owning an [`H264Decoder`]. Access units go in through
+//! a bounded std channel ([`AuSender::submit`] never blocks: when the queue is full the unit is
+//! dropped and counted). Each decoded picture is converted once to the model input (default
+//! 101x101 RGB of the centre 720x720 square of a 960x720 frame), optionally to a small preview
+//! and, on request, to a full-size snapshot, and published in a [`FrameSlot`] where the newest
+//! frame replaces any unread one ("latest frame wins"), so a slow consumer never builds up lag.
+//! Losses cost frames only until the next IDR: the pure [`IdrGate`] skips every unit after a
+//! decode error or a gap in the access-unit index (a unit dropped upstream) until an IDR
+//! arrives, and the worker raises a flag ([`DecodeWorker::take_resync_request`]) that the owner
+//! of the [`Reassembler`](super::annexb::Reassembler) may use to call `resync()` early.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::annexb::AccessUnit;
+use super::decode::{DecodeError, H264Decoder, Image, PixelFormat, Rect, ScaleAlgorithm, Target};
+
+/// Settings of a [`DecodeWorker`].
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PipelineConfig {
+    /// Conversion for the model input.
+    pub model: Target,
+    /// Optional small preview made from every frame.
+    pub preview: Option<Target>,
+    /// Capacity of the access-unit queue.
+    pub queue: usize,
+    /// swscale algorithm.
+    pub algorithm: ScaleAlgorithm,
+}
+
+impl Default for PipelineConfig {
+    /// 101x101 RGB of the centre 720x720 square, a 160x120 RGB preview, queue of 8, area scaling.
+    fn default() -> Self {
+        Self {
+            model: Target {
+                width: 101,
+                height: 101,
+                format: PixelFormat::Rgb24,
+                crop: Some(Rect::centre_square(960, 720)),
+            },
+            preview: Some(Target {
+                width: 160,
+                height: 120,
+                format: PixelFormat::Rgb24,
+                crop: None,
+            }),
+            queue: 8,
+            algorithm: ScaleAlgorithm::default(),
+        }
+    }
+}
+
+/// One published frame.
+#[derive(Debug, Clone)]
+pub struct DecodedFrame {
+    /// Publication sequence number (1, 2, ...), for [`FrameSlot::wait_newer`].
+    pub seq: u64,
+    /// The access unit's [`index`](AccessUnit::index).
+    pub index: u64,
+    /// Whether it was an IDR.
+    pub is_idr: bool,
+    /// The model input.
+    pub model: Image,
+    /// The preview, if configured.
+    pub preview: Option<Image>,
+    /// Full-size RGB, if one was requested with [`DecodeWorker::request_snapshot`].
+    pub snapshot: Option<Image>,
+    /// Arrival of the access unit's last datagram.
+    pub last_arrival: Instant,
+    /// When the frame was published.
+    pub published_at: Instant,
+    /// Decode time.
+    pub decode: Duration,
+    /// Model conversion time.
+    pub convert: Duration,
+    /// Preview (and snapshot) conversion time.
+    pub preview_convert: Duration,
+}
+
+/// "Latest frame wins" hand-over between the worker and its readers.
+#[derive(Debug, Default)]
+pub struct FrameSlot {
+    inner: Mutex<SlotState>,
+    cv: Condvar,
+}
+
+#[derive(Debug, Default)]
+struct SlotState {
+    frame: Option<Arc<DecodedFrame>>,
+    /// The current frame has been read by `take` or a wait.
+    read: bool,
+    closed: bool,
+}
+
+impl FrameSlot {
+    fn lock(&self) -> MutexGuard<'_, SlotState> {
+        self.inner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Publish `frame`; returns true if it replaced a frame nobody had read.
+    fn publish(&self, frame: DecodedFrame) -> bool {
+        let mut s = self.lock();
+        let overwritten = s.frame.is_some() && !s.read;
+        s.frame = Some(Arc::new(frame));
+        s.read = false;
+        drop(s);
+        self.cv.notify_all();
+        overwritten
+    }
+
+    fn close(&self) {
+        self.lock().closed = true;
+        self.cv.notify_all();
+    }
+
+    /// The newest frame, read or not.
+    #[must_use]
+    pub fn latest(&self) -> Option<Arc<DecodedFrame>> {
+        self.lock().frame.clone()
+    }
+
+    /// The newest frame if it has not been taken yet.
+    #[must_use]
+    pub fn take(&self) -> Option<Arc<DecodedFrame>> {
+        let mut s = self.lock();
+        if s.read {
+            return None;
+        }
+        s.read = true;
+        s.frame.clone()
+    }
+
+    /// Wait up to `timeout` for a frame with `seq` greater than `after` (0 = any frame);
+    /// `None` on timeout or when the worker has stopped.
+    #[must_use]
+    pub fn wait_newer(&self, after: u64, timeout: Duration) -> Option<Arc<DecodedFrame>> {
+        let deadline = Instant::now() + timeout;
+        let mut s = self.lock();
+        loop {
+            if let Some(f) = &s.frame {
+                if f.seq > after {
+                    let f = Arc::clone(f);
+                    s.read = true;
+                    return Some(f);
+                }
+            }
+            if s.closed {
+                return None;
+            }
+            let left = deadline.checked_duration_since(Instant::now())?;
+            s = self
+                .cv
+                .wait_timeout(s, left)
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .0;
+        }
+    }
+
+    /// Whether the worker has stopped.
+    #[must_use]
+    pub fn is_closed(&self) -> bool {
+        self.lock().closed
+    }
+}
+
+/// Decides which access units are worth decoding. Pure: no I/O, no clocks.
+///
+/// Waits for an IDR at start, after a decode error and after a gap in the access-unit index.
+#[derive(Debug, Clone, Default)]
+pub struct IdrGate {
+    started: bool,
+    waiting: bool,
+    last_index: Option<u64>,
+}
+
+impl IdrGate {
+    /// A gate waiting for the first IDR.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Whether to decode the unit with this `index`.
+    pub fn admit(&mut self, index: u64, is_idr: bool) -> bool {
+        let gap = self.last_index.is_some_and(|l| index != l.wrapping_add(1));
+        self.last_index = Some(index);
+        if is_idr {
+            self.started = true;
+            self.waiting = false;
+            return true;
+        }
+        if !self.started || gap {
+            self.waiting = true;
+        }
+        !self.waiting
+    }
+
+    /// The last admitted unit failed to decode: wait for the next IDR.
+    pub fn on_error(&mut self) {
+        self.waiting = true;
+    }
+
+    /// Whether units are being skipped until an IDR.
+    #[must_use]
+    pub fn is_waiting(&self) -> bool {
+        self.waiting || !self.started
+    }
+}
+
+/// Live counters of a [`DecodeWorker`], as a copyable snapshot.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PipelineStats {
+    /// Access units accepted into the queue.
+    pub received: u64,
+    /// Access units dropped because the queue was full.
+    pub dropped_queue_full: u64,
+    /// Access units skipped while waiting for an IDR.
+    pub skipped_until_idr: u64,
+    /// Frames decoded and published.
+    pub frames: u64,
+    /// Decode errors (including damaged pictures, which are not published).
+    pub decode_errors: u64,
+    /// Published frames replaced before anyone read them.
+    pub overwritten: u64,
+    /// Published frames per second over the last ~30 frames.
+    pub fps: f64,
+    /// Last frame's decode time in microseconds.
+    pub last_decode_us: u64,
+    /// Last frame's model conversion time in microseconds.
+    pub last_convert_us: u64,
+}
+
+#[derive(Debug, Default)]
+struct Counters {
+    received: AtomicU64,
+    dropped_queue_full: AtomicU64,
+    skipped_until_idr: AtomicU64,
+    frames: AtomicU64,
+    decode_errors: AtomicU64,
+    overwritten: AtomicU64,
+    fps_milli: AtomicU64,
+    last_decode_us: AtomicU64,
+    last_convert_us: AtomicU64,
+}
+
+impl Counters {
+    fn snapshot(&self) -> PipelineStats {
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        PipelineStats {
+            received: l(&self.received),
+            dropped_queue_full: l(&self.dropped_queue_full),
+            skipped_until_idr: l(&self.skipped_until_idr),
+            frames: l(&self.frames),
+            decode_errors: l(&self.decode_errors),
+            overwritten: l(&self.overwritten),
+            fps: l(&self.fps_milli) as f64 / 1000.0,
+            last_decode_us: l(&self.last_decode_us),
+            last_convert_us: l(&self.last_convert_us),
+        }
+    }
+}
+
+fn bump(a: &AtomicU64) {
+    a.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Errors of the decode worker.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The thread could not be started.
+    #[error("cannot start the decode thread: {0}")]
+    Spawn(#[from] std::io::Error),
+    /// The decoder could not be opened, or the configured targets are unusable.
+    #[error("decoder: {0}")]
+    Decoder(#[from] DecodeError),
+    /// The decode thread panicked.
+    #[error("decode thread panicked")]
+    Panicked,
+}
+
+/// Why [`AuSender::submit`] did not queue a unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SubmitError {
+    /// Queue full; the unit was dropped (the worker will wait for the next IDR).
+    #[error("decode queue full, access unit dropped")]
+    Full,
+    /// The worker has stopped.
+    #[error("decode worker stopped")]
+    Stopped,
+}
+
+/// Cloneable, non-blocking input of a [`DecodeWorker`] (usable from async code).
+#[derive(Debug, Clone)]
+pub struct AuSender {
+    tx: SyncSender<AccessUnit>,
+    counters: Arc<Counters>,
+}
+
+impl AuSender {
+    /// Queue `au` for decoding without blocking.
+    pub fn submit(&self, au: AccessUnit) -> Result<(), SubmitError> {
+        match self.tx.try_send(au) {
+            Ok(()) => {
+                bump(&self.counters.received);
+                Ok(())
+            }
+            Err(TrySendError::Full(_)) => {
+                bump(&self.counters.dropped_queue_full);
+                Err(SubmitError::Full)
+            }
+            Err(TrySendError::Disconnected(_)) => Err(SubmitError::Stopped),
+        }
+    }
+}
+
+/// A running decode thread. Dropping it stops the thread (within ~50 ms) and joins it.
+#[derive(Debug)]
+pub struct DecodeWorker {
+    sender: AuSender,
+    slot: Arc<FrameSlot>,
+    counters: Arc<Counters>,
+    stop: Arc<AtomicBool>,
+    resync: Arc<AtomicBool>,
+    snapshot: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+struct Shared {
+    slot: Arc<FrameSlot>,
+    counters: Arc<Counters>,
+    stop: Arc<AtomicBool>,
+    resync: Arc<AtomicBool>,
+    snapshot: Arc<AtomicBool>,
+}
+
+impl DecodeWorker {
+    /// Start the thread; returns once the decoder is open (or failed to open).
+    pub fn spawn(cfg: PipelineConfig) -> Result<Self, PipelineError> {
+        let (tx, rx) = mpsc::sync_channel::<AccessUnit>(cfg.queue.max(1));
+        let counters = Arc::new(Counters::default());
+        let slot = Arc::new(FrameSlot::default());
+        let stop = Arc::new(AtomicBool::new(false));
+        let resync = Arc::new(AtomicBool::new(false));
+        let snapshot = Arc::new(AtomicBool::new(false));
+        let shared = Shared {
+            slot: Arc::clone(&slot),
+            counters: Arc::clone(&counters),
+            stop: Arc::clone(&stop),
+            resync: Arc::clone(&resync),
+            snapshot: Arc::clone(&snapshot),
+        };
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), DecodeError>>();
+        let thread = std::thread::Builder::new()
+            .name("video-decode".to_owned())
+            .spawn(move || {
+                let dec = match H264Decoder::with_algorithm(cfg.algorithm) {
+                    Ok(d) => {
+                        let _ = ready_tx.send(Ok(()));
+                        d
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        shared.slot.close();
+                        return;
+                    }
+                };
+                run(dec, &cfg, &rx, &shared);
+                shared.slot.close();
+            })?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                return Err(PipelineError::Decoder(e));
+            }
+            Err(_) => {
+                let _ = thread.join();
+                return Err(PipelineError::Panicked);
+            }
+        }
+        Ok(Self {
+            sender: AuSender {
+                tx,
+                counters: Arc::clone(&counters),
+            },
+            slot,
+            counters,
+            stop,
+            resync,
+            snapshot,
+            thread: Some(thread),
+        })
+    }
+
+    /// A cloneable input handle.
+    #[must_use]
+    pub fn sender(&self) -> AuSender {
+        self.sender.clone()
+    }
+
+    /// Queue `au` without blocking (same as `self.sender().submit(au)`).
+    pub fn submit(&self, au: AccessUnit) -> Result<(), SubmitError> {
+        self.sender.submit(au)
+    }
+
+    /// The output slot.
+    #[must_use]
+    pub fn slot(&self) -> Arc<FrameSlot> {
+        Arc::clone(&self.slot)
+    }
+
+    /// Counter snapshot.
+    #[must_use]
+    pub fn stats(&self) -> PipelineStats {
+        self.counters.snapshot()
+    }
+
+    /// True once after each decode error: the reassembler's owner should call `resync()`.
+    pub fn take_resync_request(&self) -> bool {
+        self.resync.swap(false, Ordering::Relaxed)
+    }
+
+    /// Ask for a full-size RGB copy of the next decoded frame ([`DecodedFrame::snapshot`]).
+    pub fn request_snapshot(&self) {
+        self.snapshot.store(true, Ordering::Relaxed);
+    }
+
+    /// Stop the thread, join it and return the final counters.
+    pub fn shutdown(mut self) -> Result<PipelineStats, PipelineError> {
+        self.stop_and_join()?;
+        Ok(self.counters.snapshot())
+    }
+
+    fn stop_and_join(&mut self) -> Result<(), PipelineError> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take() {
+            Some(t) => t.join().map_err(|_| PipelineError::Panicked),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for DecodeWorker {
+    fn drop(&mut self) {
+        let _ = self.stop_and_join();
+    }
+}
+
+fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh: &Shared) {
+    let c = &sh.counters;
+    let mut gate = IdrGate::new();
+    let mut seq = 0u64;
+    let mut recent: std::collections::VecDeque<Instant> = std::collections::VecDeque::new();
+    while !sh.stop.load(Ordering::Relaxed) {
+        let au = match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(au) => au,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        if !gate.admit(au.index, au.is_idr) {
+            bump(&c.skipped_until_idr);
+            continue;
+        }
+        let decode = match dec.decode(&au.data) {
+            Ok(d) => d,
+            Err(e) => {
+                tracing::debug!(index = au.index, error = %e, "video decode error; waiting for IDR");
+                bump(&c.decode_errors);
+                gate.on_error();
+                sh.resync.store(true, Ordering::Relaxed);
+                continue;
+            }
+        };
+        let (model, convert) = match dec.convert(&cfg.model) {
+            Ok(x) => x,
+            Err(e) => {
+                tracing::warn!(error = %e, "model conversion failed");
+                bump(&c.decode_errors);
+                continue;
+            }
+        };
+        let t_prev = Instant::now();
+        let preview = cfg
+            .preview
+            .as_ref()
+            .and_then(|t| dec.convert(t).ok().map(|(img, _)| img));
+        let snapshot = if sh.snapshot.swap(false, Ordering::Relaxed) {
+            dec.frame_size()
+                .and_then(|(w, h)| dec.convert(&Target::full_rgb(w, h)).ok())
+                .map(|(img, _)| img)
+        } else {
+            None
+        };
+        let now = Instant::now();
+        seq += 1;
+        let frame = DecodedFrame {
+            seq,
+            index: au.index,
+            is_idr: au.is_idr,
+            model,
+            preview,
+            snapshot,
+            last_arrival: au.last_arrival,
+            published_at: now,
+            decode,
+            convert,
+            preview_convert: now - t_prev,
+        };
+        recent.push_back(now);
+        if recent.len() > 30 {
+            recent.pop_front();
+        }
+        if let (Some(first), true) = (recent.front(), recent.len() > 1) {
+            let span = now.duration_since(*first).as_secs_f64();
+            if span > 0.0 {
+                let fps = (recent.len() - 1) as f64 / span;
+                c.fps_milli.store((fps * 1000.0) as u64, Ordering::Relaxed);
+            }
+        }
+        c.last_decode_us
+            .store(decode.as_micros() as u64, Ordering::Relaxed);
+        c.last_convert_us
+            .store(convert.as_micros() as u64, Ordering::Relaxed);
+        bump(&c.frames);
+        if sh.slot.publish(frame) {
+            bump(&c.overwritten);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::video::annexb::{Reassembler, ReassemblerConfig};
+    use crate::video::encode::{
+        packetize, read_test_pattern, test_pattern, EncoderConfig, H264Encoder,
+    };
+
+    #[test]
+    fn gate_waits_for_idr_after_start_error_and_gap() {
+        let mut g = IdrGate::new();
+        assert!(!g.admit(0, false));
+        assert!(g.admit(1, true));
+        assert!(g.admit(2, false));
+        g.on_error();
+        assert!(!g.admit(3, false));
+        assert!(g.admit(4, true));
+        assert!(g.admit(5, false));
+        assert!(!g.admit(7, false), "gap");
+        assert!(!g.admit(8, false));
+        assert!(g.is_waiting());
+        assert!(g.admit(9, true));
+        assert!(!g.is_waiting());
+    }
+
+    fn units(n: u64, cfg: &EncoderConfig) -> Vec<AccessUnit> {
+        let mut enc = H264Encoder::new(cfg.clone()).unwrap();
+        let mut r = Reassembler::new(ReassemblerConfig::default());
+        let mut out = Vec::new();
+        for i in 0..n {
+            let au = enc
+                .encode_rgb(
+                    &test_pattern(i, cfg.width, cfg.height),
+                    cfg.width,
+                    cfg.height,
+                )
+                .unwrap();
+            for d in packetize(&au, 1460) {
+                r.push(Instant::now(), d, &mut out);
+            }
+        }
+        out
+    }
+
+    fn small() -> (EncoderConfig, PipelineConfig) {
+        let enc = EncoderConfig {
+            width: 320,
+            height: 240,
+            gop: 10,
+            ..Default::default()
+        };
+        let mut p = PipelineConfig::default();
+        p.model.crop = Some(Rect::centre_square(320, 240));
+        p.queue = 64;
+        (enc, p)
+    }
+
+    #[test]
+    fn worker_publishes_every_frame_in_order() {
+        let (ecfg, pcfg) = small();
+        let aus = units(25, &ecfg);
+        let w = DecodeWorker::spawn(pcfg.clone()).unwrap();
+        let slot = w.slot();
+        let mut last = 0;
+        for au in aus {
+            let idx = au.index;
+            if idx == 5 {
+                w.request_snapshot();
+            }
+            w.submit(au).unwrap();
+            let f = slot.wait_newer(last, Duration::from_secs(5)).unwrap();
+            last = f.seq;
+            assert_eq!(f.index, idx);
+            assert_eq!((f.model.width, f.model.height), (101, 101));
+            let crop = pcfg.model.crop;
+            assert_eq!(
+                read_test_pattern(&f.model.data, 101, 101, 320, 240, crop),
+                Some(idx as u16)
+            );
+            let p = f.preview.as_ref().unwrap();
+            assert_eq!(p.data.len(), 160 * 120 * 3);
+            assert!(f.published_at >= f.last_arrival);
+            if idx == 5 {
+                let snap = f.snapshot.as_ref().unwrap();
+                assert_eq!(
+                    read_test_pattern(&snap.data, 320, 240, 320, 240, None),
+                    Some(5)
+                );
+            } else {
+                assert!(f.snapshot.is_none());
+            }
+        }
+        let stats = w.stats();
+        assert_eq!(stats.frames, 25);
+        assert_eq!(stats.decode_errors, 0);
+        assert!(stats.fps > 0.0);
+        let s = w.shutdown().unwrap();
+        assert_eq!(s.received, 25);
+        assert!(slot.is_closed());
+    }
+
+    #[test]
+    fn latest_frame_wins() {
+        let (ecfg, pcfg) = small();
+        let aus = units(20, &ecfg);
+        let w = DecodeWorker::spawn(pcfg).unwrap();
+        let slot = w.slot();
+        for au in aus {
+            w.submit(au).unwrap();
+        }
+        // Nobody reads while the worker runs: every frame but the last is overwritten unread.
+        let t0 = Instant::now();
+        while w.stats().frames < 20 && t0.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let f = slot.take().unwrap();
+        assert_eq!(f.index, 19);
+        assert!(slot.take().is_none(), "taken once");
+        assert_eq!(slot.latest().unwrap().seq, f.seq);
+        assert_eq!(w.stats().overwritten, 19);
+        let s = w.shutdown().unwrap();
+        assert_eq!(s.frames, 20);
+    }
+
+    #[test]
+    fn damaged_unit_skips_until_next_idr() {
+        let (ecfg, pcfg) = small();
+        let mut aus = units(30, &ecfg);
+        // Damage frame 4: cut out a chunk in the middle.
+        let d = &mut aus[4].data;
+        let mid = d.len() / 2;
+        d.drain(mid..mid + d.len() / 4);
+        // Lose frame 14 upstream (index gap).
+        aus.remove(14);
+        let w = DecodeWorker::spawn(pcfg).unwrap();
+        let slot = w.slot();
+        let mut seen = Vec::new();
+        let mut last = 0;
+        for au in aus {
+            let decodable = !(4..10).contains(&au.index) && !(15..20).contains(&au.index);
+            w.submit(au).unwrap();
+            if decodable {
+                let f = slot.wait_newer(last, Duration::from_secs(5)).unwrap();
+                last = f.seq;
+                seen.push(f.index);
+            }
+        }
+        let s = w.shutdown().unwrap();
+        let expect: Vec<u64> = (0..4).chain(10..14).chain(20..30).collect();
+        assert_eq!(seen, expect);
+        assert_eq!(s.decode_errors, 1);
+        assert_eq!(s.skipped_until_idr, 5 + 5);
+        assert_eq!(s.frames, expect.len() as u64);
+    }
+
+    #[test]
+    fn full_queue_drops_and_counts() {
+        let (ecfg, mut pcfg) = small();
+        pcfg.queue = 1;
+        let aus = units(10, &ecfg);
+        let w = DecodeWorker::spawn(pcfg).unwrap();
+        let mut full = 0;
+        for au in aus {
+            if w.submit(au) == Err(SubmitError::Full) {
+                full += 1;
+            }
+        }
+        let s = w.shutdown().unwrap();
+        assert_eq!(s.dropped_queue_full, full);
+        assert_eq!(s.received + s.dropped_queue_full, 10);
+    }
+}
