@@ -8,6 +8,7 @@
 //! - [`control`]: pure controller (prediction -> rc yaw) and arbiter (who commands the drone).
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
+//! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
 pub mod cli;
 pub mod commands;
 pub mod control;
@@ -15,3 +16,4 @@ pub mod link;
 pub mod sim;
 pub mod tello;
 pub mod ui;
+pub mod video;
