@@ -1,0 +1,459 @@
+//! The model contract: an ONNX file plus a JSON sidecar with the same stem
+//! (`yaw.onnx` + `yaw.json`) that says what goes in, what comes out and where it came from.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::{onnx, ModelError, INPUT_SHAPE, OUTPUT_SHAPE};
+
+/// The `format` value of every sidecar.
+pub const FORMAT: &str = "tello-yaw-model";
+/// The sidecar version this code writes and reads.
+pub const VERSION: u32 = 1;
+/// The horizontal FOV of the training views (the paper: square 90° planar views).
+pub const PAPER_VIEW_FOV_DEG: f64 = 90.0;
+
+/// How the network input is laid out and normalised.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    /// Always `[1, 3, 101, 101]`.
+    pub shape: Vec<i64>,
+    /// Always `"NCHW"`.
+    pub layout: String,
+    /// Always `"RGB"`.
+    pub channel_order: String,
+    /// `x / divisor - offset` on 0..=255 pixel values.
+    pub normalisation: Normalisation,
+}
+
+/// `value = x / divisor - offset`, with `x` the 0..=255 pixel value.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Normalisation {
+    /// 127.5 for the paper.
+    pub divisor: f32,
+    /// 1.0 for the paper (so the input lies in [-1, 1]).
+    pub offset: f32,
+}
+
+impl Normalisation {
+    /// The paper's `x / 127.5 - 1`, mapping 0..=255 onto [-1, 1].
+    pub const PAPER: Self = Self {
+        divisor: 127.5,
+        offset: 1.0,
+    };
+
+    /// Normalise one raw value (0..=255, possibly fractional after resampling).
+    #[inline]
+    pub fn apply(&self, x: f32) -> f32 {
+        x / self.divisor - self.offset
+    }
+}
+
+/// What the output means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutputSpec {
+    /// Always `[1, 1]`.
+    pub shape: Vec<i64>,
+    /// `[-1, 1]`: the head ends in tanh.
+    pub range: [f32; 2],
+    /// `degrees = degrees_offset + degrees_scale * y` (90 and 60 for the paper).
+    pub degrees_offset: f64,
+    /// See `degrees_offset`.
+    pub degrees_scale: f64,
+    /// Human-readable meaning of the value.
+    pub meaning: String,
+}
+
+/// Where the weights came from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Provenance {
+    /// Training data (directory, dataset name, or "none").
+    pub data: Option<String>,
+    /// Training recipe (optimiser, epochs, variant).
+    pub recipe: Option<String>,
+    /// RNG seed of the initialisation or of training.
+    pub seed: Option<u64>,
+    /// Commit of the code that produced the file.
+    pub commit: Option<String>,
+    /// When the file was produced (free text, ISO 8601 preferred).
+    pub created: Option<String>,
+}
+
+/// The JSON sidecar (`<stem>.json`) next to an ONNX file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelContract {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`].
+    pub version: u32,
+    /// The input tensor.
+    pub input: InputSpec,
+    /// The output tensor.
+    pub output: OutputSpec,
+    /// Horizontal FOV of the views the model was trained on (90° for the paper).
+    pub view_fov_deg: f64,
+    /// Whether the weights were trained. `false` means the output is noise.
+    pub trained: bool,
+    /// Network variant, e.g. `trailnet-leaky0.05`.
+    #[serde(default)]
+    pub architecture: Option<String>,
+    /// Where the weights came from.
+    #[serde(default)]
+    pub provenance: Provenance,
+    /// Evaluation metrics (name -> value), e.g. `rmse_deg`.
+    #[serde(default)]
+    pub metrics: BTreeMap<String, f64>,
+    /// Hex sha256 of the ONNX file.
+    pub sha256: String,
+    /// A warning shown by `model check` (e.g. for untrained models).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
+}
+
+impl ModelContract {
+    /// The paper's contract for an ONNX file of the given hash, untrained and without provenance.
+    pub fn paper_defaults(sha256: impl Into<String>) -> Self {
+        Self {
+            format: FORMAT.into(),
+            version: VERSION,
+            input: InputSpec {
+                shape: INPUT_SHAPE.iter().map(|&d| d as i64).collect(),
+                layout: "NCHW".into(),
+                channel_order: "RGB".into(),
+                normalisation: Normalisation::PAPER,
+            },
+            output: OutputSpec {
+                shape: OUTPUT_SHAPE.iter().map(|&d| d as i64).collect(),
+                range: [-1.0, 1.0],
+                degrees_offset: 90.0,
+                degrees_scale: 60.0,
+                meaning:
+                    "heading t = 90 + 60*y degrees; yaw error = 90 - t; t < 90 (y < 0): the way \
+                          out is right of the image centre, turn clockwise"
+                        .into(),
+            },
+            view_fov_deg: PAPER_VIEW_FOV_DEG,
+            trained: false,
+            architecture: None,
+            provenance: Provenance::default(),
+            metrics: BTreeMap::new(),
+            sha256: sha256.into(),
+            warning: None,
+        }
+    }
+
+    /// Checks the fields this runtime depends on (format, version, layout, normalisation...).
+    pub fn validate_fields(&self) -> Result<(), ModelError> {
+        let unsupported = |field: &'static str, value: String, expected: &str| {
+            Err(ModelError::Unsupported {
+                field,
+                value,
+                expected: expected.into(),
+            })
+        };
+        if self.format != FORMAT {
+            return unsupported("format", self.format.clone(), FORMAT);
+        }
+        if self.version != VERSION {
+            return unsupported("version", self.version.to_string(), &VERSION.to_string());
+        }
+        let want_in: Vec<i64> = INPUT_SHAPE.iter().map(|&d| d as i64).collect();
+        if self.input.shape != want_in {
+            return unsupported(
+                "input.shape",
+                format!("{:?}", self.input.shape),
+                "[1, 3, 101, 101]",
+            );
+        }
+        if !self.input.layout.eq_ignore_ascii_case("NCHW") {
+            return unsupported("input.layout", self.input.layout.clone(), "NCHW");
+        }
+        if !self.input.channel_order.eq_ignore_ascii_case("RGB") {
+            return unsupported(
+                "input.channel_order",
+                self.input.channel_order.clone(),
+                "RGB",
+            );
+        }
+        let n = self.input.normalisation;
+        if !(n.divisor.is_finite() && n.divisor > 0.0 && n.offset.is_finite()) {
+            return unsupported(
+                "input.normalisation",
+                format!("divisor {} offset {}", n.divisor, n.offset),
+                "a finite positive divisor and a finite offset",
+            );
+        }
+        let want_out: Vec<i64> = OUTPUT_SHAPE.iter().map(|&d| d as i64).collect();
+        if self.output.shape != want_out {
+            return unsupported("output.shape", format!("{:?}", self.output.shape), "[1, 1]");
+        }
+        if !(self.output.degrees_offset.is_finite() && self.output.degrees_scale.is_finite()) {
+            return unsupported(
+                "output.degrees_offset/degrees_scale",
+                format!(
+                    "{} / {}",
+                    self.output.degrees_offset, self.output.degrees_scale
+                ),
+                "finite numbers",
+            );
+        }
+        if !(self.view_fov_deg.is_finite() && self.view_fov_deg > 0.0 && self.view_fov_deg < 180.0)
+        {
+            return unsupported(
+                "view_fov_deg",
+                self.view_fov_deg.to_string(),
+                "0 < fov < 180",
+            );
+        }
+        Ok(())
+    }
+
+    /// Writes the sidecar as pretty JSON.
+    pub fn write(&self, path: &Path) -> Result<(), ModelError> {
+        let mut text = serde_json::to_string_pretty(self).map_err(|e| ModelError::SidecarJson {
+            path: path.into(),
+            source: e,
+        })?;
+        text.push('\n');
+        std::fs::write(path, text).map_err(|e| ModelError::io(path, e))
+    }
+}
+
+/// A validated model file: its bytes' hash, its contract and any warnings.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadedContract {
+    /// The ONNX file.
+    pub onnx_path: PathBuf,
+    /// The sidecar, if there was one.
+    pub sidecar_path: Option<PathBuf>,
+    /// The contract (the sidecar's, or the paper's defaults).
+    pub contract: ModelContract,
+    /// sha256 of the ONNX file as read.
+    pub sha256: String,
+    /// Input and output shapes as declared in the ONNX graph.
+    pub graph: onnx::GraphSummary,
+    /// Things the user should know (missing sidecar, untrained weights...).
+    pub warnings: Vec<String>,
+}
+
+/// The sidecar path of a model: same directory, same stem, `.json`.
+pub fn sidecar_path(onnx_path: &Path) -> PathBuf {
+    onnx_path.with_extension("json")
+}
+
+/// Hex sha256 of a byte string.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    let mut s = String::with_capacity(64);
+    for b in digest {
+        s.push_str(&format!("{b:02x}"));
+    }
+    s
+}
+
+/// Reads and validates a model file and its sidecar. Returns the bytes (so the runtime parses
+/// exactly what was hashed) and the contract.
+pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
+    let bytes = std::fs::read(onnx_path).map_err(|e| ModelError::io(onnx_path, e))?;
+    let sha = sha256_hex(&bytes);
+    let graph = onnx::inspect(&bytes).map_err(|reason| ModelError::NotOnnx {
+        path: onnx_path.into(),
+        reason,
+    })?;
+    let side = sidecar_path(onnx_path);
+    let mut warnings = Vec::new();
+    let (contract, sidecar) = match std::fs::read_to_string(&side) {
+        Ok(text) => {
+            let c: ModelContract =
+                serde_json::from_str(&text).map_err(|e| ModelError::SidecarJson {
+                    path: side.clone(),
+                    source: e,
+                })?;
+            (c, Some(side))
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            warnings.push(format!(
+                "no sidecar {} next to the model: assuming the paper's contract (1x3x101x101 \
+                 NCHW RGB, x/127.5-1, degrees = 90 + 60*y, 90° views) and UNTRAINED provenance",
+                side.display()
+            ));
+            (ModelContract::paper_defaults(sha.clone()), None)
+        }
+        Err(e) => return Err(ModelError::io(side, e)),
+    };
+    contract.validate_fields()?;
+    if !contract.sha256.eq_ignore_ascii_case(&sha) {
+        return Err(ModelError::ShaMismatch {
+            path: onnx_path.into(),
+            expected: contract.sha256.clone(),
+            actual: sha,
+        });
+    }
+    check_shape("input", &contract.input.shape, &graph.input_shape)?;
+    check_shape("output", &contract.output.shape, &graph.output_shape)?;
+    if !contract.trained {
+        warnings.push(
+            "UNTRAINED model: its weights are random, its yaw commands are noise; do not fly it"
+                .into(),
+        );
+    }
+    if let Some(w) = &contract.warning {
+        warnings.push(w.clone());
+    }
+    let loaded = LoadedContract {
+        onnx_path: onnx_path.into(),
+        sidecar_path: sidecar,
+        contract,
+        sha256: sha,
+        graph,
+        warnings,
+    };
+    Ok((bytes, loaded))
+}
+
+/// A graph dimension matches when equal, or when symbolic (-1) in the graph and 1 (the batch)
+/// in the sidecar.
+fn check_shape(what: &'static str, sidecar: &[i64], graph: &[i64]) -> Result<(), ModelError> {
+    let ok = sidecar.len() == graph.len()
+        && sidecar
+            .iter()
+            .zip(graph)
+            .all(|(s, g)| s == g || (*g < 0 && *s == 1));
+    if ok {
+        Ok(())
+    } else {
+        Err(ModelError::ShapeMismatch {
+            what,
+            sidecar: sidecar.to_vec(),
+            graph: graph.to_vec(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::onnx::untrained_artifacts;
+    use crate::model::runtime::tests::{scratch, shipped};
+
+    fn copy_shipped(dir: &Path) -> PathBuf {
+        let p = dir.join("yaw.onnx");
+        std::fs::copy(shipped(), &p).unwrap();
+        std::fs::copy(shipped().with_extension("json"), dir.join("yaw.json")).unwrap();
+        p
+    }
+
+    #[test]
+    fn shipped_model_validates_and_says_untrained() {
+        let (_, c) = load(&shipped()).unwrap();
+        assert!(!c.contract.trained);
+        assert!(c.warnings.iter().any(|w| w.contains("UNTRAINED")));
+        assert_eq!(c.graph.input_shape, vec![1, 3, 101, 101]);
+    }
+
+    #[test]
+    fn missing_sidecar_warns_and_uses_paper_defaults() {
+        let dir = scratch("no-sidecar");
+        let p = dir.join("bare.onnx");
+        std::fs::write(&p, untrained_artifacts().unwrap().onnx).unwrap();
+        let (_, c) = load(&p).unwrap();
+        assert!(c.sidecar_path.is_none());
+        assert!(
+            c.warnings.iter().any(|w| w.contains("no sidecar")),
+            "{:?}",
+            c.warnings
+        );
+        assert_eq!(c.contract.input.normalisation, Normalisation::PAPER);
+        assert_eq!(c.contract.view_fov_deg, 90.0);
+    }
+
+    #[test]
+    fn corrupt_file_is_not_onnx() {
+        let dir = scratch("corrupt");
+        let p = copy_shipped(&dir);
+        std::fs::write(&p, b"\x89PNG\r\n\x1a\n this is not a model").unwrap();
+        let e = load(&p).unwrap_err();
+        assert!(matches!(e, ModelError::NotOnnx { .. }), "{e}");
+        // Truncated real model: caught by the decoder or by the hash.
+        let bytes = untrained_artifacts().unwrap().onnx;
+        std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+        assert!(load(&p).is_err());
+    }
+
+    #[test]
+    fn sha_mismatch_is_named() {
+        let dir = scratch("sha");
+        let p = copy_shipped(&dir);
+        let mut bytes = std::fs::read(&p).unwrap();
+        let n = bytes.len();
+        bytes[n - 1] ^= 0x01; // flip a bit in the last weight
+        std::fs::write(&p, bytes).unwrap();
+        let e = load(&p).unwrap_err();
+        assert!(matches!(e, ModelError::ShaMismatch { .. }), "{e}");
+        assert!(e.to_string().contains("sha256 mismatch"));
+    }
+
+    #[test]
+    fn sidecar_shape_contradicting_the_graph_is_an_error() {
+        let dir = scratch("shape");
+        let p = copy_shipped(&dir);
+        // A sidecar for a 1-channel model: unsupported by this runtime.
+        let mut c: ModelContract =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("yaw.json")).unwrap()).unwrap();
+        c.input.shape = vec![1, 1, 101, 101];
+        c.write(&dir.join("yaw.json")).unwrap();
+        let e = load(&p).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ModelError::Unsupported {
+                    field: "input.shape",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // A graph declaring another output shape than the sidecar.
+        let mut w = crate::model::onnx::untrained_weights();
+        w.fc2_bias[0] = 0.0;
+        let mut m = crate::model::onnx::trailnet_model(&w).unwrap();
+        if let Some(g) = m.graph.as_mut() {
+            g.output[0] = crate::model::onnx::tests_value_info("output", &[1, 3]);
+        }
+        let bytes = prost::Message::encode_to_vec(&m);
+        std::fs::write(&p, &bytes).unwrap();
+        let mut c = ModelContract::paper_defaults(sha256_hex(&bytes));
+        c.trained = true;
+        c.write(&dir.join("yaw.json")).unwrap();
+        let e = load(&p).unwrap_err();
+        assert!(
+            matches!(e, ModelError::ShapeMismatch { what: "output", .. }),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn bad_json_is_a_typed_error() {
+        let dir = scratch("json");
+        let p = copy_shipped(&dir);
+        std::fs::write(dir.join("yaw.json"), "{\"format\": \"tello-yaw-model\", ").unwrap();
+        assert!(matches!(
+            load(&p).unwrap_err(),
+            ModelError::SidecarJson { .. }
+        ));
+        std::fs::write(dir.join("yaw.json"), "{\"format\": \"tello-yaw-model\"}").unwrap();
+        let e = load(&p).unwrap_err();
+        assert!(e.to_string().contains("missing field"), "{e}");
+    }
+
+    #[test]
+    fn missing_model_is_io() {
+        assert!(matches!(
+            load(Path::new("/nonexistent/yaw.onnx")),
+            Err(ModelError::Io { .. })
+        ));
+    }
+}
