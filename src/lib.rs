@@ -9,7 +9,6 @@
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
-//! Module map (lower modules never import higher ones):
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
 pub mod cli;
