@@ -6,14 +6,18 @@
 //! - [`cli`], [`commands`]: the command line and the subcommand runners (the only users of `anyhow`).
 //! - [`link`]: the tokio UDP shell around [`tello::Session`]: command, state and video sockets.
 //! - [`control`]: pure controller (prediction -> rc yaw) and arbiter (who commands the drone).
+//! - [`flightlog`]: the versioned JSONL flight log, written off the control loop.
+//! - [`app`]: `fly` wiring: tasks, threads, the control loop, the TUI shell, the shutdown order.
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
+pub mod app;
 pub mod cli;
 pub mod commands;
 pub mod control;
+pub mod flightlog;
 pub mod link;
 pub mod model;
 pub mod sim;
