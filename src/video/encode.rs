@@ -171,6 +171,12 @@ impl H264Encoder {
         &self.cfg
     }
 
+    /// Codec parameters of the opened encoder (e.g. for muxing its output into a container).
+    #[must_use]
+    pub fn parameters(&self) -> codec::Parameters {
+        codec::Parameters::from(&*self.enc)
+    }
+
     /// Frames encoded so far.
     #[must_use]
     pub fn frames(&self) -> i64 {
