@@ -159,6 +159,50 @@ mod tests {
         eprintln!("960x720 decode median {d:?}, convert to 101x101 median {c:?}");
     }
 
+    /// Timing figures: `cargo test --lib video::tests::measure -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "measurement, prints figures"]
+    fn measure_decode_and_convert() {
+        use super::decode::ScaleAlgorithm;
+        let cfg = EncoderConfig {
+            preset: "veryfast".to_owned(),
+            ..Default::default()
+        };
+        let aus = encode(60, &cfg);
+        let crop = Some(Rect::centre_square(960, 720));
+        let model = Target {
+            width: 101,
+            height: 101,
+            format: PixelFormat::Rgb24,
+            crop,
+        };
+        let median = |mut v: Vec<Duration>| {
+            v.sort();
+            v[v.len() / 2]
+        };
+        for alg in [
+            ScaleAlgorithm::FastBilinear,
+            ScaleAlgorithm::Bilinear,
+            ScaleAlgorithm::Area,
+        ] {
+            let mut dec = H264Decoder::with_algorithm(alg).unwrap();
+            let (mut d, mut m, mut p, mut f) = (vec![], vec![], vec![], vec![]);
+            for au in &aus {
+                d.push(dec.decode(au).unwrap());
+                m.push(dec.convert(&model).unwrap().1);
+                p.push(dec.convert(&Target::full_rgb(160, 120)).unwrap().1);
+                f.push(dec.convert(&Target::full_rgb(960, 720)).unwrap().1);
+            }
+            eprintln!(
+                "{alg:?}: decode {:?}, 101x101 crop {:?}, 160x120 preview {:?}, 960x720 RGB {:?}",
+                median(d),
+                median(m),
+                median(p),
+                median(f)
+            );
+        }
+    }
+
     #[test]
     fn lost_datagrams_cost_frames_only_until_next_idr() {
         let cfg = EncoderConfig {
