@@ -16,6 +16,9 @@ pub struct Cli {
     /// Log filter for diagnostics (e.g. `info`, `tello_yaw=debug`); also RUST_LOG.
     #[arg(long, global = true, default_value = "info")]
     pub log: String,
+    /// Diagnostics file while the terminal UI runs (default ./tello-yaw.log).
+    #[arg(long, global = true)]
+    pub log_file: Option<PathBuf>,
     /// The subcommand.
     #[command(subcommand)]
     pub command: Cmd,
@@ -29,6 +32,119 @@ pub enum Cmd {
     /// Connect to a drone (or the simulator), enter SDK mode, print battery, SDK version and a
     /// state line, and exit. Sends no motion command.
     Info(InfoArgs),
+    /// Fly: camera -> CNN -> yaw with constant forward speed, with a terminal UI (or headless
+    /// with a scripted mission).
+    Fly(FlyArgs),
+    /// The simulated drone and `fly` in one command: the whole loop, no drone needed.
+    Demo(DemoArgs),
+    /// Model files: validate and print the contract.
+    #[command(subcommand)]
+    Model(ModelCmd),
+    /// Run the model on image files (any size; preprocessed as in flight).
+    Predict(PredictArgs),
+    /// The paper's inference benchmark (Table III protocol: 1001 passes, first is warm-up).
+    Bench(BenchArgs),
+}
+
+/// `tello-yaw model ...`.
+#[derive(Debug, Subcommand)]
+pub enum ModelCmd {
+    /// Validate a model (ONNX + sidecar) and print its contract.
+    Check {
+        /// The ONNX file.
+        path: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `tello-yaw predict`.
+#[derive(Debug, Clone, Args)]
+pub struct PredictArgs {
+    /// Images (PNG or JPEG).
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    /// The model.
+    #[command(flatten)]
+    pub model: ModelArg,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `tello-yaw bench`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchArgs {
+    /// The model.
+    #[command(flatten)]
+    pub model: ModelArg,
+    /// Forward passes (the first is a warm-up).
+    #[arg(long, default_value_t = 1001)]
+    pub runs: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Flight settings shared by `fly` and `demo`.
+#[derive(Debug, Clone, Args)]
+pub struct FlightArgs {
+    /// The model.
+    #[command(flatten)]
+    pub model: ModelArg,
+    /// Constant forward stick in Auto (0..=100).
+    #[arg(long, default_value_t = 20)]
+    pub speed: i8,
+    /// Proportional gain, rc units per degree of heading error.
+    #[arg(long, default_value_t = 1.0)]
+    pub gain: f32,
+    /// Heading errors below this many degrees count as 0.
+    #[arg(long, default_value_t = 3.0)]
+    pub deadband: f32,
+    /// Largest |rc yaw|.
+    #[arg(long, default_value_t = 60)]
+    pub max_yaw: i8,
+    /// Fixed rc rate, Hz (in Auto every new prediction is also sent at once).
+    #[arg(long, default_value_t = 30.0)]
+    pub rc_hz: f64,
+    /// Land after this many seconds in the air.
+    #[arg(long)]
+    pub max_flight: Option<f64>,
+    /// Write the flight log (JSONL) to DIR/flight-<time>.jsonl.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// No terminal UI: connect, take off, Auto for SECS, land, print a JSON summary.
+    #[arg(long)]
+    pub headless: bool,
+    /// Seconds of Auto in the headless mission.
+    #[arg(long, value_name = "SECS", default_value_t = 10.0)]
+    pub auto_for: f64,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `tello-yaw fly`.
+#[derive(Debug, Clone, Args)]
+pub struct FlyArgs {
+    /// Drone addresses.
+    #[command(flatten)]
+    pub drone: DroneArgs,
+    /// Flight settings.
+    #[command(flatten)]
+    pub flight: FlightArgs,
+}
+
+/// `tello-yaw demo`.
+#[derive(Debug, Clone, Args)]
+pub struct DemoArgs {
+    /// Flight settings.
+    #[command(flatten)]
+    pub flight: FlightArgs,
+    /// Video for the simulated camera: `test` (moving test scene) or a recording to loop.
+    #[arg(long, default_value = "test")]
+    pub video: String,
 }
 
 /// Where the drone is and which local ports to use.
@@ -73,6 +189,10 @@ pub struct SimArgs {
     /// Seed for the simulator's random choices.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Video after `streamon`: `test` (moving test scene), `none`, or a recording to loop
+    /// (`.h264` with or without timing sidecar, or any file FFmpeg reads).
+    #[arg(long, default_value = "test")]
+    pub video: String,
 }
 
 /// `tello-yaw info`.
@@ -89,7 +209,8 @@ pub struct InfoArgs {
 /// Used by subcommands that take a path to a model.
 #[derive(Debug, Clone, Args)]
 pub struct ModelArg {
-    /// ONNX model (with a JSON sidecar of the same stem).
-    #[arg(long, default_value = "models/yaw.onnx")]
-    pub model: PathBuf,
+    /// ONNX model (with a JSON sidecar of the same stem). Default: models/yaw.onnx, or the
+    /// untrained placeholder models/yaw-untrained.onnx while no trained model is there.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }

@@ -10,6 +10,7 @@ use crate::cli::{DroneArgs, InfoArgs, SimArgs};
 use crate::link::{Link, LinkConfig};
 use crate::sim::{SimConfig, SimServer};
 use crate::tello::command::{Command, Query};
+use tokio_util::sync::CancellationToken;
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -142,4 +143,211 @@ pub fn info(a: InfoArgs) -> anyhow::Result<()> {
         }
         Ok(())
     })
+}
+
+/// The model to use: the flag, else `models/yaw.onnx`, else the untrained placeholder; looked up
+/// in the current directory first, then next to the sources this binary was built from.
+pub fn resolve_model(flag: &Option<std::path::PathBuf>) -> std::path::PathBuf {
+    if let Some(p) = flag {
+        return p.clone();
+    }
+    let roots = [
+        std::path::PathBuf::from("."),
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")),
+    ];
+    for name in ["models/yaw.onnx", "models/yaw-untrained.onnx"] {
+        for r in &roots {
+            let p = r.join(name);
+            if p.exists() {
+                return p;
+            }
+        }
+    }
+    std::path::PathBuf::from("models/yaw.onnx")
+}
+
+fn sim_video(spec: &str) -> Option<crate::sim::video::VideoSource> {
+    match spec {
+        "none" => None,
+        "test" => Some(crate::sim::video::test_pattern_source()),
+        path => Some(crate::sim::video::file_source(path.into())),
+    }
+}
+
+fn fly_config(
+    f: &crate::cli::FlightArgs,
+    link: LinkConfig,
+) -> anyhow::Result<crate::app::FlyConfig> {
+    use crate::control::{ArbiterConfig, ControllerConfig};
+    if !(0..=100).contains(&f.speed) {
+        bail!("--speed must be within 0..=100, got {}", f.speed);
+    }
+    if !(0..=100).contains(&f.max_yaw) {
+        bail!("--max-yaw must be within 0..=100, got {}", f.max_yaw);
+    }
+    if !(f.auto_for.is_finite() && f.auto_for > 0.0 && f.auto_for <= 3600.0) {
+        bail!(
+            "--auto-for must be within (0, 3600] seconds, got {}",
+            f.auto_for
+        );
+    }
+    let max_flight = match f.max_flight {
+        Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--max-flight must be a positive number of seconds, got {s}"),
+        None => None,
+    };
+    let controller = ControllerConfig {
+        gain: f.gain,
+        deadband_deg: f.deadband,
+        max_yaw: f.max_yaw,
+        forward: f.speed,
+        ..ControllerConfig::default()
+    };
+    controller.validate().map_err(anyhow::Error::msg)?;
+    let log_path = f.record.as_ref().map(|d| {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        d.join(format!("flight-{stamp}.jsonl"))
+    });
+    Ok(crate::app::FlyConfig {
+        link,
+        model: resolve_model(&f.model.model),
+        controller,
+        arbiter: ArbiterConfig {
+            max_flight,
+            ..ArbiterConfig::default()
+        },
+        rc_hz: f.rc_hz,
+        log_path,
+        mission: f.headless.then(|| crate::app::Mission {
+            auto_for: Duration::from_secs_f64(f.auto_for),
+        }),
+        tui: !f.headless,
+        panic_after: None,
+    })
+}
+
+fn print_summary(s: &crate::app::FlightSummary, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(s)?);
+    } else {
+        println!("flight ended: {}", s.ended_by);
+        println!(
+            "  frames decoded {}, with a prediction {} ({:.1} %)",
+            s.frames_decoded,
+            s.frames_predicted,
+            100.0 * s.predicted_fraction
+        );
+        println!(
+            "  rc sent {} ({:.1} Hz), {:.1} s in Auto",
+            s.rc_sent, s.rc_rate_hz, s.auto_seconds
+        );
+        if let (Some(p50), Some(p99)) = (s.latency_p50_ms, s.latency_p99_ms) {
+            println!(
+                "  frame -> rc latency p50 {p50:.2} ms, p99 {p99:.2} ms ({} frames)",
+                s.latency_samples
+            );
+        }
+        println!(
+            "  landed: {}; shutdown: {}",
+            s.landed,
+            s.shutdown.join(", ")
+        );
+        if let Some(l) = &s.log {
+            println!("  flight log: {l}");
+        }
+    }
+    Ok(())
+}
+
+async fn fly_until_signal(cfg: crate::app::FlyConfig) -> anyhow::Result<crate::app::FlightSummary> {
+    let cancel = CancellationToken::new();
+    let c = cancel.clone();
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            c.cancel();
+        }
+    });
+    crate::app::fly(cfg, cancel).await
+}
+
+/// `tello-yaw fly`.
+pub fn fly(a: crate::cli::FlyArgs) -> anyhow::Result<()> {
+    let cfg = fly_config(&a.flight, link_config(&a.drone))?;
+    let rt = runtime()?;
+    let s = rt.block_on(fly_until_signal(cfg))?;
+    print_summary(&s, a.flight.json)
+}
+
+/// `tello-yaw demo`: the simulator on loopback and `fly` against it, in one process.
+pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let sim_cfg = SimConfig {
+            takeoff_time: Duration::from_millis(2500),
+            land_time: Duration::from_millis(2000),
+            ..SimConfig::default()
+        };
+        let lo = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+        let server = SimServer::spawn(lo, sim_cfg, sim_video(&a.video))
+            .await
+            .context("starting the simulator")?;
+        let cfg = fly_config(&a.flight, LinkConfig::loopback(server.addr()))?;
+        let s = fly_until_signal(cfg).await;
+        let snap = server.snapshot();
+        server.shutdown().await;
+        let s = s?;
+        print_summary(&s, a.flight.json)?;
+        if !a.flight.json {
+            println!(
+                "  simulator: phase {:?}, yaw {:.0}°, battery {:.0} %",
+                snap.phase, snap.pose.yaw, snap.battery
+            );
+        }
+        Ok(())
+    })
+}
+
+/// `tello-yaw model check`.
+pub fn model_check(path: std::path::PathBuf, json: bool) -> anyhow::Result<()> {
+    let r =
+        crate::model::commands::model_check(&crate::model::commands::CheckArgs { model: path })?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(())
+}
+
+/// `tello-yaw predict`.
+pub fn predict(a: crate::cli::PredictArgs) -> anyhow::Result<()> {
+    let r = crate::model::commands::predict(&crate::model::commands::PredictArgs {
+        model: resolve_model(&a.model.model),
+        images: a.images,
+        crop: crate::model::preprocess::Crop::default(),
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(())
+}
+
+/// `tello-yaw bench`.
+pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if a.runs < 2 {
+        bail!("--runs must be at least 2 (the first is a warm-up)");
+    }
+    let mut args = crate::model::commands::BenchArgs::paper(resolve_model(&a.model.model));
+    args.runs = a.runs;
+    let r = crate::model::commands::bench(&args)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(())
 }

@@ -147,7 +147,10 @@ pub struct LogWriter {
 impl FlightLog {
     /// A log that writes nothing.
     pub fn disabled() -> FlightLog {
-        FlightLog { tx: None, dropped: Arc::new(AtomicU64::new(0)) }
+        FlightLog {
+            tx: None,
+            dropped: Arc::new(AtomicU64::new(0)),
+        }
     }
 
     /// Creates `path` and starts the writer thread.
@@ -155,14 +158,17 @@ impl FlightLog {
         if let Some(dir) = path.parent() {
             let _ = std::fs::create_dir_all(dir);
         }
-        let file = File::create(path).map_err(|source| LogError::Create { path: path.to_owned(), source })?;
+        let file = File::create(path).map_err(|source| LogError::Create {
+            path: path.to_owned(),
+            source,
+        })?;
         let (tx, rx) = sync_channel::<Record>(8192);
         let thread = std::thread::Builder::new()
             .name("flight-log".into())
             .spawn(move || -> std::io::Result<u64> {
                 let mut w = BufWriter::new(file);
                 let mut n = 0u64;
-                let mut write = |w: &mut BufWriter<File>, r: &Record| -> std::io::Result<()> {
+                let write = |w: &mut BufWriter<File>, r: &Record| -> std::io::Result<()> {
                     serde_json::to_writer(&mut *w, r).map_err(std::io::Error::other)?;
                     w.write_all(b"\n")
                 };
@@ -180,10 +186,19 @@ impl FlightLog {
                 w.flush()?;
                 Ok(n)
             })
-            .map_err(|source| LogError::Create { path: path.to_owned(), source })?;
+            .map_err(|source| LogError::Create {
+                path: path.to_owned(),
+                source,
+            })?;
         Ok((
-            FlightLog { tx: Some(tx), dropped: Arc::new(AtomicU64::new(0)) },
-            LogWriter { thread: Some(thread), path: path.to_owned() },
+            FlightLog {
+                tx: Some(tx),
+                dropped: Arc::new(AtomicU64::new(0)),
+            },
+            LogWriter {
+                thread: Some(thread),
+                path: path.to_owned(),
+            },
         ))
     }
 
@@ -214,7 +229,9 @@ impl LogWriter {
     /// Waits for the writer to drain and close the file (all `FlightLog` clones must be dropped).
     pub fn finish(mut self) -> std::io::Result<u64> {
         match self.thread.take() {
-            Some(t) => t.join().unwrap_or_else(|_| Err(std::io::Error::other("flight log writer panicked"))),
+            Some(t) => t
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("flight log writer panicked"))),
             None => Ok(0),
         }
     }
@@ -223,5 +240,8 @@ impl LogWriter {
 /// Reads a flight log back: one JSON value per line; a torn last line (crash) is skipped.
 pub fn read(path: &Path) -> std::io::Result<Vec<serde_json::Value>> {
     let text = std::fs::read_to_string(path)?;
-    Ok(text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
 }

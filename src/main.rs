@@ -4,7 +4,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use tello_yaw::cli::{Cli, Cmd};
+use tello_yaw::cli::{Cli, Cmd, ModelCmd};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -18,6 +18,11 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Sim(a) => tello_yaw::commands::sim(a),
         Cmd::Info(a) => tello_yaw::commands::info(a),
+        Cmd::Fly(a) => tello_yaw::commands::fly(a),
+        Cmd::Demo(a) => tello_yaw::commands::demo(a),
+        Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
+        Cmd::Predict(a) => tello_yaw::commands::predict(a),
+        Cmd::Bench(a) => tello_yaw::commands::bench(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

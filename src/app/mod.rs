@@ -24,9 +24,11 @@ use serde::Serialize;
 use tokio::sync::{mpsc, watch, Notify};
 use tokio_util::sync::CancellationToken;
 
-use crate::control::{Action, Arbiter, ArbiterConfig, Controller, ControllerConfig, Inputs, Mode, Request};
+use crate::control::{
+    Action, Arbiter, ArbiterConfig, Controller, ControllerConfig, Inputs, Mode, Request,
+};
 use crate::flightlog::{FlightLog, LogWriter, Record};
-use crate::link::{Link, LinkConfig, LinkError, LinkEvent, VideoSink};
+use crate::link::{Link, LinkConfig, LinkError, VideoSink};
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::tello::command::Command;
@@ -174,11 +176,15 @@ fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
 
 /// Runs a flight. Always ends with the drone commanded safe.
 pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<FlightSummary> {
-    cfg.controller.validate().map_err(anyhow::Error::msg).context("controller settings")?;
+    cfg.controller
+        .validate()
+        .map_err(anyhow::Error::msg)
+        .context("controller settings")?;
     if !(1.0..=100.0).contains(&cfg.rc_hz) {
         anyhow::bail!("--rc-hz must be within 1..=100, got {}", cfg.rc_hz);
     }
-    let mut model = YawModel::load(&cfg.model).with_context(|| format!("loading model {}", cfg.model.display()))?;
+    let mut model = YawModel::load(&cfg.model)
+        .with_context(|| format!("loading model {}", cfg.model.display()))?;
     let trained = model.contract().contract.trained;
     for w in &model.contract().warnings {
         tracing::warn!("model: {w}");
@@ -222,45 +228,56 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
             let _ = sender.submit(au);
         }
     });
-    let link = Link::start(cfg.link.clone(), Some(sink)).await.context("opening the UDP link")?;
+    let link = Link::start(cfg.link.clone(), Some(sink))
+        .await
+        .context("opening the UDP link")?;
 
     // Inference thread: latest frame in, latest prediction out.
     let shared = Arc::new(Shared::default());
     let stop = Arc::new(AtomicBool::new(false));
     let inference = {
         let (slot, shared, stop, log) = (slot.clone(), shared.clone(), stop.clone(), log.clone());
-        std::thread::Builder::new().name("inference".into()).spawn(move || {
-            let mut last = 0u64;
-            while !stop.load(Ordering::Relaxed) {
-                let Some(f) = slot.wait_newer(last, Duration::from_millis(100)) else { continue };
-                last = f.seq;
-                let started = Instant::now();
-                let pred = resized_to_tensor(&f.model.data, norm).and_then(|t| model.predict(t.as_slice()));
-                let infer = started.elapsed();
-                match pred {
-                    Ok(p) => {
-                        let s =
-                            PredSample { seq: f.seq, arrival: f.last_arrival, y: p.y, degrees: p.degrees as f32 };
-                        if let Ok(mut g) = shared.pred.lock() {
-                            *g = Some(s);
+        std::thread::Builder::new()
+            .name("inference".into())
+            .spawn(move || {
+                let mut last = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    let Some(f) = slot.wait_newer(last, Duration::from_millis(100)) else {
+                        continue;
+                    };
+                    last = f.seq;
+                    let started = Instant::now();
+                    let pred = resized_to_tensor(&f.model.data, norm)
+                        .and_then(|t| model.predict(t.as_slice()));
+                    let infer = started.elapsed();
+                    match pred {
+                        Ok(p) => {
+                            let s = PredSample {
+                                seq: f.seq,
+                                arrival: f.last_arrival,
+                                y: p.y,
+                                degrees: p.degrees as f32,
+                            };
+                            if let Ok(mut g) = shared.pred.lock() {
+                                *g = Some(s);
+                            }
+                            shared.predicted.fetch_add(1, Ordering::Relaxed);
+                            shared.notify.notify_one();
+                            log.log(Record::Frame {
+                                t_us: micros(t0, Instant::now()),
+                                seq: f.seq,
+                                arrival_us: micros(t0, f.last_arrival),
+                                decode_us: f.decode.as_micros() as u64,
+                                convert_us: f.convert.as_micros() as u64,
+                                infer_us: infer.as_micros() as u64,
+                                y: p.y,
+                                degrees: p.degrees as f32,
+                            });
                         }
-                        shared.predicted.fetch_add(1, Ordering::Relaxed);
-                        shared.notify.notify_one();
-                        log.log(Record::Frame {
-                            t_us: micros(t0, Instant::now()),
-                            seq: f.seq,
-                            arrival_us: micros(t0, f.last_arrival),
-                            decode_us: f.decode.as_micros() as u64,
-                            convert_us: f.convert.as_micros() as u64,
-                            infer_us: infer.as_micros() as u64,
-                            y: p.y,
-                            degrees: p.degrees as f32,
-                        });
+                        Err(e) => tracing::warn!(%e, "inference failed on a frame"),
                     }
-                    Err(e) => tracing::warn!(%e, "inference failed on a frame"),
                 }
-            }
-        })?
+            })?
     };
 
     // Link traffic -> flight log.
@@ -294,7 +311,12 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     let (key_tx, key_rx) = mpsc::channel::<Key>(64);
     let ui = if cfg.tui {
         Some(tui::spawn(
-            tui::UiInputs { link: link.clone(), slot: slot.clone(), status: status_rx, model_trained: trained },
+            tui::UiInputs {
+                link: link.clone(),
+                slot: slot.clone(),
+                status: status_rx,
+                model_trained: trained,
+            },
             key_tx.clone(),
             cancel.clone(),
         )?)
@@ -305,7 +327,9 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     // SDK mode and video.
     let mut summary = FlightSummary::default();
     let setup = async {
-        link.enter_sdk(cfg.link.connect_attempts).await.with_context(|| format!("no answer from the drone at {}", cfg.link.drone))?;
+        link.enter_sdk(cfg.link.connect_attempts)
+            .await
+            .with_context(|| format!("no answer from the drone at {}", cfg.link.drone))?;
         link.send(Command::StreamOn).await.context("streamon")?;
         link.set_in_control(true).await;
         anyhow::Ok(())
@@ -318,8 +342,17 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     let mut latencies = Vec::new();
     let result = match setup_result {
         Ok(()) => {
-            let ctl = ControlLoop::new(&cfg, link.clone(), shared.clone(), slot.clone(), log.clone(), t0, status_tx);
-            let handle = tokio::spawn(ctl.run(key_rx, cancel.clone(), cfg.mission, cfg.panic_after));
+            let ctl = ControlLoop::new(
+                &cfg,
+                link.clone(),
+                shared.clone(),
+                slot.clone(),
+                log.clone(),
+                t0,
+                status_tx,
+            );
+            let handle =
+                tokio::spawn(ctl.run(key_rx, cancel.clone(), cfg.mission, cfg.panic_after));
             match handle.await {
                 Ok(out) => {
                     latencies = out.latencies;
@@ -342,8 +375,10 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     };
 
     // The shutdown order. Runs whatever happened above.
-    summary.shutdown = safe_shutdown(&link, shared.airborne.load(Ordering::Relaxed), &log, t0).await;
-    summary.landed = !shared.airborne.load(Ordering::Relaxed) || summary.shutdown.iter().any(|s| s == "land: ok");
+    summary.shutdown =
+        safe_shutdown(&link, shared.airborne.load(Ordering::Relaxed), &log, t0).await;
+    summary.landed = !shared.airborne.load(Ordering::Relaxed)
+        || summary.shutdown.iter().any(|s| s == "land: ok");
     cancel.cancel();
     if let Some(ui) = ui {
         ui.join().await;
@@ -357,8 +392,11 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     summary.frames_decoded = vstats.frames;
     summary.decode_errors = vstats.decode_errors;
     summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
-    summary.predicted_fraction =
-        if vstats.frames > 0 { summary.frames_predicted as f64 / vstats.frames as f64 } else { 0.0 };
+    summary.predicted_fraction = if vstats.frames > 0 {
+        summary.frames_predicted as f64 / vstats.frames as f64
+    } else {
+        0.0
+    };
     summary.latency_p50_ms = percentile(&latencies, 0.5);
     summary.latency_p99_ms = percentile(&latencies, 0.99);
     summary.latency_samples = latencies.len();
@@ -381,10 +419,18 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
 }
 
 /// `rc 0 0 0 0`, then `land` if airborne, then `streamoff`, then close the link.
-pub async fn safe_shutdown(link: &Link, airborne: bool, log: &FlightLog, t0: Instant) -> Vec<String> {
+pub async fn safe_shutdown(
+    link: &Link,
+    airborne: bool,
+    log: &FlightLog,
+    t0: Instant,
+) -> Vec<String> {
     let mut steps = Vec::new();
-    let mut note = |s: String, steps: &mut Vec<String>| {
-        log.log(Record::Note { t_us: micros(t0, now()), text: format!("shutdown: {s}") });
+    let note = |s: String, steps: &mut Vec<String>| {
+        log.log(Record::Note {
+            t_us: micros(t0, now()),
+            text: format!("shutdown: {s}"),
+        });
         steps.push(s);
     };
     let _ = link.rc(Rc::HOVER);
@@ -473,7 +519,10 @@ impl ControlLoop {
     }
 
     fn say(&mut self, level: crate::ui::view::LogLevel, text: String) {
-        self.log.log(Record::Note { t_us: micros(self.t0, now()), text: text.clone() });
+        self.log.log(Record::Note {
+            t_us: micros(self.t0, now()),
+            text: text.clone(),
+        });
         self.lines.push((level, text));
         if self.lines.len() > 100 {
             self.lines.remove(0);
@@ -482,7 +531,10 @@ impl ControlLoop {
 
     fn set_phase(&mut self, p: Phase) {
         if p != self.phase {
-            self.say(crate::ui::view::LogLevel::Info, format!("phase: {:?} -> {p:?}", self.phase));
+            self.say(
+                crate::ui::view::LogLevel::Info,
+                format!("phase: {:?} -> {p:?}", self.phase),
+            );
         }
         self.phase = p;
         let air = p != Phase::Grounded;
@@ -521,7 +573,10 @@ impl ControlLoop {
             }
             Action::Emergency => {
                 self.set_phase(Phase::Grounded);
-                self.say(crate::ui::view::LogLevel::Error, "EMERGENCY: motors cut".into());
+                self.say(
+                    crate::ui::view::LogLevel::Error,
+                    "EMERGENCY: motors cut".into(),
+                );
             }
         }
         tokio::spawn(async move {
@@ -538,15 +593,30 @@ impl ControlLoop {
         match (a, r) {
             (Action::Takeoff, Ok(())) => self.set_phase(Phase::Flying),
             (Action::Takeoff, Err(e)) => {
-                self.say(crate::ui::view::LogLevel::Error, format!("takeoff failed: {e}"));
+                self.say(
+                    crate::ui::view::LogLevel::Error,
+                    format!("takeoff failed: {e}"),
+                );
                 // A lost reply does not mean the drone stayed down: trust the height sensor.
-                let up = self.link.state().borrow().as_ref().and_then(|s| s.state.tof).is_some_and(|t| t > 30);
+                let up = self
+                    .link
+                    .state()
+                    .borrow()
+                    .as_ref()
+                    .and_then(|s| s.state.tof)
+                    .is_some_and(|t| t > 30);
                 self.set_phase(if up { Phase::Flying } else { Phase::Grounded });
             }
             (Action::Land, Ok(())) => self.set_phase(Phase::Grounded),
             (Action::Land, Err(e)) => {
                 self.say(crate::ui::view::LogLevel::Error, format!("land: {e}"));
-                let down = self.link.state().borrow().as_ref().and_then(|s| s.state.tof).is_some_and(|t| t <= 15);
+                let down = self
+                    .link
+                    .state()
+                    .borrow()
+                    .as_ref()
+                    .and_then(|s| s.state.tof)
+                    .is_some_and(|t| t <= 15);
                 if down {
                     self.set_phase(Phase::Grounded);
                 }
@@ -556,8 +626,13 @@ impl ControlLoop {
     }
 
     /// A key from the UI -> an arbiter request (or a UI-only change).
-    fn key(&mut self, k: Key, now: Instant, auto_rc: Option<(Rc, Instant)>, done: &mpsc::Sender<Done>) -> bool {
-        use crate::ui::keymap::Stick;
+    fn key(
+        &mut self,
+        k: Key,
+        now: Instant,
+        auto_rc: Option<(Rc, Instant)>,
+        done: &mpsc::Sender<Done>,
+    ) -> bool {
         let req = match k {
             Key::Quit => return false,
             Key::Help => {
@@ -567,7 +642,8 @@ impl ControlLoop {
             Key::SpeedUp | Key::SpeedDown => {
                 let step = if k == Key::SpeedUp { 10 } else { -10 };
                 if self.arbiter.auto_engaged() {
-                    let f = (i16::from(self.controller.config().forward) + step).clamp(0, 100) as i8;
+                    let f =
+                        (i16::from(self.controller.config().forward) + step).clamp(0, 100) as i8;
                     self.controller.set_forward(f);
                 } else {
                     self.manual_speed = (i16::from(self.manual_speed) + step).clamp(10, 100) as i8;
@@ -575,14 +651,22 @@ impl ControlLoop {
                 return true;
             }
             Key::ToggleRecording => {
-                self.say(crate::ui::view::LogLevel::Warn, "recording is started with --record DIR".into());
+                self.say(
+                    crate::ui::view::LogLevel::Warn,
+                    "recording is started with --record DIR".into(),
+                );
                 return true;
             }
             Key::Emergency => {
-                let armed = self.emergency_armed.is_some_and(|t| now.saturating_duration_since(t) < Duration::from_millis(1500));
+                let armed = self.emergency_armed.is_some_and(|t| {
+                    now.saturating_duration_since(t) < Duration::from_millis(1500)
+                });
                 if !armed {
                     self.emergency_armed = Some(now);
-                    self.say(crate::ui::view::LogLevel::Warn, "press ! again to cut the motors".into());
+                    self.say(
+                        crate::ui::view::LogLevel::Warn,
+                        "press ! again to cut the motors".into(),
+                    );
                     return true;
                 }
                 self.emergency_armed = None;
@@ -593,8 +677,12 @@ impl ControlLoop {
             Key::ToggleAuto => Request::ToggleAuto,
             Key::Manual(s) => {
                 let v = s.rc(self.manual_speed.unsigned_abs());
-                let _ = Stick::Hover;
-                Request::Sticks(Rc::saturating(v[0].into(), v[1].into(), v[2].into(), v[3].into()))
+                Request::Sticks(Rc::saturating(
+                    v[0].into(),
+                    v[1].into(),
+                    v[2].into(),
+                    v[3].into(),
+                ))
             }
         };
         let inp = self.inputs(auto_rc);
@@ -607,7 +695,10 @@ impl ControlLoop {
         match r {
             Ok(Some(a)) => self.start_action(a, done),
             Ok(None) => {}
-            Err(e) => self.say(crate::ui::view::LogLevel::Warn, format!("{req:?} refused: {e}")),
+            Err(e) => self.say(
+                crate::ui::view::LogLevel::Warn,
+                format!("{req:?} refused: {e}"),
+            ),
         }
         true
     }
@@ -628,11 +719,10 @@ impl ControlLoop {
         let mut auto_time = Duration::ZERO;
         let mut last_iter = now();
         let started = now();
-        let mut ended_by = String::from("quit");
+        let ended_by;
         let mut result = Ok(());
         let mut mission_step = 0u8;
         let mut auto_since: Option<Instant> = None;
-        let mut last_state_seq = 0u64;
         let mut link_alarm = false;
         loop {
             let wake = tokio::time::Instant::from_std(next_tick);
@@ -706,23 +796,33 @@ impl ControlLoop {
                 action: d.action,
             });
             if let Some(a) = d.action {
-                self.say(crate::ui::view::LogLevel::Warn, format!("{a:?}: {}", d.why.unwrap_or("")));
+                self.say(
+                    crate::ui::view::LogLevel::Warn,
+                    format!("{a:?}: {}", d.why.unwrap_or("")),
+                );
                 self.start_action(a, &done_tx);
             }
             // In Auto with frames flowing, predictions pace the rc; the tick is the fallback.
-            next_tick = sent_at + if d.mode == Mode::Auto { self.period.mul_f64(1.5) } else { self.period };
+            next_tick = sent_at
+                + if d.mode == Mode::Auto {
+                    self.period.mul_f64(1.5)
+                } else {
+                    self.period
+                };
 
             // Link alarm (edge-triggered into the log pane).
             let seq = self.link.state().borrow().as_ref().map_or(0, |s| s.seq);
             let lost = d.hold == Some(crate::control::HoldReason::LinkLost);
             if lost && !link_alarm && seq > 0 {
-                self.say(crate::ui::view::LogLevel::Error, "LINK LOST: hovering".into());
+                self.say(
+                    crate::ui::view::LogLevel::Error,
+                    "LINK LOST: hovering".into(),
+                );
             }
             if !lost && link_alarm {
                 self.say(crate::ui::view::LogLevel::Info, "link back".into());
             }
             link_alarm = lost && seq > 0;
-            last_state_seq = last_state_seq.max(seq);
 
             // Headless mission.
             if let Some(m) = mission {
@@ -754,7 +854,9 @@ impl ControlLoop {
                         ended_by = "takeoff failed".into();
                         break;
                     }
-                    2 if auto_since.is_some_and(|s| t.saturating_duration_since(s) >= m.auto_for) => {
+                    2 if auto_since
+                        .is_some_and(|s| t.saturating_duration_since(s) >= m.auto_for) =>
+                    {
                         let inp = self.inputs(auto_rc);
                         if let Ok(Some(a)) = self.arbiter.request(t, Request::Land, &inp) {
                             self.start_action(a, &done_tx);
@@ -770,14 +872,31 @@ impl ControlLoop {
             }
             self.publish(&d, auto_rc);
         }
-        let elapsed = now().saturating_duration_since(started).as_secs_f64().max(1e-3);
+        let elapsed = now()
+            .saturating_duration_since(started)
+            .as_secs_f64()
+            .max(1e-3);
         let rc = self.link.counters().session.rc_sent;
-        LoopOutput { result, latencies, auto_seconds: auto_time.as_secs_f64(), rc_rate_hz: rc as f64 / elapsed, ended_by }
+        LoopOutput {
+            result,
+            latencies,
+            auto_seconds: auto_time.as_secs_f64(),
+            rc_rate_hz: rc as f64 / elapsed,
+            ended_by,
+        }
     }
 
     fn publish(&self, d: &crate::control::Decision, _auto_rc: Option<(Rc, Instant)>) {
-        let pred = self.shared.pred.lock().ok().and_then(|g| *g).map(|p| (p.y, p.degrees, p.arrival));
-        let armed = self.emergency_armed.is_some_and(|t| now().saturating_duration_since(t) < Duration::from_millis(1500));
+        let pred = self
+            .shared
+            .pred
+            .lock()
+            .ok()
+            .and_then(|g| *g)
+            .map(|p| (p.y, p.degrees, p.arrival));
+        let armed = self
+            .emergency_armed
+            .is_some_and(|t| now().saturating_duration_since(t) < Duration::from_millis(1500));
         let s = Status {
             mode: d.mode,
             hold: d.hold.map(|h| h.text()),
@@ -794,6 +913,3 @@ impl ControlLoop {
         let _ = self.status.send(Some(s));
     }
 }
-
-/// Event types kept for the flight log's link records.
-pub type LinkTraffic = LinkEvent;

@@ -13,7 +13,9 @@ use super::{Phase, Status};
 use crate::control::Mode;
 use crate::link::Link;
 use crate::ui::keymap::{map_key, Action as Key};
-use crate::ui::view::{self, FlightPhase, LinkView, LogLine, Picture, Prediction, Telemetry, VideoStats, View};
+use crate::ui::view::{
+    self, FlightPhase, LinkView, LogLine, Picture, Prediction, Telemetry, VideoStats, View,
+};
 use crate::video::pipeline::FrameSlot;
 
 /// What the UI reads.
@@ -43,30 +45,36 @@ impl UiHandle {
 }
 
 /// Takes over the terminal and starts drawing.
-pub(crate) fn spawn(inp: UiInputs, keys: mpsc::Sender<Key>, cancel: CancellationToken) -> std::io::Result<UiHandle> {
+pub(crate) fn spawn(
+    inp: UiInputs,
+    keys: mpsc::Sender<Key>,
+    cancel: CancellationToken,
+) -> std::io::Result<UiHandle> {
     let stop = Arc::new(AtomicBool::new(false));
     let kstop = stop.clone();
     let kcancel = cancel.clone();
-    let keys_thread = std::thread::Builder::new().name("keyboard".into()).spawn(move || {
-        while !kstop.load(Ordering::Relaxed) {
-            match crossterm::event::poll(Duration::from_millis(50)) {
-                Ok(true) => {
-                    if let Ok(crossterm::event::Event::Key(k)) = crossterm::event::read() {
-                        if let Some(a) = map_key(&k) {
-                            if keys.blocking_send(a).is_err() {
-                                break;
+    let keys_thread = std::thread::Builder::new()
+        .name("keyboard".into())
+        .spawn(move || {
+            while !kstop.load(Ordering::Relaxed) {
+                match crossterm::event::poll(Duration::from_millis(50)) {
+                    Ok(true) => {
+                        if let Ok(crossterm::event::Event::Key(k)) = crossterm::event::read() {
+                            if let Some(a) = map_key(&k) {
+                                if keys.blocking_send(a).is_err() {
+                                    break;
+                                }
                             }
                         }
                     }
-                }
-                Ok(false) => {}
-                Err(_) => {
-                    kcancel.cancel();
-                    break;
+                    Ok(false) => {}
+                    Err(_) => {
+                        kcancel.cancel();
+                        break;
+                    }
                 }
             }
-        }
-    })?;
+        })?;
     let mut terminal = ratatui::init();
     let tstop = stop.clone();
     let task = tokio::spawn(async move {
@@ -81,7 +89,11 @@ pub(crate) fn spawn(inp: UiInputs, keys: mpsc::Sender<Key>, cancel: Cancellation
         }
         ratatui::restore();
     });
-    Ok(UiHandle { task, keys: Some(keys_thread), stop })
+    Ok(UiHandle {
+        task,
+        keys: Some(keys_thread),
+        stop,
+    })
 }
 
 fn ms(d: Duration) -> u32 {
@@ -94,7 +106,10 @@ fn build_view(inp: &UiInputs) -> View {
     let st = inp.link.state().borrow().clone();
     let c = inp.link.counters();
     let frame = inp.slot.latest();
-    let mut v = View { model_trained: inp.model_trained, ..View::default() };
+    let mut v = View {
+        model_trained: inp.model_trained,
+        ..View::default()
+    };
     let age = st.as_ref().map(|s| ms(now.saturating_duration_since(s.at)));
     v.link = LinkView {
         connected: age.is_some_and(|a| a < 1000),
@@ -170,7 +185,11 @@ fn build_view(inp: &UiInputs) -> View {
         v.video.latency_p50_ms = s.latency_p50_ms;
         v.emergency_armed = s.emergency_armed;
         v.show_help = s.show_help;
-        v.log = s.log.into_iter().map(|(level, text)| LogLine { level, text }).collect();
+        v.log = s
+            .log
+            .into_iter()
+            .map(|(level, text)| LogLine { level, text })
+            .collect();
     }
     v
 }

@@ -205,6 +205,7 @@ pub struct SimDrone {
     out: VecDeque<Output>,
     log: Vec<SimLog>,
     commands: u64,
+    history: VecDeque<(f64, String)>,
     auto_lands: u64,
     emergencies: u64,
     collisions: u64,
@@ -250,6 +251,7 @@ impl SimDrone {
             out: VecDeque::new(),
             log: Vec::new(),
             commands: 0,
+            history: VecDeque::new(),
             auto_lands: 0,
             emergencies: 0,
             collisions: 0,
@@ -275,6 +277,11 @@ impl SimDrone {
             emergencies: self.emergencies,
             collisions: self.collisions,
         }
+    }
+
+    /// The last 8192 command texts received, with seconds since start.
+    pub fn history(&self) -> impl Iterator<Item = &(f64, String)> {
+        self.history.iter()
     }
 
     /// Notable events so far.
@@ -327,6 +334,11 @@ impl SimDrone {
             return;
         };
         let text = text.trim();
+        if self.history.len() >= 8192 {
+            self.history.pop_front();
+        }
+        let t = now.saturating_duration_since(self.start).as_secs_f64();
+        self.history.push_back((t, text.chars().take(80).collect()));
         if !self.sdk_mode {
             if text == "command" {
                 self.sdk_mode = true;

@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 
 use super::drone::{Pose, SimDrone};
 
-/// Produces the datagrams of frame `index` seen from `pose`.
-pub trait FrameSource: Send {
+/// Produces the datagrams of frame `index` seen from `pose`. Built on the video thread (encoders
+/// are not `Send`).
+pub trait FrameSource {
     /// The frame's datagrams in sending order.
     fn frame(&mut self, index: u64, pose: Pose) -> Result<Vec<Vec<u8>>, String>;
     /// Frames per second to pace at.
@@ -20,8 +21,22 @@ pub trait FrameSource: Send {
     }
 }
 
-/// A boxed picture source.
-pub type VideoSource = Box<dyn FrameSource>;
+/// Makes the picture source on the video thread.
+pub type VideoSource = Box<dyn FnOnce() -> Result<Box<dyn FrameSource>, String> + Send>;
+
+/// The built-in test scene as a [`VideoSource`].
+pub fn test_pattern_source() -> VideoSource {
+    Box::new(|| {
+        TestPatternSource::new(crate::video::encode::EncoderConfig::default())
+            .map(|s| Box::new(s) as Box<dyn FrameSource>)
+            .map_err(|e| e.to_string())
+    })
+}
+
+/// A looped recording as a [`VideoSource`] (the file is read on the video thread).
+pub fn file_source(path: std::path::PathBuf) -> VideoSource {
+    Box::new(move || LoopSource::open(&path).map(|s| Box::new(s) as Box<dyn FrameSource>))
+}
 
 /// Counters of the streaming thread.
 #[derive(Debug, Default)]
@@ -47,7 +62,7 @@ pub struct VideoStreamer {
 impl VideoStreamer {
     /// Starts the thread, sending from the simulator's IP.
     pub fn start(
-        mut source: VideoSource,
+        source: VideoSource,
         to: SocketAddr,
         drone: Arc<Mutex<SimDrone>>,
         from: Option<SocketAddr>,
@@ -67,6 +82,13 @@ impl VideoStreamer {
         let thread = std::thread::Builder::new()
             .name("sim-video".into())
             .spawn(move || {
+                let mut source = match source() {
+                    Ok(s) => s,
+                    Err(err) => {
+                        tracing::error!(%err, "sim video source failed");
+                        return;
+                    }
+                };
                 let period = Duration::from_secs_f64(1.0 / source.fps().clamp(1.0, 120.0));
                 let mut next = Instant::now();
                 let mut index = 0u64;
@@ -138,5 +160,83 @@ impl VideoStreamer {
 impl Drop for VideoStreamer {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// The built-in moving test scene (frame index in 16 squares), encoded like the drone's stream.
+pub struct TestPatternSource {
+    enc: crate::video::encode::H264Encoder,
+    w: u32,
+    h: u32,
+    fps: f64,
+}
+
+impl TestPatternSource {
+    /// A 960x720, 30 fps, GOP 30 Main-profile stream (the drone's shape).
+    pub fn new(
+        cfg: crate::video::encode::EncoderConfig,
+    ) -> Result<TestPatternSource, crate::video::encode::EncodeError> {
+        let (w, h, fps) = (cfg.width, cfg.height, f64::from(cfg.fps.max(1)));
+        Ok(TestPatternSource {
+            enc: crate::video::encode::H264Encoder::new(cfg)?,
+            w,
+            h,
+            fps,
+        })
+    }
+}
+
+impl FrameSource for TestPatternSource {
+    fn frame(&mut self, index: u64, _pose: Pose) -> Result<Vec<Vec<u8>>, String> {
+        let rgb = crate::video::encode::test_pattern(index, self.w, self.h);
+        let au = self
+            .enc
+            .encode_rgb(&rgb, self.w, self.h)
+            .map_err(|e| e.to_string())?;
+        Ok(crate::video::encode::packetize_tello(&au)
+            .map(<[u8]>::to_vec)
+            .collect())
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+}
+
+/// A recorded stream (`.h264` with or without timing sidecar, or any container FFmpeg reads),
+/// looped from its first IDR, sent as the drone would cut it.
+pub struct LoopSource {
+    units: Vec<Vec<u8>>,
+    next: usize,
+}
+
+impl LoopSource {
+    /// Reads the file; errors name the problem (empty, not H.264, no IDR...).
+    pub fn open(path: &std::path::Path) -> Result<LoopSource, String> {
+        let is_raw = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("h264") || e.eq_ignore_ascii_case("264"));
+        let units = if is_raw {
+            crate::video::record::read_recording(path)
+                .map(|r| r.units)
+                .map_err(|e| e.to_string())?
+        } else {
+            crate::video::record::read_container(path).map_err(|e| e.to_string())?
+        };
+        let first_idr = units
+            .iter()
+            .position(|u| u.is_idr)
+            .ok_or_else(|| format!("{}: no IDR frame", path.display()))?;
+        let units: Vec<Vec<u8>> = units.into_iter().skip(first_idr).map(|u| u.data).collect();
+        Ok(LoopSource { units, next: 0 })
+    }
+}
+
+impl FrameSource for LoopSource {
+    fn frame(&mut self, _index: u64, _pose: Pose) -> Result<Vec<Vec<u8>>, String> {
+        let au = self.units.get(self.next).ok_or("empty recording")?;
+        self.next = (self.next + 1) % self.units.len().max(1);
+        Ok(crate::video::encode::packetize_tello(au)
+            .map(<[u8]>::to_vec)
+            .collect())
     }
 }

@@ -1,4 +1,5 @@
 //! The one integration-test binary. Everything here talks to the simulator on 127.0.0.1 only.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod flight;
 mod link_sim;

@@ -1,0 +1,157 @@
+//! Headless flights against the simulator (with its H.264 test stream): the mission, the rc rate,
+//! the prediction coverage, and the shutdown order on cancel and on a panic.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use tello_yaw::app::{fly, FlyConfig, Mission};
+use tello_yaw::control::{ArbiterConfig, ControllerConfig};
+use tello_yaw::link::LinkConfig;
+use tello_yaw::sim::video::test_pattern_source;
+use tello_yaw::sim::{Phase, SimConfig, SimServer};
+use tokio_util::sync::CancellationToken;
+
+/// Flights share two cores with everything else; one at a time keeps their timing meaningful.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+fn model() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/yaw-untrained.onnx")
+}
+
+async fn sim() -> SimServer {
+    let cfg = SimConfig {
+        takeoff_time: Duration::from_millis(300),
+        land_time: Duration::from_millis(300),
+        state_port: 1,
+        video_port: 1,
+        ..SimConfig::default()
+    };
+    SimServer::spawn(
+        "127.0.0.1:0".parse().unwrap(),
+        cfg,
+        Some(test_pattern_source()),
+    )
+    .await
+    .unwrap()
+}
+
+fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfig {
+    FlyConfig {
+        link: LinkConfig::loopback(sim.addr()),
+        model: model(),
+        controller: ControllerConfig::default(),
+        arbiter: ArbiterConfig::default(),
+        rc_hz: 30.0,
+        log_path: log,
+        mission: Some(Mission { auto_for }),
+        tui: false,
+        panic_after: None,
+    }
+}
+
+/// The commands the simulator received after the last `rc` with a non-zero stick.
+fn tail_after_motion(sim: &SimServer) -> Vec<String> {
+    let h: Vec<String> = sim.with_drone(|d| d.history().map(|(_, c)| c.clone()).collect());
+    let last_moving = h
+        .iter()
+        .rposition(|c| c.starts_with("rc ") && c != "rc 0 0 0 0")
+        .unwrap_or(0);
+    h[last_moving + 1..].to_vec()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn headless_mission_flies_auto_and_lands() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let sim = sim().await;
+    let dir = std::env::temp_dir().join(format!("tello-yaw-it-{}", std::process::id()));
+    let log = dir.join("flight.jsonl");
+    let summary = fly(
+        config(&sim, Duration::from_secs(4), Some(log.clone())),
+        CancellationToken::new(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(summary.ended_by, "mission complete");
+    assert!(summary.landed);
+    assert_eq!(sim.snapshot().phase, Phase::Ground);
+    assert!(summary.frames_decoded >= 60, "{summary:?}");
+    assert!(summary.predicted_fraction >= 0.9, "{summary:?}");
+    assert!(summary.auto_seconds >= 3.5, "{summary:?}");
+
+    // The log: versioned, complete, and rc at the configured rate within 10 %.
+    let lines = tello_yaw::flightlog::read(&log).unwrap();
+    assert_eq!(lines[0]["type"], "header");
+    assert_eq!(lines[0]["version"], 1);
+    assert_eq!(lines.last().unwrap()["type"], "summary");
+    let t: Vec<f64> = lines
+        .iter()
+        .filter(|l| l["type"] == "control")
+        .map(|l| l["t_us"].as_f64().unwrap() / 1e6)
+        .collect();
+    let rate = (t.len() - 1) as f64 / (t[t.len() - 1] - t[0]);
+    assert!(
+        (27.0..=33.0).contains(&rate),
+        "rc rate {rate:.1} Hz vs 30 configured"
+    );
+    let frames = lines.iter().filter(|l| l["type"] == "frame").count() as u64;
+    assert!(frames * 10 >= summary.frames_decoded * 9);
+    let auto_rows = lines
+        .iter()
+        .filter(|l| l["type"] == "control" && l["mode"] == "Auto")
+        .count();
+    assert!(auto_rows > 60);
+    assert!(lines.iter().any(|l| l["type"] == "link"
+        && l["event"]["kind"] == "reply"
+        && l["event"]["command"] == "land"));
+    let _ = std::fs::remove_dir_all(dir);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_sends_hover_then_land() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let sim = sim().await;
+    let cancel = CancellationToken::new();
+    let c = cancel.clone();
+    let flight = tokio::spawn(fly(config(&sim, Duration::from_secs(60), None), c));
+    // Wait for Auto in the air, then pull the plug (what Ctrl-C does).
+    let t0 = tokio::time::Instant::now();
+    while sim.snapshot().phase != Phase::Flying && t0.elapsed() < Duration::from_secs(10) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    cancel.cancel();
+    let summary = flight.await.unwrap().unwrap();
+    assert_eq!(summary.ended_by, "cancelled");
+    let tail = tail_after_motion(&sim);
+    let hover = tail
+        .iter()
+        .position(|c| c == "rc 0 0 0 0")
+        .expect("rc 0 0 0 0 after the last motion");
+    let land = tail
+        .iter()
+        .position(|c| c == "land")
+        .expect("land after it");
+    assert!(hover < land, "{tail:?}");
+    assert_eq!(sim.snapshot().phase, Phase::Ground);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn panic_in_control_loop_still_lands() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let sim = sim().await;
+    let mut cfg = config(&sim, Duration::from_secs(60), None);
+    cfg.panic_after = Some(Duration::from_secs(3));
+    let r = fly(cfg, CancellationToken::new()).await;
+    assert!(r.is_err(), "a panicking flight reports an error");
+    let tail = tail_after_motion(&sim);
+    let hover = tail
+        .iter()
+        .position(|c| c == "rc 0 0 0 0")
+        .expect("rc 0 0 0 0");
+    let land = tail.iter().position(|c| c == "land").expect("land");
+    assert!(hover < land, "{tail:?}");
+    assert_eq!(sim.snapshot().phase, Phase::Ground);
+    sim.shutdown().await;
+}
