@@ -37,6 +37,9 @@ pub enum Cmd {
     Fly(FlyArgs),
     /// The simulated drone and `fly` in one command: the whole loop, no drone needed.
     Demo(DemoArgs),
+    /// Run a recorded stream (.h264 with or without timing sidecar, or .mp4 etc.) through the
+    /// flight's decode -> preprocess -> model path, headless.
+    Replay(ReplayArgs),
     /// Model files: validate and print the contract.
     #[command(subcommand)]
     Model(ModelCmd),
@@ -69,6 +72,28 @@ pub struct PredictArgs {
     #[command(flatten)]
     pub model: ModelArg,
     /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `tello-yaw replay`.
+#[derive(Debug, Clone, Args)]
+pub struct ReplayArgs {
+    /// The recording.
+    pub file: PathBuf,
+    /// The model.
+    #[command(flatten)]
+    pub model: ModelArg,
+    /// Decode only, no model.
+    #[arg(long)]
+    pub no_model: bool,
+    /// Pace at the recorded timing (sidecar), or 30 fps without one.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Write one JSON row per frame to this file.
+    #[arg(long, value_name = "FILE")]
+    pub rows: Option<PathBuf>,
+    /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
 }

@@ -257,6 +257,9 @@ fn print_summary(s: &crate::app::FlightSummary, json: bool) -> anyhow::Result<()
         if let Some(l) = &s.log {
             println!("  flight log: {l}");
         }
+        if let Some(r) = &s.recording {
+            println!("  video: {r}");
+        }
     }
     Ok(())
 }
@@ -348,6 +351,44 @@ pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         println!("{r}");
+    }
+    Ok(())
+}
+
+/// `tello-yaw replay`.
+pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
+    let cfg = crate::replay::ReplayConfig {
+        model: (!a.no_model).then(|| resolve_model(&a.model.model)),
+        file: a.file,
+        realtime: a.realtime,
+        rows: a.rows,
+    };
+    let r = crate::replay::replay(&cfg)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{}: {} access units, {} decoded, {} decode errors, {} skipped before the first IDR",
+            r.file, r.frames_read, r.frames_decoded, r.decode_errors, r.skipped_before_idr
+        );
+        println!(
+            "  {}x{}, decode p50 {:.2} ms p99 {:.2} ms, convert p50 {:.3} ms, {:.0} frames/s",
+            r.width, r.height, r.decode.p50_ms, r.decode.p99_ms, r.convert.p50_ms, r.fps
+        );
+        if let Some(i) = r.inference {
+            println!(
+                "  inference p50 {:.2} ms p99 {:.2} ms, {} predictions, mean heading {:.1}°{}",
+                i.p50_ms,
+                i.p99_ms,
+                r.predictions,
+                r.mean_heading_deg.unwrap_or(f64::NAN),
+                if r.model_trained == Some(false) {
+                    " (UNTRAINED model: meaningless)"
+                } else {
+                    ""
+                }
+            );
+        }
     }
     Ok(())
 }

@@ -8,6 +8,7 @@
 //! - [`control`]: pure controller (prediction -> rc yaw) and arbiter (who commands the drone).
 //! - [`flightlog`]: the versioned JSONL flight log, written off the control loop.
 //! - [`app`]: `fly` wiring: tasks, threads, the control loop, the TUI shell, the shutdown order.
+//! - [`replay`]: recorded streams through the flight's decode -> preprocess -> model path.
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
@@ -20,6 +21,7 @@ pub mod control;
 pub mod flightlog;
 pub mod link;
 pub mod model;
+pub mod replay;
 pub mod sim;
 pub mod tello;
 pub mod ui;

@@ -11,15 +11,46 @@ fn main() -> ExitCode {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
+    // While the terminal UI owns the screen, diagnostics go to a file.
+    let tui = match &cli.command {
+        Cmd::Fly(a) => !a.flight.headless,
+        Cmd::Demo(a) => !a.flight.headless,
+        _ => false,
+    };
+    if tui {
+        let path = cli
+            .log_file
+            .clone()
+            .unwrap_or_else(|| "tello-yaw.log".into());
+        match std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+        {
+            Ok(f) => {
+                let _ = tracing_subscriber::fmt()
+                    .with_env_filter(filter)
+                    .with_ansi(false)
+                    .with_writer(std::sync::Mutex::new(f))
+                    .try_init();
+            }
+            Err(e) => eprintln!(
+                "warning: cannot open log file {}: {e}; diagnostics are off",
+                path.display()
+            ),
+        }
+    } else {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .try_init();
+    }
     let result = match cli.command {
         Cmd::Sim(a) => tello_yaw::commands::sim(a),
         Cmd::Info(a) => tello_yaw::commands::info(a),
         Cmd::Fly(a) => tello_yaw::commands::fly(a),
         Cmd::Demo(a) => tello_yaw::commands::demo(a),
+        Cmd::Replay(a) => tello_yaw::commands::replay(a),
         Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),

@@ -36,6 +36,7 @@ use crate::tello::Rc;
 use crate::ui::keymap::Action as Key;
 use crate::video::annexb::{Reassembler, ReassemblerConfig};
 use crate::video::pipeline::{DecodeWorker, FrameSlot, PipelineConfig};
+use crate::video::record::Recorder;
 
 /// A scripted flight for tests and automation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,6 +97,8 @@ pub struct FlightSummary {
     pub peak_rss_mb: Option<f64>,
     /// The flight log.
     pub log: Option<String>,
+    /// The raw video recording.
+    pub recording: Option<String>,
     /// The link's counters.
     pub link: crate::link::LinkSnapshot,
     /// The shutdown steps as carried out.
@@ -222,7 +225,28 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     let sender = worker.sender();
     let mut reasm = Reassembler::new(ReassemblerConfig::default());
     let mut aus = Vec::new();
+    // The raw stream, exactly as received, next to the flight log.
+    let recorder = match &cfg.log_path {
+        Some(p) => {
+            let path = p.with_extension("h264");
+            let r = Recorder::create(&path, t0)
+                .with_context(|| format!("creating {}", path.display()))?;
+            Some(Arc::new(Mutex::new(Some(r))))
+        }
+        None => None,
+    };
+    let rec = recorder.clone();
     let sink: VideoSink = Box::new(move |t: Instant, d: &[u8]| {
+        if let Some(r) = &rec {
+            if let Ok(mut g) = r.lock() {
+                if let Some(r) = g.as_mut() {
+                    if let Err(e) = r.push(t, d) {
+                        tracing::warn!(%e, "recording stopped");
+                        *g = None;
+                    }
+                }
+            }
+        }
         reasm.push(t, d, &mut aus);
         for au in aus.drain(..) {
             let _ = sender.submit(au);
@@ -387,6 +411,13 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     let _ = inference.join();
     let _ = log_task.await;
     let vstats = worker.shutdown().unwrap_or_default();
+    if let Some(r) = recorder.and_then(|r| r.lock().ok().and_then(|mut g| g.take())) {
+        let path = r.path().display().to_string();
+        match r.finish() {
+            Ok(n) => summary.recording = Some(format!("{path} ({n} frames)")),
+            Err(e) => tracing::warn!(%e, "recording could not be completed"),
+        }
+    }
 
     latencies.sort_unstable();
     summary.frames_decoded = vstats.frames;

@@ -79,9 +79,17 @@ pub(crate) fn spawn(
     let tstop = stop.clone();
     let task = tokio::spawn(async move {
         let mut tick = tokio::time::interval(Duration::from_millis(66));
+        let (mut seq0, mut t0, mut fps) = (0u64, Instant::now(), 0.0f32);
         while !tstop.load(Ordering::Relaxed) {
             tick.tick().await;
-            let v = build_view(&inp);
+            let seq = inp.slot.latest().map_or(0, |f| f.seq);
+            let dt = t0.elapsed().as_secs_f32();
+            if dt >= 1.0 {
+                fps = seq.saturating_sub(seq0) as f32 / dt;
+                (seq0, t0) = (seq, Instant::now());
+            }
+            let mut v = build_view(&inp);
+            v.video.fps = fps;
             if terminal.draw(|f| crate::ui::render::render(f, &v)).is_err() {
                 cancel.cancel();
                 break;

@@ -3,3 +3,4 @@
 
 mod flight;
 mod link_sim;
+mod replay;
