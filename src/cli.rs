@@ -37,6 +37,9 @@ pub enum Cmd {
     Fly(FlyArgs),
     /// The simulated drone and `fly` in one command: the whole loop, no drone needed.
     Demo(DemoArgs),
+    /// Write a test H.264 stream shaped like the drone's (960x720 Main, GOP 30, SPS+PPS before
+    /// every IDR) from the moving test scene, for `sim --video`, `replay` and benchmarks.
+    MakeStream(MakeStreamArgs),
     /// Run a recorded stream (.h264 with or without timing sidecar, or .mp4 etc.) through the
     /// flight's decode -> preprocess -> model path, headless.
     Replay(ReplayArgs),
@@ -74,6 +77,23 @@ pub struct PredictArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `tello-yaw make-stream`.
+#[derive(Debug, Clone, Args)]
+pub struct MakeStreamArgs {
+    /// Output `.h264` file.
+    pub out: PathBuf,
+    /// Frames.
+    #[arg(long, default_value_t = 300)]
+    pub frames: u64,
+    /// x264 preset (`veryfast` gives CABAC like the drone's encoder; `ultrafast` is what the
+    /// simulator uses live).
+    #[arg(long, default_value = "veryfast")]
+    pub preset: String,
+    /// Bitrate, kbit/s (a real Tello: about 2500).
+    #[arg(long, default_value_t = 2500)]
+    pub bitrate: u32,
 }
 
 /// `tello-yaw replay`.

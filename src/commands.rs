@@ -392,3 +392,28 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `tello-yaw make-stream`.
+pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
+    use crate::video::encode::{test_pattern, EncoderConfig, H264Encoder};
+    use std::io::Write;
+    if a.frames == 0 || a.frames > 100_000 {
+        bail!("--frames must be within 1..=100000");
+    }
+    let cfg = EncoderConfig { preset: a.preset.clone(), bitrate_kbps: a.bitrate, ..EncoderConfig::default() };
+    let (w, h) = (cfg.width, cfg.height);
+    let mut enc = H264Encoder::new(cfg).context("opening libx264")?;
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?,
+    );
+    let mut bytes = 0usize;
+    for i in 0..a.frames {
+        let au = enc.encode_rgb(&test_pattern(i, w, h), w, h)?;
+        bytes += au.len();
+        out.write_all(&au)?;
+    }
+    out.flush()?;
+    let kbps = bytes as f64 * 8.0 / (a.frames as f64 / 30.0) / 1000.0;
+    println!("{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps", a.out.display(), a.frames, bytes, kbps);
+    Ok(())
+}

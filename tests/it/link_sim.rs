@@ -176,3 +176,38 @@ async fn errors_and_foreign_datagrams() {
     link.close();
     sim.shutdown().await;
 }
+
+/// A silent "drone" on loopback: the link's timeout table and keepalive, in paused (virtual)
+/// time, so 20 s of protocol time take milliseconds.
+#[tokio::test(start_paused = true)]
+async fn timeouts_and_keepalive_in_paused_time() {
+    let drone = tokio::net::UdpSocket::bind(lo()).await.unwrap();
+    let link = Link::start(LinkConfig::loopback(drone.local_addr().unwrap()), None).await.unwrap();
+    let t0 = tokio::time::Instant::now();
+    let r = link.send(Command::Query(Query::Battery)).await;
+    assert!(matches!(r, Err(LinkError::Timeout(_))), "{r:?}");
+    let waited = t0.elapsed();
+    assert!(waited >= Duration::from_secs(3) && waited < Duration::from_secs(4), "read timeout is 3 s, waited {waited:?}");
+    let mut buf = [0u8; 64];
+    let (n, _) = drone.recv_from(&mut buf).await.unwrap();
+    assert_eq!(&buf[..n], b"battery?");
+
+    // In control and idle: the last rc goes out again every 5 s, never 15 s of silence.
+    link.rc(Rc::saturating(0, 0, 0, 0)).unwrap();
+    link.set_in_control(true).await;
+    let start = tokio::time::Instant::now();
+    let mut stamps = Vec::new();
+    while start.elapsed() < Duration::from_secs(31) {
+        match tokio::time::timeout(Duration::from_secs(16), drone.recv_from(&mut buf)).await {
+            Ok(Ok((n, _))) => {
+                assert_eq!(&buf[..n], b"rc 0 0 0 0");
+                stamps.push(start.elapsed());
+            }
+            other => panic!("15 s without a command: {other:?}"),
+        }
+    }
+    assert!(stamps.len() >= 6, "{stamps:?}");
+    assert!(stamps.windows(2).all(|w| w[1] - w[0] <= Duration::from_millis(5100)), "{stamps:?}");
+    assert!(link.counters().session.keepalives >= 5);
+    link.close();
+}
