@@ -2,7 +2,8 @@
 //! and optionally profiles it per node.
 //!
 //! cargo run --release --example model_bench -- [MODEL] [stock|fast|reference] [--profile]
-//!     [--no-act-after-pool] [--no-custom-pool] [--direct-k N] [--direct-w N] [--json]
+//!     [--no-act-after-pool] [--no-custom-pool] [--no-flat-conv] [--direct-k N] [--direct-w N]
+//!     [--runs N] [--json]
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -35,6 +36,7 @@ fn main() -> anyhow::Result<()> {
     let mut rw = Rewrites {
         act_after_pool: !args.iter().any(|a| a == "--no-act-after-pool"),
         custom_pool: !args.iter().any(|a| a == "--no-custom-pool"),
+        flat_conv: !args.iter().any(|a| a == "--no-flat-conv"),
         ..Rewrites::default()
     };
     if let Some(k) = value("--direct-k") {

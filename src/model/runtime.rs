@@ -10,7 +10,9 @@ use std::time::Instant;
 use anyhow::Context as _;
 use serde::Serialize;
 use tract_onnx::prelude::*;
-use tract_onnx::tract_core::internal::{EvalContext, EvalOp, StaticName, TypedModelPatch, TypedOp};
+use tract_onnx::tract_core::internal::{
+    AxisOp, EvalContext, EvalOp, StaticName, TypedModelPatch, TypedOp,
+};
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
 use tract_onnx::tract_core::ops::cnn::{Conv, MaxPool, PaddingSpec};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
@@ -46,6 +48,9 @@ pub struct Rewrites {
     pub direct_conv_max_k: usize,
     /// Minimum output row width for the forced direct convolution.
     pub direct_conv_min_w: usize,
+    /// Run convolutions as one long row over the flattened image ([`flat_conv`]): needs the
+    /// direct convolution kernel; `direct_conv_max_k` and `direct_conv_min_w` then do not apply.
+    pub flat_conv: bool,
 }
 
 impl Default for Rewrites {
@@ -55,6 +60,7 @@ impl Default for Rewrites {
             custom_pool: true,
             direct_conv_max_k: 512,
             direct_conv_min_w: 40,
+            flat_conv: true,
         }
     }
 }
@@ -292,6 +298,9 @@ pub(crate) fn apply_rewrites(
     if rw.custom_pool {
         applied.extend(custom_pool(model)?);
     }
+    if rw.flat_conv {
+        applied.extend(flat_conv(model)?);
+    }
     if rw.direct_conv_max_k > 0 {
         applied.extend(direct_conv(model, rw)?);
     }
@@ -421,6 +430,184 @@ fn custom_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
             .shunt_outside(model, pool_id.into(), out)
             .map_err(rt)?;
         applied.push(format!("maxpool-2x2: {}", node.name));
+        patch.apply(model).map_err(rt)?;
+    }
+    Ok(applied)
+}
+
+/// The conv kernel is `[O, C, kh, kw]` (OIHW) and the conv is plain: stride 1, dilation 1, no
+/// padding, group 1, f32, NCHW, batch 1, concrete shape, O a multiple of 4.
+fn plain_conv_geometry(model: &TypedModel, node: &TypedNode) -> Option<[usize; 6]> {
+    let conv = node.op_as::<Conv>()?;
+    let x_fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let s = x_fact.shape.as_concrete()?;
+    let spec = &conv.pool_spec;
+    let k = &spec.kernel_shape;
+    let ones = |v: &Option<TVec<usize>>| v.as_ref().is_none_or(|v| v.iter().all(|&x| x == 1));
+    let unpadded = matches!(spec.padding, PaddingSpec::Valid)
+        || matches!(&spec.padding, PaddingSpec::Explicit(b, a) if b.iter().chain(a.iter()).all(|&p| p == 0));
+    let kernel_oihw = model
+        .outlet_fact(node.inputs[1])
+        .ok()?
+        .shape
+        .as_concrete()
+        .is_some_and(|ks| ks == [conv.output_channels(), conv.input_channels(), k[0], k[1]]);
+    let ok = conv.q_params.is_none()
+        && x_fact.datum_type == f32::datum_type()
+        && spec.data_format == DataFormat::NCHW
+        && conv.group == 1
+        && k.len() == 2
+        && s.len() == 4
+        && s[0] == 1
+        && node.inputs.len() == 3
+        && ones(&spec.strides)
+        && ones(&spec.dilations)
+        && unpadded
+        && kernel_oihw
+        && conv.kernel_fmt == tract_onnx::tract_core::ops::cnn::KernelFormat::OIHW
+        && conv.output_channels() % 4 == 0
+        && s[2] >= k[0]
+        && s[3] >= k[1]
+        && k[0] * k[1] >= 2;
+    ok.then(|| [s[1], s[2], s[3], conv.output_channels(), k[0], k[1]])
+}
+
+/// Rewrites each plain convolution as tract's `DirectSpatialConv` over the image flattened to
+/// one row: output point `p = y*W + x` of a `[C, H, W]` input reads `p + ky*W + kx`, so the
+/// whole output is one run of `(H-kh+1)*W - (kw-1)` points (the `kw-1` last columns of each
+/// row are garbage, never read later) instead of `H-kh+1` runs of `W-kw+1`. The kernel's
+/// vector loop then runs at full width instead of spending a third of conv2 in its masked
+/// tail. A [`FlatRows`] op (fused into the next 2x2 max-pool when there is one) drops the
+/// garbage columns.
+///
+/// Safety of the reads: every tap offset plus the run length stays inside its channel plane
+/// (checked below); the direct conv's kernel loads nothing past `offsets[t] + len - 1`.
+pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+    use tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv;
+    use tract_onnx::tract_core::ops::cnn::{wire_reshape_bias_for_bin, PatchSpec};
+    let mut applied = Vec::new();
+    if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
+        return Ok(applied);
+    }
+    let convs: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| n.op_is::<Conv>())
+        .map(|n| n.id)
+        .collect();
+    for id in convs {
+        let node = &model.nodes[id];
+        let Some([c, h, w, o, kh, kw]) = plain_conv_geometry(model, node) else {
+            continue;
+        };
+        let Some(conv) = node.op_as::<Conv>() else {
+            continue;
+        };
+        let (oh, ow) = (h - kh + 1, w - kw + 1);
+        let lin = h * w;
+        let lout = oh * w - (kw - 1);
+        // Largest offset read: (lout - 1) + (kh-1)*w + (kw-1) = h*w - 1 < lin.
+        if lout == 0 || (lout - 1) + (kh - 1) * w + (kw - 1) >= lin {
+            continue;
+        }
+        let in_flat = [1, c, 1, lin];
+        let out_flat = [1, o, 1, lout];
+        let fmt = DataFormat::NCHW;
+        let mut patch_geo = PatchSpec::for_full_shape(fmt, &in_flat)
+            .map_err(rt)?
+            .with_kernel_shape(tvec!(1, kw))
+            .into_patch();
+        let Some(zone_ix) = patch_geo.valid_zone_id else {
+            continue;
+        };
+        let Some(mut zone) = patch_geo.zones.get(zone_ix).cloned() else {
+            continue;
+        };
+        zone.valid = true;
+        zone.input_zone_offset = 0;
+        zone.output_zone_offset = 0;
+        zone.output_ranges = vec![0..1, 0..lout].into_boxed_slice();
+        zone.output_shape = vec![1, lout].into_boxed_slice();
+        zone.values_offsets = (0..kh)
+            .flat_map(|ky| (0..kw).map(move |kx| (ky * kw + kx, (ky * w + kx) as isize)))
+            .collect::<Vec<_>>()
+            .into_boxed_slice();
+        patch_geo.spec.kernel_shape = tvec!(kh, kw);
+        patch_geo.output_shape = tvec!(1, lout);
+        patch_geo.zones = vec![zone];
+        patch_geo.valid_zone_id = Some(0);
+        let input_shape = fmt.shape(TVec::from(in_flat.to_vec())).map_err(rt)?;
+        let output_shape = fmt.shape(TVec::from(out_flat.to_vec())).map_err(rt)?;
+
+        let mut patch = TypedModelPatch::new("flat-conv");
+        let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
+        let x = patch
+            .wire_node(
+                format!("{}.flatten_rows", node.name),
+                AxisOp::Reshape(
+                    2,
+                    tvec!(h.to_dim(), w.to_dim()),
+                    tvec!(1.to_dim(), lin.to_dim()),
+                ),
+                &[inputs[0]],
+            )
+            .map_err(rt)?[0];
+        let kernel = conv
+            .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
+            .map_err(rt)?;
+        let bias =
+            wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
+        let op = DirectSpatialConv::new(patch_geo, input_shape, output_shape);
+        let y = patch
+            .wire_node(format!("{}.flat", node.name), op, &[x, kernel[0], bias])
+            .map_err(rt)?[0];
+        let unflat = FlatRows {
+            rows: oh,
+            row_stride: w,
+            width: ow,
+            pool: false,
+        };
+        let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
+        patch.shunt_outside(model, id.into(), out).map_err(rt)?;
+        applied.push(format!(
+            "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points)",
+            node.name
+        ));
+        patch.apply(model).map_err(rt)?;
+    }
+    // Fuse FlatRows + MaxPool2x2 into one strided pool.
+    let flats: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| n.op_is::<FlatRows>())
+        .map(|n| n.id)
+        .collect();
+    for id in flats {
+        let node = &model.nodes[id];
+        let Some(fr) = node.op_as::<FlatRows>().copied() else {
+            continue;
+        };
+        let [succ] = node.outputs[0].successors.as_slice() else {
+            continue;
+        };
+        let next = &model.nodes[succ.node];
+        if !next.op_is::<MaxPool2x2>()
+            || model
+                .output_outlets()
+                .map_err(rt)?
+                .contains(&OutletId::new(id, 0))
+        {
+            continue;
+        }
+        let mut patch = TypedModelPatch::new("flat-rows-pool");
+        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
+        let out = patch
+            .wire_node(&next.name, FlatRows { pool: true, ..fr }, &[x])
+            .map_err(rt)?[0];
+        patch
+            .shunt_outside(model, next.id.into(), out)
+            .map_err(rt)?;
+        applied.push(format!("flat-rows-pool: {} + {}", node.name, next.name));
         patch.apply(model).map_err(rt)?;
     }
     Ok(applied)
@@ -582,6 +769,122 @@ impl TypedOp for MaxPool2x2 {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Custom op: rows of a flattened conv output back to NCHW, optionally 2x2/2 max-pooled.
+// ---------------------------------------------------------------------------------------------
+
+/// Input `[1, C, 1, L]`: per channel, `rows` rows of `row_stride` values (the last row may be
+/// short by `row_stride - width`), of which the first `width` are valid. Output NCHW
+/// `[1, C, rows, width]`, or with `pool` its 2x2/stride-2 max-pool `[1, C, rows/2, width/2]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct FlatRows {
+    /// Valid rows.
+    pub rows: usize,
+    /// Distance between two rows in the input.
+    pub row_stride: usize,
+    /// Valid values per row.
+    pub width: usize,
+    /// Whether to max-pool 2x2/2 on the way.
+    pub pool: bool,
+}
+
+impl FlatRows {
+    fn out_hw(&self) -> (usize, usize) {
+        if self.pool {
+            (self.rows / 2, self.width / 2)
+        } else {
+            (self.rows, self.width)
+        }
+    }
+}
+
+impl Op for FlatRows {
+    fn name(&self) -> StaticName {
+        if self.pool {
+            "FlatRowsMaxPool2x2".into()
+        } else {
+            "FlatRows".into()
+        }
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!("{self:?}")])
+    }
+
+    fn as_typed(&self) -> Option<&dyn TypedOp> {
+        Some(self)
+    }
+}
+
+impl EvalOp for FlatRows {
+    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
+        Ok(Some(EvalOp::eval(
+            self,
+            &EvalContext::out_of_plan(),
+            inputs,
+        )?))
+    }
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("FlatRows needs one input")?;
+        let shape = input.shape();
+        anyhow::ensure!(
+            shape.len() == 4 && shape[0] == 1 && shape[2] == 1,
+            "FlatRows input {shape:?}"
+        );
+        let (c, l) = (shape[1], shape[3]);
+        let (rs, w) = (self.row_stride, self.width);
+        anyhow::ensure!(
+            w <= rs && self.rows > 0 && (self.rows - 1) * rs + w <= l,
+            "FlatRows {self:?} does not fit rows of {l}"
+        );
+        let view = input.try_as_plain_ram()?;
+        let x = view.as_slice::<f32>()?;
+        let (oh, ow) = self.out_hw();
+        let mut out = vec![0.0f32; c * oh * ow];
+        let mut vmax = vec![0.0f32; 2 * ow];
+        for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
+            for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+                if self.pool {
+                    let r0 = &plane[2 * oy * rs..][..2 * ow];
+                    let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
+                    for ((m, a), b) in vmax.iter_mut().zip(r0).zip(r1) {
+                        *m = a.max(*b);
+                    }
+                    for (d, pair) in drow.iter_mut().zip(vmax.chunks_exact(2)) {
+                        *d = pair[0].max(pair[1]);
+                    }
+                } else {
+                    drow.copy_from_slice(&plane[oy * rs..][..ow]);
+                }
+            }
+        }
+        let t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?;
+        Ok(tvec!(t.into_tensor().into_tvalue()))
+    }
+}
+
+impl TypedOp for FlatRows {
+    fn as_op(&self) -> &dyn Op {
+        self
+    }
+
+    fn as_op_mut(&mut self) -> &mut dyn Op {
+        self
+    }
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("FlatRows needs one input")?;
+        let s = x
+            .shape
+            .as_concrete()
+            .context("FlatRows needs a concrete shape")?;
+        anyhow::ensure!(s.len() == 4, "FlatRows needs [1, C, 1, L]");
+        let (oh, ow) = self.out_hw();
+        Ok(tvec!(x.datum_type.fact([s[0], s[1], oh, ow])))
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -658,11 +961,8 @@ pub(crate) mod tests {
                 "{act:?}\n{applied}"
             );
             assert_eq!(applied.matches("maxpool-2x2").count(), 4, "{applied}");
-            assert_eq!(
-                applied.matches("direct-spatial-conv").count(),
-                2,
-                "{applied}"
-            );
+            assert_eq!(applied.matches("flat-conv").count(), 4, "{applied}");
+            assert_eq!(applied.matches("flat-rows-pool").count(), 4, "{applied}");
             let mut spread = Vec::new();
             for seed in 0..4 {
                 let x = random_input(seed);
@@ -700,6 +1000,7 @@ pub(crate) mod tests {
             custom_pool: false,
             direct_conv_max_k: 0,
             direct_conv_min_w: 40,
+            flat_conv: false,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();
