@@ -3,6 +3,7 @@
 //!
 //! cargo run --release --example model_bench -- [MODEL] [stock|fast|reference] [--profile]
 //!     [--no-act-after-pool] [--no-custom-pool] [--no-flat-conv] [--direct-k N] [--direct-w N]
+//!     [--band-bytes N]
 //!     [--runs N] [--json]
 
 use std::path::PathBuf;
@@ -41,6 +42,9 @@ fn main() -> anyhow::Result<()> {
     };
     if let Some(k) = value("--direct-k") {
         rw.direct_conv_max_k = k;
+    }
+    if let Some(b) = value("--band-bytes") {
+        rw.band_bytes = b;
     }
     if let Some(w) = value("--direct-w") {
         rw.direct_conv_min_w = w;

@@ -51,6 +51,9 @@ pub struct Rewrites {
     /// Run convolutions as one long row over the flattened image ([`flat_conv`]): needs the
     /// direct convolution kernel; `direct_conv_max_k` and `direct_conv_min_w` then do not apply.
     pub flat_conv: bool,
+    /// With `flat_conv`: cut a convolution followed by a 2x2 pool into row bands when its
+    /// output exceeds this many bytes (0: never).
+    pub band_bytes: usize,
 }
 
 impl Default for Rewrites {
@@ -61,6 +64,7 @@ impl Default for Rewrites {
             direct_conv_max_k: 512,
             direct_conv_min_w: 40,
             flat_conv: true,
+            band_bytes: 0,
         }
     }
 }
@@ -299,7 +303,7 @@ pub(crate) fn apply_rewrites(
         applied.extend(custom_pool(model)?);
     }
     if rw.flat_conv {
-        applied.extend(flat_conv(model)?);
+        applied.extend(flat_conv(model, rw.band_bytes)?);
     }
     if rw.direct_conv_max_k > 0 {
         applied.extend(direct_conv(model, rw)?);
@@ -482,9 +486,83 @@ fn plain_conv_geometry(model: &TypedModel, node: &TypedNode) -> Option<[usize; 6
 ///
 /// Safety of the reads: every tap offset plus the run length stays inside its channel plane
 /// (checked below); the direct conv's kernel loads nothing past `offsets[t] + len - 1`.
-pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+/// Suggested `band_bytes` (off by default: measured slower, see docs/PERFORMANCE.md). Output
+/// bytes above which a flat convolution followed by a 2x2 pool is cut into row bands, so
+/// each band's output is pooled while still in L2 (conv1: 1.27 MB in one piece).
+pub const BAND_BYTES: usize = 256 * 1024;
+
+/// tract's `DirectSpatialConv` for a `[1, c, 1, lin]` flattened image whose rows are `w` apart,
+/// producing `[1, o, 1, lout]`, tap `(ky, kx)` at offset `ky*w + kx`.
+fn flat_direct_conv(
+    c: usize,
+    lin: usize,
+    o: usize,
+    lout: usize,
+    (kh, kw): (usize, usize),
+    w: usize,
+) -> Result<Option<tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv>, ModelError> {
     use tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv;
-    use tract_onnx::tract_core::ops::cnn::{wire_reshape_bias_for_bin, PatchSpec};
+    use tract_onnx::tract_core::ops::cnn::PatchSpec;
+    // Largest offset read: (lout - 1) + (kh-1)*w + (kw-1) must stay inside the plane.
+    if lout == 0 || kw > w || (lout - 1) + (kh - 1) * w + (kw - 1) >= lin {
+        return Ok(None);
+    }
+    let fmt = DataFormat::NCHW;
+    let in_flat = [1, c, 1, lin];
+    let mut geo = PatchSpec::for_full_shape(fmt, &in_flat)
+        .map_err(rt)?
+        .with_kernel_shape(tvec!(1, kw))
+        .into_patch();
+    let Some(mut zone) = geo.valid_zone_id.and_then(|z| geo.zones.get(z).cloned()) else {
+        return Ok(None);
+    };
+    zone.valid = true;
+    zone.input_zone_offset = 0;
+    zone.output_zone_offset = 0;
+    zone.output_ranges = vec![0..1, 0..lout].into_boxed_slice();
+    zone.output_shape = vec![1, lout].into_boxed_slice();
+    zone.values_offsets = (0..kh)
+        .flat_map(|ky| (0..kw).map(move |kx| (ky * kw + kx, (ky * w + kx) as isize)))
+        .collect::<Vec<_>>()
+        .into_boxed_slice();
+    geo.spec.kernel_shape = tvec!(kh, kw);
+    geo.output_shape = tvec!(1, lout);
+    geo.zones = vec![zone];
+    geo.valid_zone_id = Some(0);
+    let input_shape = fmt.shape(TVec::from(in_flat.to_vec())).map_err(rt)?;
+    let output_shape = fmt.shape(tvec!(1, o, 1, lout)).map_err(rt)?;
+    Ok(Some(DirectSpatialConv::new(geo, input_shape, output_shape)))
+}
+
+/// The monotone activation right after `node` (its only successor), as a fusable [`PoolAct`].
+fn following_act(model: &TypedModel, node: &TypedNode) -> Option<(usize, PoolAct)> {
+    let [succ] = node.outputs.first()?.successors.as_slice() else {
+        return None;
+    };
+    let next = &model.nodes[succ.node];
+    if succ.slot != 0 || !is_monotone_activation(model, next) {
+        return None;
+    }
+    if let Some(ew) = next.op_as::<ElementWiseOp>() {
+        return Some((next.id, PoolAct::ElementWise(ew.clone())));
+    }
+    let c = model
+        .outlet_fact(next.inputs[1])
+        .ok()?
+        .konst
+        .as_ref()?
+        .cast_to_scalar::<f32>()
+        .ok()?;
+    c.is_finite()
+        .then(|| (next.id, PoolAct::MaxConst(c.to_bits())))
+}
+
+pub(crate) fn flat_conv(
+    model: &mut TypedModel,
+    band_bytes: usize,
+) -> Result<Vec<String>, ModelError> {
+    use tract_onnx::tract_core::ops::array::{Slice, TypedConcat};
+    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
     let mut applied = Vec::new();
     if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
         return Ok(applied);
@@ -506,38 +584,22 @@ pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErro
         let (oh, ow) = (h - kh + 1, w - kw + 1);
         let lin = h * w;
         let lout = oh * w - (kw - 1);
-        // Largest offset read: (lout - 1) + (kh-1)*w + (kw-1) = h*w - 1 < lin.
-        if lout == 0 || (lout - 1) + (kh - 1) * w + (kw - 1) >= lin {
-            continue;
-        }
-        let in_flat = [1, c, 1, lin];
-        let out_flat = [1, o, 1, lout];
-        let fmt = DataFormat::NCHW;
-        let mut patch_geo = PatchSpec::for_full_shape(fmt, &in_flat)
-            .map_err(rt)?
-            .with_kernel_shape(tvec!(1, kw))
-            .into_patch();
-        let Some(zone_ix) = patch_geo.valid_zone_id else {
+        let Some(whole) = flat_direct_conv(c, lin, o, lout, (kh, kw), w)? else {
             continue;
         };
-        let Some(mut zone) = patch_geo.zones.get(zone_ix).cloned() else {
-            continue;
+
+        // Banding: only when a 2x2 pool follows and the output would not stay in L2.
+        let pool_next = match node.outputs[0].successors.as_slice() {
+            [s] if model.nodes[s.node].op_is::<MaxPool2x2>() => Some(s.node),
+            _ => None,
         };
-        zone.valid = true;
-        zone.input_zone_offset = 0;
-        zone.output_zone_offset = 0;
-        zone.output_ranges = vec![0..1, 0..lout].into_boxed_slice();
-        zone.output_shape = vec![1, lout].into_boxed_slice();
-        zone.values_offsets = (0..kh)
-            .flat_map(|ky| (0..kw).map(move |kx| (ky * kw + kx, (ky * w + kx) as isize)))
-            .collect::<Vec<_>>()
-            .into_boxed_slice();
-        patch_geo.spec.kernel_shape = tvec!(kh, kw);
-        patch_geo.output_shape = tvec!(1, lout);
-        patch_geo.zones = vec![zone];
-        patch_geo.valid_zone_id = Some(0);
-        let input_shape = fmt.shape(TVec::from(in_flat.to_vec())).map_err(rt)?;
-        let output_shape = fmt.shape(TVec::from(out_flat.to_vec())).map_err(rt)?;
+        let band_rows = {
+            let per_row = o * w * 4;
+            let rows = (band_bytes / per_row.max(1)) & !1; // even
+            rows.clamp(2, oh.max(2))
+        };
+        let banded =
+            band_bytes > 0 && pool_next.is_some() && o * lout * 4 > band_bytes && band_rows < oh;
 
         let mut patch = TypedModelPatch::new("flat-conv");
         let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
@@ -557,22 +619,83 @@ pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErro
             .map_err(rt)?;
         let bias =
             wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
-        let op = DirectSpatialConv::new(patch_geo, input_shape, output_shape);
-        let y = patch
-            .wire_node(format!("{}.flat", node.name), op, &[x, kernel[0], bias])
-            .map_err(rt)?[0];
-        let unflat = FlatRows {
-            rows: oh,
-            row_stride: w,
-            width: ow,
-            pool: false,
-        };
-        let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
-        patch.shunt_outside(model, id.into(), out).map_err(rt)?;
-        applied.push(format!(
-            "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points)",
-            node.name
-        ));
+        if let (true, Some(pool_id)) = (banded, pool_next) {
+            // Each band: input rows [r0, r0 + rows + kh - 1) -> conv -> pool (+ act).
+            let act = following_act(model, &model.nodes[pool_id]);
+            let mut outs = TVec::new();
+            let mut r0 = 0;
+            while r0 < oh {
+                let rows = band_rows.min(oh - r0);
+                let (a, b) = (r0 * w, (r0 + rows + kh - 1) * w);
+                let blin = b - a;
+                let blout = rows * w - (kw - 1);
+                let Some(op) = flat_direct_conv(c, blin, o, blout, (kh, kw), w)? else {
+                    return Err(rt(format!("band geometry of {} does not fit", node.name)));
+                };
+                let xb = patch
+                    .wire_node(
+                        format!("{}.band{r0}.slice", node.name),
+                        Slice::new(3, a, b),
+                        &[x],
+                    )
+                    .map_err(rt)?[0];
+                let yb = patch
+                    .wire_node(
+                        format!("{}.band{r0}", node.name),
+                        op,
+                        &[xb, kernel[0], bias],
+                    )
+                    .map_err(rt)?[0];
+                let fr = FlatRows {
+                    rows,
+                    row_stride: w,
+                    width: ow,
+                    pool: true,
+                    act: act.as_ref().map(|(_, a)| a.clone()),
+                };
+                outs.push(
+                    patch
+                        .wire_node(format!("{}.band{r0}.pool", node.name), fr, &[yb])
+                        .map_err(rt)?[0],
+                );
+                r0 += rows;
+            }
+            let n_bands = outs.len();
+            let out = patch
+                .wire_node(format!("{}.bands", node.name), TypedConcat::new(2), &outs)
+                .map_err(rt)?[0];
+            let replaced = act.as_ref().map_or(pool_id, |(a, _)| *a);
+            patch
+                .shunt_outside(model, replaced.into(), out)
+                .map_err(rt)?;
+            applied.push(format!(
+                "flat-conv-banded: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}) + {}{} in {n_bands} bands of \
+                 {band_rows} rows",
+                node.name,
+                model.nodes[pool_id].name,
+                act.as_ref().map_or(String::new(), |(a, _)| format!(
+                    " + {}",
+                    model.nodes[*a].name
+                )),
+            ));
+        } else {
+            let y = patch
+                .wire_node(format!("{}.flat", node.name), whole, &[x, kernel[0], bias])
+                .map_err(rt)?[0];
+            let unflat = FlatRows {
+                rows: oh,
+                row_stride: w,
+                width: ow,
+                pool: false,
+                act: None,
+            };
+            let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
+            patch.shunt_outside(model, id.into(), out).map_err(rt)?;
+            applied.push(format!(
+                "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points)",
+                node.name
+            ));
+        }
         patch.apply(model).map_err(rt)?;
     }
     // Fuse FlatRows + MaxPool2x2 into one strided pool.
@@ -584,7 +707,7 @@ pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErro
         .collect();
     for id in flats {
         let node = &model.nodes[id];
-        let Some(fr) = node.op_as::<FlatRows>().copied() else {
+        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
             continue;
         };
         let [succ] = node.outputs[0].successors.as_slice() else {
@@ -608,6 +731,38 @@ pub(crate) fn flat_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErro
             .shunt_outside(model, next.id.into(), out)
             .map_err(rt)?;
         applied.push(format!("flat-rows-pool: {} + {}", node.name, next.name));
+        patch.apply(model).map_err(rt)?;
+    }
+    // Fuse the monotone activation that follows a FlatRows pool.
+    let pools: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| {
+            n.op_as::<FlatRows>()
+                .is_some_and(|f| f.pool && f.act.is_none())
+        })
+        .map(|n| n.id)
+        .collect();
+    for id in pools {
+        let node = &model.nodes[id];
+        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
+            continue;
+        };
+        let Some((act_id, act)) = following_act(model, node) else {
+            continue;
+        };
+        let next = &model.nodes[act_id];
+        let mut patch = TypedModelPatch::new("flat-rows-pool-act");
+        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
+        let op = FlatRows {
+            act: Some(act),
+            ..fr
+        };
+        let out = patch.wire_node(&next.name, op, &[x]).map_err(rt)?[0];
+        patch
+            .shunt_outside(model, next.id.into(), out)
+            .map_err(rt)?;
+        applied.push(format!("flat-rows-pool-act: {} + {}", node.name, next.name));
         patch.apply(model).map_err(rt)?;
     }
     Ok(applied)
@@ -694,6 +849,56 @@ fn direct_conv(model: &mut TypedModel, rw: Rewrites) -> Result<Vec<String>, Mode
     Ok(applied)
 }
 
+/// `a > b ? a : b`: one `maxps`, unlike `f32::max` (NaN rules). Inputs are finite here.
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// 2x2/stride-2 max-pool of one plane whose rows lie `rs` apart, into `dst` (`oh` rows of `ow`).
+fn pool_plane(plane: &[f32], rs: usize, ow: usize, dst: &mut [f32], vmax: &mut [f32]) {
+    for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+        let r0 = &plane[2 * oy * rs..][..2 * ow];
+        let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
+        for ((m, a), b) in vmax.iter_mut().zip(r0).zip(r1) {
+            *m = fmax(*a, *b);
+        }
+        for (j, d) in drow.iter_mut().enumerate() {
+            *d = fmax(vmax[2 * j], vmax[2 * j + 1]);
+        }
+    }
+}
+
+/// A monotone activation fused into a pool: tract's own element-wise op (same numerics as the
+/// node it replaces), or `max(x, c)` (relu as decluttered by tract).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PoolAct {
+    /// An element-wise tract op (tanh, leaky relu, sigmoid...).
+    ElementWise(ElementWiseOp),
+    /// `max(x, c)`, `c` stored as its bits (ops must be `Eq`).
+    MaxConst(u32),
+}
+
+impl PoolAct {
+    fn apply(&self, t: &mut Tensor) -> TractResult<()> {
+        match self {
+            PoolAct::ElementWise(op) => op.0.eval_in_place(t, None),
+            PoolAct::MaxConst(bits) => {
+                let c = f32::from_bits(*bits);
+                let mut v = t.try_as_plain_ram_mut()?;
+                for x in v.as_slice_mut::<f32>()? {
+                    *x = fmax(*x, c);
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Custom op: 2x2 / stride 2 max-pool, NCHW f32, no padding (floor).
 // ---------------------------------------------------------------------------------------------
@@ -733,16 +938,7 @@ impl EvalOp for MaxPool2x2 {
         let mut out = vec![0.0f32; n * c * oh * ow];
         let mut vmax = vec![0.0f32; 2 * ow];
         for (plane, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(oh * ow)) {
-            for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
-                let r0 = &plane[2 * oy * w..][..2 * ow];
-                let r1 = &plane[(2 * oy + 1) * w..][..2 * ow];
-                for ((m, a), b) in vmax.iter_mut().zip(r0).zip(r1) {
-                    *m = a.max(*b);
-                }
-                for (d, pair) in drow.iter_mut().zip(vmax.chunks_exact(2)) {
-                    *d = pair[0].max(pair[1]);
-                }
-            }
+            pool_plane(plane, w, ow, dst, &mut vmax);
         }
         let t = tract_ndarray::Array4::from_shape_vec((n, c, oh, ow), out)?;
         Ok(tvec!(t.into_tensor().into_tvalue()))
@@ -776,7 +972,7 @@ impl TypedOp for MaxPool2x2 {
 /// Input `[1, C, 1, L]`: per channel, `rows` rows of `row_stride` values (the last row may be
 /// short by `row_stride - width`), of which the first `width` are valid. Output NCHW
 /// `[1, C, rows, width]`, or with `pool` its 2x2/stride-2 max-pool `[1, C, rows/2, width/2]`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FlatRows {
     /// Valid rows.
     pub rows: usize,
@@ -786,6 +982,8 @@ pub struct FlatRows {
     pub width: usize,
     /// Whether to max-pool 2x2/2 on the way.
     pub pool: bool,
+    /// A monotone activation applied to the output.
+    pub act: Option<PoolAct>,
 }
 
 impl FlatRows {
@@ -801,7 +999,11 @@ impl FlatRows {
 impl Op for FlatRows {
     fn name(&self) -> StaticName {
         if self.pool {
-            "FlatRowsMaxPool2x2".into()
+            if self.act.is_some() {
+                "FlatRowsMaxPool2x2Act".into()
+            } else {
+                "FlatRowsMaxPool2x2".into()
+            }
         } else {
             "FlatRows".into()
         }
@@ -844,23 +1046,20 @@ impl EvalOp for FlatRows {
         let mut out = vec![0.0f32; c * oh * ow];
         let mut vmax = vec![0.0f32; 2 * ow];
         for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
-            for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
-                if self.pool {
-                    let r0 = &plane[2 * oy * rs..][..2 * ow];
-                    let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
-                    for ((m, a), b) in vmax.iter_mut().zip(r0).zip(r1) {
-                        *m = a.max(*b);
-                    }
-                    for (d, pair) in drow.iter_mut().zip(vmax.chunks_exact(2)) {
-                        *d = pair[0].max(pair[1]);
-                    }
-                } else {
+            if self.pool {
+                pool_plane(plane, rs, ow, dst, &mut vmax);
+            } else {
+                for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
                     drow.copy_from_slice(&plane[oy * rs..][..ow]);
                 }
             }
         }
-        let t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?;
-        Ok(tvec!(t.into_tensor().into_tvalue()))
+        let mut t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?.into_tensor();
+        if let Some(act) = &self.act {
+            act.apply(&mut t)?;
+        }
+        let t = t;
+        Ok(tvec!(t.into_tvalue()))
     }
 }
 
@@ -962,7 +1161,9 @@ pub(crate) mod tests {
             );
             assert_eq!(applied.matches("maxpool-2x2").count(), 4, "{applied}");
             assert_eq!(applied.matches("flat-conv").count(), 4, "{applied}");
-            assert_eq!(applied.matches("flat-rows-pool").count(), 4, "{applied}");
+            let pools_done = applied.matches("flat-rows-pool-act:").count()
+                + applied.matches("flat-conv-banded").count();
+            assert_eq!(pools_done, 4, "{applied}");
             let mut spread = Vec::new();
             for seed in 0..4 {
                 let x = random_input(seed);
@@ -1001,6 +1202,7 @@ pub(crate) mod tests {
             direct_conv_max_k: 0,
             direct_conv_min_w: 40,
             flat_conv: false,
+            band_bytes: 0,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();
@@ -1015,6 +1217,28 @@ pub(crate) mod tests {
             },
             Rewrites {
                 direct_conv_max_k: 512,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                band_bytes: 64 * 1024,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                act_after_pool: true,
+                band_bytes: 64 * 1024,
                 ..off
             },
         ] {
