@@ -382,3 +382,100 @@ impl fmt::Display for BenchReport {
 pub fn contract_only(path: &Path) -> Result<LoadedContract, ModelError> {
     contract::load(path).map(|(_, c)| c)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::runtime::tests::{scratch, shipped};
+
+    #[test]
+    fn check_says_untrained_loudly() {
+        let r = model_check(&CheckArgs { model: shipped() }).unwrap();
+        let text = r.to_string();
+        assert!(text.starts_with("!!! UNTRAINED MODEL"), "{text}");
+        assert!(text.contains(&r.loaded.sha256));
+        assert!(text.contains("[1, 3, 101, 101]"));
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["contract"]["trained"], false);
+    }
+
+    #[test]
+    fn predict_reads_any_size_and_fails_clearly_on_bad_images() {
+        let dir = scratch("predict");
+        let png = dir.join("frame.png");
+        image::RgbImage::from_fn(960, 720, |x, y| {
+            image::Rgb([(x % 256) as u8, (y % 256) as u8, 90])
+        })
+        .save(&png)
+        .unwrap();
+        let small = dir.join("small.png");
+        image::RgbImage::from_pixel(37, 20, image::Rgb([10, 200, 30]))
+            .save(&small)
+            .unwrap();
+        let args = PredictArgs {
+            model: shipped(),
+            images: vec![png.clone(), small],
+            crop: Crop::CentreSquare,
+        };
+        let r = predict(&args).unwrap();
+        assert_eq!(r.predictions.len(), 2);
+        assert_eq!(
+            (r.predictions[0].width, r.predictions[0].height),
+            (960, 720)
+        );
+        for p in &r.predictions {
+            assert!((-1.0..=1.0).contains(&p.prediction.y));
+            assert_eq!(p.turn, Turn::from_error(p.prediction.yaw_error_deg));
+        }
+        assert!(r.to_string().contains("UNTRAINED"));
+        // Same preprocessing as flight: same numbers as doing it by hand.
+        let (rgb, w, h) = read_rgb(&png).unwrap();
+        let t = frame_to_tensor(
+            &rgb,
+            w as usize,
+            h as usize,
+            Crop::CentreSquare,
+            Default::default(),
+        );
+        let mut m = YawModel::load(&shipped()).unwrap();
+        let by_hand = m.predict_tensor(&t.unwrap()).unwrap();
+        assert_eq!(by_hand.y_raw, r.predictions[0].prediction.y_raw);
+
+        let junk = dir.join("junk.png");
+        std::fs::write(&junk, b"not an image").unwrap();
+        for bad in [junk, dir.join("missing.jpg")] {
+            let e = predict(&PredictArgs {
+                images: vec![png.clone(), bad.clone()],
+                ..args.clone()
+            })
+            .unwrap_err();
+            assert!(matches!(e, ModelError::Image { .. }), "{e}");
+            assert!(e.to_string().contains(&bad.display().to_string()));
+        }
+    }
+
+    #[test]
+    fn bench_follows_the_protocol() {
+        let r = bench(&BenchArgs {
+            runs: 21,
+            ..BenchArgs::paper(shipped())
+        })
+        .unwrap();
+        assert_eq!(r.runs, 21);
+        assert!(r.min_ms <= r.p50_ms && r.p50_ms <= r.p99_ms && r.hz > 0.0);
+        assert!(bench(&BenchArgs {
+            runs: 1,
+            ..BenchArgs::paper(shipped())
+        })
+        .is_err());
+        assert_eq!(stats(vec![3.0, 1.0, 2.0]), (2.0, 2.0, 3.0, 1.0));
+    }
+
+    #[test]
+    fn turn_direction_follows_the_sign_convention() {
+        // y < 0: heading < 90°, the way out is right of centre: turn clockwise.
+        assert_eq!(Turn::from_error(30.0), Turn::Clockwise);
+        assert_eq!(Turn::from_error(-30.0), Turn::CounterClockwise);
+        assert_eq!(Turn::from_error(0.2), Turn::Straight);
+    }
+}

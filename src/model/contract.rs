@@ -38,6 +38,12 @@ pub struct Normalisation {
     pub offset: f32,
 }
 
+impl Default for Normalisation {
+    fn default() -> Self {
+        Self::PAPER
+    }
+}
+
 impl Normalisation {
     /// The paper's `x / 127.5 - 1`, mapping 0..=255 onto [-1, 1].
     pub const PAPER: Self = Self {
