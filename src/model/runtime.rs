@@ -423,7 +423,10 @@ fn custom_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
             && pad_ok
             && fact.datum_type == f32::datum_type()
             && fact.rank() == 4
-            && fact.shape.as_concrete().is_some();
+            && fact
+                .shape
+                .as_concrete()
+                .is_some_and(|s| s[2] >= 2 && s[3] >= 2);
         if !eligible {
             continue;
         }
@@ -934,6 +937,10 @@ impl EvalOp for MaxPool2x2 {
         anyhow::ensure!(shape.len() == 4, "MaxPool2x2 needs NCHW, got {shape:?}");
         let (n, c, h, w) = (shape[0], shape[1], shape[2], shape[3]);
         let (oh, ow) = (h / 2, w / 2);
+        anyhow::ensure!(
+            oh > 0 && ow > 0,
+            "MaxPool2x2 needs at least 2x2, got {shape:?}"
+        );
         let view = input.try_as_plain_ram()?;
         let x = view.as_slice::<f32>()?;
         let mut out = vec![0.0f32; n * c * oh * ow];
@@ -1043,6 +1050,7 @@ impl EvalOp for FlatRows {
         let view = input.try_as_plain_ram()?;
         let x = view.as_slice::<f32>()?;
         let (oh, ow) = self.out_hw();
+        anyhow::ensure!(l > 0 && oh > 0 && ow > 0, "FlatRows {self:?}: empty output");
         let mut out = vec![0.0f32; c * oh * ow];
         for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
             if self.pool {
