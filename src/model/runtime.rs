@@ -1098,12 +1098,27 @@ pub(crate) mod tests {
     use rand::{Rng, SeedableRng};
     use std::path::PathBuf;
 
-    /// A fresh scratch directory under the system temp dir.
-    pub(crate) fn scratch(name: &str) -> PathBuf {
+    /// A fresh scratch directory under the system temp dir, removed when dropped.
+    pub(crate) struct Scratch(PathBuf);
+
+    impl std::ops::Deref for Scratch {
+        type Target = Path;
+        fn deref(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    pub(crate) fn scratch(name: &str) -> Scratch {
         let d = std::env::temp_dir().join(format!("tello-yaw-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
-        d
+        Scratch(d)
     }
 
     pub(crate) fn shipped() -> PathBuf {
