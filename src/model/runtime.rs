@@ -48,7 +48,7 @@ pub struct Rewrites {
     pub direct_conv_max_k: usize,
     /// Minimum output row width for the forced direct convolution.
     pub direct_conv_min_w: usize,
-    /// Run convolutions as one long row over the flattened image ([`flat_conv`]): needs the
+    /// Run convolutions as one long row over the flattened image (`flat_conv` below): needs the
     /// direct convolution kernel; `direct_conv_max_k` and `direct_conv_min_w` then do not apply.
     pub flat_conv: bool,
     /// With `flat_conv`: cut a convolution followed by a 2x2 pool into row bands when its
