@@ -10,7 +10,9 @@ use std::time::Instant;
 use anyhow::Context as _;
 use serde::Serialize;
 use tract_onnx::prelude::*;
-use tract_onnx::tract_core::internal::{EvalContext, EvalOp, StaticName, TypedModelPatch, TypedOp};
+use tract_onnx::tract_core::internal::{
+    AxisOp, EvalContext, EvalOp, StaticName, TypedModelPatch, TypedOp,
+};
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
 use tract_onnx::tract_core::ops::cnn::{Conv, MaxPool, PaddingSpec};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
@@ -46,6 +48,12 @@ pub struct Rewrites {
     pub direct_conv_max_k: usize,
     /// Minimum output row width for the forced direct convolution.
     pub direct_conv_min_w: usize,
+    /// Run convolutions as one long row over the flattened image (`flat_conv` below): needs the
+    /// direct convolution kernel; `direct_conv_max_k` and `direct_conv_min_w` then do not apply.
+    pub flat_conv: bool,
+    /// With `flat_conv`: cut a convolution followed by a 2x2 pool into row bands when its
+    /// output exceeds this many bytes (0: never).
+    pub band_bytes: usize,
 }
 
 impl Default for Rewrites {
@@ -55,6 +63,8 @@ impl Default for Rewrites {
             custom_pool: true,
             direct_conv_max_k: 512,
             direct_conv_min_w: 40,
+            flat_conv: true,
+            band_bytes: 0,
         }
     }
 }
@@ -292,6 +302,9 @@ pub(crate) fn apply_rewrites(
     if rw.custom_pool {
         applied.extend(custom_pool(model)?);
     }
+    if rw.flat_conv {
+        applied.extend(flat_conv(model, rw.band_bytes)?);
+    }
     if rw.direct_conv_max_k > 0 {
         applied.extend(direct_conv(model, rw)?);
     }
@@ -410,7 +423,10 @@ fn custom_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
             && pad_ok
             && fact.datum_type == f32::datum_type()
             && fact.rank() == 4
-            && fact.shape.as_concrete().is_some();
+            && fact
+                .shape
+                .as_concrete()
+                .is_some_and(|s| s[2] >= 2 && s[3] >= 2);
         if !eligible {
             continue;
         }
@@ -421,6 +437,335 @@ fn custom_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
             .shunt_outside(model, pool_id.into(), out)
             .map_err(rt)?;
         applied.push(format!("maxpool-2x2: {}", node.name));
+        patch.apply(model).map_err(rt)?;
+    }
+    Ok(applied)
+}
+
+/// The conv kernel is `[O, C, kh, kw]` (OIHW) and the conv is plain: stride 1, dilation 1, no
+/// padding, group 1, f32, NCHW, batch 1, concrete shape, O a multiple of 4.
+fn plain_conv_geometry(model: &TypedModel, node: &TypedNode) -> Option<[usize; 6]> {
+    let conv = node.op_as::<Conv>()?;
+    let x_fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let s = x_fact.shape.as_concrete()?;
+    let spec = &conv.pool_spec;
+    let k = &spec.kernel_shape;
+    let ones = |v: &Option<TVec<usize>>| v.as_ref().is_none_or(|v| v.iter().all(|&x| x == 1));
+    let unpadded = matches!(spec.padding, PaddingSpec::Valid)
+        || matches!(&spec.padding, PaddingSpec::Explicit(b, a) if b.iter().chain(a.iter()).all(|&p| p == 0));
+    let kernel_oihw = model
+        .outlet_fact(node.inputs[1])
+        .ok()?
+        .shape
+        .as_concrete()
+        .is_some_and(|ks| ks == [conv.output_channels(), conv.input_channels(), k[0], k[1]]);
+    let ok = conv.q_params.is_none()
+        && x_fact.datum_type == f32::datum_type()
+        && spec.data_format == DataFormat::NCHW
+        && conv.group == 1
+        && k.len() == 2
+        && s.len() == 4
+        && s[0] == 1
+        && node.inputs.len() == 3
+        && ones(&spec.strides)
+        && ones(&spec.dilations)
+        && unpadded
+        && kernel_oihw
+        && conv.kernel_fmt == tract_onnx::tract_core::ops::cnn::KernelFormat::OIHW
+        && conv.output_channels() % 4 == 0
+        && s[2] >= k[0]
+        && s[3] >= k[1]
+        && k[0] * k[1] >= 2;
+    ok.then(|| [s[1], s[2], s[3], conv.output_channels(), k[0], k[1]])
+}
+
+/// Rewrites each plain convolution as tract's `DirectSpatialConv` over the image flattened to
+/// one row: output point `p = y*W + x` of a `[C, H, W]` input reads `p + ky*W + kx`, so the
+/// whole output is one run of `(H-kh+1)*W - (kw-1)` points (the `kw-1` last columns of each
+/// row are garbage, never read later) instead of `H-kh+1` runs of `W-kw+1`. The kernel's
+/// vector loop then runs at full width instead of spending a third of conv2 in its masked
+/// tail. A [`FlatRows`] op (fused into the next 2x2 max-pool when there is one) drops the
+/// garbage columns.
+///
+/// Safety of the reads: every tap offset plus the run length stays inside its channel plane
+/// (checked below); the direct conv's kernel loads nothing past `offsets[t] + len - 1`.
+/// Suggested `band_bytes` (off by default: measured slower, see docs/PERFORMANCE.md). Output
+/// bytes above which a flat convolution followed by a 2x2 pool is cut into row bands, so
+/// each band's output is pooled while still in L2 (conv1: 1.27 MB in one piece).
+pub const BAND_BYTES: usize = 256 * 1024;
+
+/// tract's `DirectSpatialConv` for a `[1, c, 1, lin]` flattened image whose rows are `w` apart,
+/// producing `[1, o, 1, lout]`, tap `(ky, kx)` at offset `ky*w + kx`.
+fn flat_direct_conv(
+    c: usize,
+    lin: usize,
+    o: usize,
+    lout: usize,
+    (kh, kw): (usize, usize),
+    w: usize,
+) -> Result<Option<tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv>, ModelError> {
+    use tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv;
+    use tract_onnx::tract_core::ops::cnn::PatchSpec;
+    // Largest offset read: (lout - 1) + (kh-1)*w + (kw-1) must stay inside the plane.
+    if lout == 0 || kw > w || (lout - 1) + (kh - 1) * w + (kw - 1) >= lin {
+        return Ok(None);
+    }
+    let fmt = DataFormat::NCHW;
+    let in_flat = [1, c, 1, lin];
+    let mut geo = PatchSpec::for_full_shape(fmt, &in_flat)
+        .map_err(rt)?
+        .with_kernel_shape(tvec!(1, kw))
+        .into_patch();
+    let Some(mut zone) = geo.valid_zone_id.and_then(|z| geo.zones.get(z).cloned()) else {
+        return Ok(None);
+    };
+    zone.valid = true;
+    zone.input_zone_offset = 0;
+    zone.output_zone_offset = 0;
+    zone.output_ranges = vec![0..1, 0..lout].into_boxed_slice();
+    zone.output_shape = vec![1, lout].into_boxed_slice();
+    zone.values_offsets = (0..kh)
+        .flat_map(|ky| (0..kw).map(move |kx| (ky * kw + kx, (ky * w + kx) as isize)))
+        .collect::<Vec<_>>()
+        .into_boxed_slice();
+    geo.spec.kernel_shape = tvec!(kh, kw);
+    geo.output_shape = tvec!(1, lout);
+    geo.zones = vec![zone];
+    geo.valid_zone_id = Some(0);
+    let input_shape = fmt.shape(TVec::from(in_flat.to_vec())).map_err(rt)?;
+    let output_shape = fmt.shape(tvec!(1, o, 1, lout)).map_err(rt)?;
+    Ok(Some(DirectSpatialConv::new(geo, input_shape, output_shape)))
+}
+
+/// The monotone activation right after `node` (its only successor), as a fusable [`PoolAct`].
+fn following_act(model: &TypedModel, node: &TypedNode) -> Option<(usize, PoolAct)> {
+    let [succ] = node.outputs.first()?.successors.as_slice() else {
+        return None;
+    };
+    let next = &model.nodes[succ.node];
+    if succ.slot != 0 || !is_monotone_activation(model, next) {
+        return None;
+    }
+    if let Some(ew) = next.op_as::<ElementWiseOp>() {
+        return Some((next.id, PoolAct::ElementWise(ew.clone())));
+    }
+    let c = model
+        .outlet_fact(next.inputs[1])
+        .ok()?
+        .konst
+        .as_ref()?
+        .cast_to_scalar::<f32>()
+        .ok()?;
+    c.is_finite()
+        .then(|| (next.id, PoolAct::MaxConst(c.to_bits())))
+}
+
+pub(crate) fn flat_conv(
+    model: &mut TypedModel,
+    band_bytes: usize,
+) -> Result<Vec<String>, ModelError> {
+    use tract_onnx::tract_core::ops::array::{Slice, TypedConcat};
+    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
+    let mut applied = Vec::new();
+    if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
+        return Ok(applied);
+    }
+    let convs: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| n.op_is::<Conv>())
+        .map(|n| n.id)
+        .collect();
+    for id in convs {
+        let node = &model.nodes[id];
+        let Some([c, h, w, o, kh, kw]) = plain_conv_geometry(model, node) else {
+            continue;
+        };
+        let Some(conv) = node.op_as::<Conv>() else {
+            continue;
+        };
+        let (oh, ow) = (h - kh + 1, w - kw + 1);
+        let lin = h * w;
+        let lout = oh * w - (kw - 1);
+        let Some(whole) = flat_direct_conv(c, lin, o, lout, (kh, kw), w)? else {
+            continue;
+        };
+
+        // Banding: only when a 2x2 pool follows and the output would not stay in L2.
+        let pool_next = match node.outputs[0].successors.as_slice() {
+            [s] if model.nodes[s.node].op_is::<MaxPool2x2>() => Some(s.node),
+            _ => None,
+        };
+        let band_rows = {
+            let per_row = o * w * 4;
+            let rows = (band_bytes / per_row.max(1)) & !1; // even
+            rows.clamp(2, oh.max(2))
+        };
+        let banded =
+            band_bytes > 0 && pool_next.is_some() && o * lout * 4 > band_bytes && band_rows < oh;
+
+        let mut patch = TypedModelPatch::new("flat-conv");
+        let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
+        let x = patch
+            .wire_node(
+                format!("{}.flatten_rows", node.name),
+                AxisOp::Reshape(
+                    2,
+                    tvec!(h.to_dim(), w.to_dim()),
+                    tvec!(1.to_dim(), lin.to_dim()),
+                ),
+                &[inputs[0]],
+            )
+            .map_err(rt)?[0];
+        let kernel = conv
+            .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
+            .map_err(rt)?;
+        let bias =
+            wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
+        if let (true, Some(pool_id)) = (banded, pool_next) {
+            // Each band: input rows [r0, r0 + rows + kh - 1) -> conv -> pool (+ act).
+            let act = following_act(model, &model.nodes[pool_id]);
+            let mut outs = TVec::new();
+            let mut r0 = 0;
+            while r0 < oh {
+                let rows = band_rows.min(oh - r0);
+                let (a, b) = (r0 * w, (r0 + rows + kh - 1) * w);
+                let blin = b - a;
+                let blout = rows * w - (kw - 1);
+                let Some(op) = flat_direct_conv(c, blin, o, blout, (kh, kw), w)? else {
+                    return Err(rt(format!("band geometry of {} does not fit", node.name)));
+                };
+                let xb = patch
+                    .wire_node(
+                        format!("{}.band{r0}.slice", node.name),
+                        Slice::new(3, a, b),
+                        &[x],
+                    )
+                    .map_err(rt)?[0];
+                let yb = patch
+                    .wire_node(
+                        format!("{}.band{r0}", node.name),
+                        op,
+                        &[xb, kernel[0], bias],
+                    )
+                    .map_err(rt)?[0];
+                let fr = FlatRows {
+                    rows,
+                    row_stride: w,
+                    width: ow,
+                    pool: true,
+                    act: act.as_ref().map(|(_, a)| a.clone()),
+                };
+                outs.push(
+                    patch
+                        .wire_node(format!("{}.band{r0}.pool", node.name), fr, &[yb])
+                        .map_err(rt)?[0],
+                );
+                r0 += rows;
+            }
+            let n_bands = outs.len();
+            let out = patch
+                .wire_node(format!("{}.bands", node.name), TypedConcat::new(2), &outs)
+                .map_err(rt)?[0];
+            let replaced = act.as_ref().map_or(pool_id, |(a, _)| *a);
+            patch
+                .shunt_outside(model, replaced.into(), out)
+                .map_err(rt)?;
+            applied.push(format!(
+                "flat-conv-banded: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}) + {}{} in {n_bands} bands of \
+                 {band_rows} rows",
+                node.name,
+                model.nodes[pool_id].name,
+                act.as_ref().map_or(String::new(), |(a, _)| format!(
+                    " + {}",
+                    model.nodes[*a].name
+                )),
+            ));
+        } else {
+            let y = patch
+                .wire_node(format!("{}.flat", node.name), whole, &[x, kernel[0], bias])
+                .map_err(rt)?[0];
+            let unflat = FlatRows {
+                rows: oh,
+                row_stride: w,
+                width: ow,
+                pool: false,
+                act: None,
+            };
+            let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
+            patch.shunt_outside(model, id.into(), out).map_err(rt)?;
+            applied.push(format!(
+                "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points)",
+                node.name
+            ));
+        }
+        patch.apply(model).map_err(rt)?;
+    }
+    // Fuse FlatRows + MaxPool2x2 into one strided pool.
+    let flats: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| n.op_is::<FlatRows>())
+        .map(|n| n.id)
+        .collect();
+    for id in flats {
+        let node = &model.nodes[id];
+        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
+            continue;
+        };
+        let [succ] = node.outputs[0].successors.as_slice() else {
+            continue;
+        };
+        let next = &model.nodes[succ.node];
+        if !next.op_is::<MaxPool2x2>()
+            || model
+                .output_outlets()
+                .map_err(rt)?
+                .contains(&OutletId::new(id, 0))
+        {
+            continue;
+        }
+        let mut patch = TypedModelPatch::new("flat-rows-pool");
+        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
+        let out = patch
+            .wire_node(&next.name, FlatRows { pool: true, ..fr }, &[x])
+            .map_err(rt)?[0];
+        patch
+            .shunt_outside(model, next.id.into(), out)
+            .map_err(rt)?;
+        applied.push(format!("flat-rows-pool: {} + {}", node.name, next.name));
+        patch.apply(model).map_err(rt)?;
+    }
+    // Fuse the monotone activation that follows a FlatRows pool.
+    let pools: Vec<usize> = model
+        .nodes
+        .iter()
+        .filter(|n| {
+            n.op_as::<FlatRows>()
+                .is_some_and(|f| f.pool && f.act.is_none())
+        })
+        .map(|n| n.id)
+        .collect();
+    for id in pools {
+        let node = &model.nodes[id];
+        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
+            continue;
+        };
+        let Some((act_id, act)) = following_act(model, node) else {
+            continue;
+        };
+        let next = &model.nodes[act_id];
+        let mut patch = TypedModelPatch::new("flat-rows-pool-act");
+        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
+        let op = FlatRows {
+            act: Some(act),
+            ..fr
+        };
+        let out = patch.wire_node(&next.name, op, &[x]).map_err(rt)?[0];
+        patch
+            .shunt_outside(model, next.id.into(), out)
+            .map_err(rt)?;
+        applied.push(format!("flat-rows-pool-act: {} + {}", node.name, next.name));
         patch.apply(model).map_err(rt)?;
     }
     Ok(applied)
@@ -507,6 +852,57 @@ fn direct_conv(model: &mut TypedModel, rw: Rewrites) -> Result<Vec<String>, Mode
     Ok(applied)
 }
 
+/// `a > b ? a : b`: one `maxps`, unlike `f32::max` (NaN rules). Inputs are finite here.
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// 2x2/stride-2 max-pool of one plane whose rows lie `rs` apart, into `dst` (`oh` rows of `ow`).
+/// Written with plain indices, pairs first within each row: measured 24 µs on conv1's output
+/// against 35-45 µs for a vertical-max-then-pairs loop (the vectoriser handles this form).
+fn pool_plane(plane: &[f32], rs: usize, ow: usize, dst: &mut [f32]) {
+    for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+        let r0 = &plane[2 * oy * rs..][..2 * ow];
+        let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
+        for j in 0..ow {
+            let a = fmax(r0[2 * j], r0[2 * j + 1]);
+            let b = fmax(r1[2 * j], r1[2 * j + 1]);
+            drow[j] = fmax(a, b);
+        }
+    }
+}
+
+/// A monotone activation fused into a pool: tract's own element-wise op (same numerics as the
+/// node it replaces), or `max(x, c)` (relu as decluttered by tract).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PoolAct {
+    /// An element-wise tract op (tanh, leaky relu, sigmoid...).
+    ElementWise(ElementWiseOp),
+    /// `max(x, c)`, `c` stored as its bits (ops must be `Eq`).
+    MaxConst(u32),
+}
+
+impl PoolAct {
+    fn apply(&self, t: &mut Tensor) -> TractResult<()> {
+        match self {
+            PoolAct::ElementWise(op) => op.0.eval_in_place(t, None),
+            PoolAct::MaxConst(bits) => {
+                let c = f32::from_bits(*bits);
+                let mut v = t.try_as_plain_ram_mut()?;
+                for x in v.as_slice_mut::<f32>()? {
+                    *x = fmax(*x, c);
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Custom op: 2x2 / stride 2 max-pool, NCHW f32, no padding (floor).
 // ---------------------------------------------------------------------------------------------
@@ -541,21 +937,15 @@ impl EvalOp for MaxPool2x2 {
         anyhow::ensure!(shape.len() == 4, "MaxPool2x2 needs NCHW, got {shape:?}");
         let (n, c, h, w) = (shape[0], shape[1], shape[2], shape[3]);
         let (oh, ow) = (h / 2, w / 2);
+        anyhow::ensure!(
+            oh > 0 && ow > 0,
+            "MaxPool2x2 needs at least 2x2, got {shape:?}"
+        );
         let view = input.try_as_plain_ram()?;
         let x = view.as_slice::<f32>()?;
         let mut out = vec![0.0f32; n * c * oh * ow];
-        let mut vmax = vec![0.0f32; 2 * ow];
         for (plane, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(oh * ow)) {
-            for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
-                let r0 = &plane[2 * oy * w..][..2 * ow];
-                let r1 = &plane[(2 * oy + 1) * w..][..2 * ow];
-                for ((m, a), b) in vmax.iter_mut().zip(r0).zip(r1) {
-                    *m = a.max(*b);
-                }
-                for (d, pair) in drow.iter_mut().zip(vmax.chunks_exact(2)) {
-                    *d = pair[0].max(pair[1]);
-                }
-            }
+            pool_plane(plane, w, ow, dst);
         }
         let t = tract_ndarray::Array4::from_shape_vec((n, c, oh, ow), out)?;
         Ok(tvec!(t.into_tensor().into_tvalue()))
@@ -582,6 +972,125 @@ impl TypedOp for MaxPool2x2 {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Custom op: rows of a flattened conv output back to NCHW, optionally 2x2/2 max-pooled.
+// ---------------------------------------------------------------------------------------------
+
+/// Input `[1, C, 1, L]`: per channel, `rows` rows of `row_stride` values (the last row may be
+/// short by `row_stride - width`), of which the first `width` are valid. Output NCHW
+/// `[1, C, rows, width]`, or with `pool` its 2x2/stride-2 max-pool `[1, C, rows/2, width/2]`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlatRows {
+    /// Valid rows.
+    pub rows: usize,
+    /// Distance between two rows in the input.
+    pub row_stride: usize,
+    /// Valid values per row.
+    pub width: usize,
+    /// Whether to max-pool 2x2/2 on the way.
+    pub pool: bool,
+    /// A monotone activation applied to the output.
+    pub act: Option<PoolAct>,
+}
+
+impl FlatRows {
+    fn out_hw(&self) -> (usize, usize) {
+        if self.pool {
+            (self.rows / 2, self.width / 2)
+        } else {
+            (self.rows, self.width)
+        }
+    }
+}
+
+impl Op for FlatRows {
+    fn name(&self) -> StaticName {
+        if self.pool {
+            if self.act.is_some() {
+                "FlatRowsMaxPool2x2Act".into()
+            } else {
+                "FlatRowsMaxPool2x2".into()
+            }
+        } else {
+            "FlatRows".into()
+        }
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!("{self:?}")])
+    }
+
+    fn as_typed(&self) -> Option<&dyn TypedOp> {
+        Some(self)
+    }
+}
+
+impl EvalOp for FlatRows {
+    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
+        Ok(Some(EvalOp::eval(
+            self,
+            &EvalContext::out_of_plan(),
+            inputs,
+        )?))
+    }
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("FlatRows needs one input")?;
+        let shape = input.shape();
+        anyhow::ensure!(
+            shape.len() == 4 && shape[0] == 1 && shape[2] == 1,
+            "FlatRows input {shape:?}"
+        );
+        let (c, l) = (shape[1], shape[3]);
+        let (rs, w) = (self.row_stride, self.width);
+        anyhow::ensure!(
+            w <= rs && self.rows > 0 && (self.rows - 1) * rs + w <= l,
+            "FlatRows {self:?} does not fit rows of {l}"
+        );
+        let view = input.try_as_plain_ram()?;
+        let x = view.as_slice::<f32>()?;
+        let (oh, ow) = self.out_hw();
+        anyhow::ensure!(l > 0 && oh > 0 && ow > 0, "FlatRows {self:?}: empty output");
+        let mut out = vec![0.0f32; c * oh * ow];
+        for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
+            if self.pool {
+                pool_plane(plane, rs, ow, dst);
+            } else {
+                for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+                    drow.copy_from_slice(&plane[oy * rs..][..ow]);
+                }
+            }
+        }
+        let mut t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?.into_tensor();
+        if let Some(act) = &self.act {
+            act.apply(&mut t)?;
+        }
+        let t = t;
+        Ok(tvec!(t.into_tvalue()))
+    }
+}
+
+impl TypedOp for FlatRows {
+    fn as_op(&self) -> &dyn Op {
+        self
+    }
+
+    fn as_op_mut(&mut self) -> &mut dyn Op {
+        self
+    }
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("FlatRows needs one input")?;
+        let s = x
+            .shape
+            .as_concrete()
+            .context("FlatRows needs a concrete shape")?;
+        anyhow::ensure!(s.len() == 4, "FlatRows needs [1, C, 1, L]");
+        let (oh, ow) = self.out_hw();
+        Ok(tvec!(x.datum_type.fact([s[0], s[1], oh, ow])))
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -589,12 +1098,27 @@ pub(crate) mod tests {
     use rand::{Rng, SeedableRng};
     use std::path::PathBuf;
 
-    /// A fresh scratch directory under the system temp dir.
-    pub(crate) fn scratch(name: &str) -> PathBuf {
+    /// A fresh scratch directory under the system temp dir, removed when dropped.
+    pub(crate) struct Scratch(PathBuf);
+
+    impl std::ops::Deref for Scratch {
+        type Target = Path;
+        fn deref(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    pub(crate) fn scratch(name: &str) -> Scratch {
         let d = std::env::temp_dir().join(format!("tello-yaw-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
-        d
+        Scratch(d)
     }
 
     pub(crate) fn shipped() -> PathBuf {
@@ -658,11 +1182,10 @@ pub(crate) mod tests {
                 "{act:?}\n{applied}"
             );
             assert_eq!(applied.matches("maxpool-2x2").count(), 4, "{applied}");
-            assert_eq!(
-                applied.matches("direct-spatial-conv").count(),
-                2,
-                "{applied}"
-            );
+            assert_eq!(applied.matches("flat-conv").count(), 4, "{applied}");
+            let pools_done = applied.matches("flat-rows-pool-act:").count()
+                + applied.matches("flat-conv-banded").count();
+            assert_eq!(pools_done, 4, "{applied}");
             let mut spread = Vec::new();
             for seed in 0..4 {
                 let x = random_input(seed);
@@ -700,6 +1223,8 @@ pub(crate) mod tests {
             custom_pool: false,
             direct_conv_max_k: 0,
             direct_conv_min_w: 40,
+            flat_conv: false,
+            band_bytes: 0,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();
@@ -714,6 +1239,28 @@ pub(crate) mod tests {
             },
             Rewrites {
                 direct_conv_max_k: 512,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                band_bytes: 64 * 1024,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                custom_pool: true,
+                act_after_pool: true,
+                band_bytes: 64 * 1024,
                 ..off
             },
         ] {
