@@ -1,0 +1,1 @@
+//! 360° dataset (in progress).
