@@ -182,38 +182,48 @@ fn gather(src: &RgbImage, table: &RayTable, yaw_deg: f64, out: &mut [u8]) {
     // u = (lon/2π + yaw/360 + 0.5)·W - 0.5; the yaw shift is reduced to [0, 1) in f64 first.
     let shift = (yaw_deg / 360.0).rem_euclid(1.0) as f32;
     let off = wf * 0.5 - 0.5;
-    for (k, &[u, v]) in table.uv.iter().enumerate() {
+    let stride = 3 * sw;
+    for (&[u, v], o) in table.uv.iter().zip(out.chunks_exact_mut(3)) {
+        // (u + shift) lies in [-0.5, 1.5), so x lies in [-0.5, 2W - 0.5): one conditional wrap each
+        // way suffices (no integer division in the hot loop).
+        // `floor` is a library call on baseline x86-64 (no SSE4.1): x + 1 and y + 1 are positive, so a
+        // truncating cast of them is the floor (+1).
         let x = (u + shift) * wf + off;
-        let xf = x.floor();
-        let fx = x - xf;
-        let mut x0 = (xf as i64) % wi;
+        let xt = ((x + 1.0) as i64) - 1;
+        let fx = x - xt as f32;
+        let mut x0 = xt;
         if x0 < 0 {
             x0 += wi;
+        } else if x0 >= wi {
+            x0 -= wi;
         }
+        let x0 = x0.clamp(0, wi - 1);
         let x1 = if x0 + 1 == wi { 0 } else { x0 + 1 };
         let y = v * hf - 0.5;
-        let yf = y.floor();
-        let yi = yf as i64;
+        let yi = ((y + 1.0) as i64) - 1;
         let (y0, y1, fy) = if yi < 0 {
             (0, 0, 0.0)
         } else if yi >= hmax {
             (hmax, hmax, 0.0)
         } else {
-            (yi, yi + 1, y - yf)
+            (yi, yi + 1, y - yi as f32)
         };
-        let (x0, x1) = (x0 as usize, x1 as usize);
-        let (r0, r1) = (y0 as usize * sw, y1 as usize * sw);
-        let (a, b, c, d) = (3 * (r0 + x0), 3 * (r0 + x1), 3 * (r1 + x0), 3 * (r1 + x1));
+        let (x0, x1) = (3 * x0 as usize, 3 * x1 as usize);
+        let (r0, r1) = (
+            &s[y0 as usize * stride..][..stride],
+            &s[y1 as usize * stride..][..stride],
+        );
+        let (p00, p01) = (&r0[x0..x0 + 3], &r0[x1..x1 + 3]);
+        let (p10, p11) = (&r1[x0..x0 + 3], &r1[x1..x1 + 3]);
         let w00 = (1.0 - fx) * (1.0 - fy);
         let w01 = fx * (1.0 - fy);
         let w10 = (1.0 - fx) * fy;
         let w11 = fx * fy;
-        let o = &mut out[3 * k..3 * k + 3];
         for ch in 0..3 {
-            let val = w00 * f32::from(s[a + ch])
-                + w01 * f32::from(s[b + ch])
-                + w10 * f32::from(s[c + ch])
-                + w11 * f32::from(s[d + ch]);
+            let val = w00 * f32::from(p00[ch])
+                + w01 * f32::from(p01[ch])
+                + w10 * f32::from(p10[ch])
+                + w11 * f32::from(p11[ch]);
             o[ch] = (val + 0.5) as u8;
         }
     }
