@@ -10,6 +10,10 @@
 //! - [`app`]: `fly` wiring: tasks, threads, the control loop, the TUI shell, the shutdown order.
 //! - [`replay`]: recorded streams through the flight's decode -> preprocess -> model path.
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
+//! - [`pano`]: equirect (360°) -> planar views: geometry, anti-aliased resampling, test scenes (pure, imports
+//!   nothing of the project).
+//! - [`dataset`]: 360° dataset manifest, image/video frame sources, the streaming view/label generator
+//!   with augmentation, the `views` extractor and the view benchmark (imports only [`pano`]).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
@@ -18,9 +22,11 @@ pub mod app;
 pub mod cli;
 pub mod commands;
 pub mod control;
+pub mod dataset;
 pub mod flightlog;
 pub mod link;
 pub mod model;
+pub mod pano;
 pub mod replay;
 pub mod sim;
 pub mod tello;

@@ -1,7 +1,7 @@
 //! Terminal UI, as pure code: a plain-data view-model, a renderer and a keymap.
 //!
 //! - [`view`]: [`View`] and its parts, built by the app from its own state.
-//! - [`render`]: [`render()`] draws a [`View`] into a ratatui frame; a pure function.
+//! - [`mod@render`]: [`render::render`] draws a [`View`] into a ratatui frame; a pure function.
 //! - [`keymap`]: [`map_key`] turns crossterm key events into [`Action`]s; [`KEYMAP`]
 //!   documents the bindings (help line, help overlay, README).
 //!
