@@ -37,6 +37,11 @@ pub enum Cmd {
     Fly(FlyArgs),
     /// The simulated drone and `fly` in one command: the whole loop, no drone needed.
     Demo(DemoArgs),
+    /// Extract planar views (PNG + labels.csv) from equirectangular 360° images or videos, at
+    /// explicit yaws or sampled as the training generator does.
+    Views(ViewsArgs),
+    /// Benchmark: planar views per second from a 5760x2880 equirect frame, one core.
+    BenchViews(BenchViewsArgs),
     /// Write a test H.264 stream shaped like the drone's (960x720 Main, GOP 30, SPS+PPS before
     /// every IDR) from the moving test scene, for `sim --video`, `replay` and benchmarks.
     MakeStream(MakeStreamArgs),
@@ -78,6 +83,57 @@ pub struct PredictArgs {
     #[arg(long)]
     pub json: bool,
 }
+
+/// `tello-yaw views`.
+#[derive(Debug, Clone, Args)]
+pub struct ViewsArgs {
+    /// Equirectangular (2:1) JPEG/PNG images or videos.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Output directory (PNG files + labels.csv).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A yaw in degrees from the image centre, + = right (the paper's θ = 90 + yaw). Repeatable.
+    #[arg(long = "yaw", allow_hyphen_values = true)]
+    pub yaws: Vec<f64>,
+    /// Also sample this many views per frame as the generator does (θ ~ U[30°, 150°]).
+    #[arg(long)]
+    pub sample: Option<usize>,
+    /// With --sample: as many back views θ ~ U[210°, 330°] relabelled with --back-mapping.
+    #[arg(long)]
+    pub back: bool,
+    /// Back-view relabelling: rotate (t = θ - 180°), mirror (t = 360° - θ, view flipped), paper.
+    #[arg(long, default_value = "rotate")]
+    pub back_mapping: String,
+    /// Pitch, degrees, + = up.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub pitch: f64,
+    /// Horizontal field of view, degrees.
+    #[arg(long, default_value_t = 90.0)]
+    pub fov: f64,
+    /// Square output size, px.
+    #[arg(long, default_value_t = 600)]
+    pub size: usize,
+    /// Area-resize each view to this size afterwards (e.g. 101).
+    #[arg(long)]
+    pub resize: Option<usize>,
+    /// Keep every N-th video frame.
+    #[arg(long, default_value_t = 10)]
+    pub frame_step: u64,
+    /// Stop after this many frames per input.
+    #[arg(long)]
+    pub max_frames: Option<u64>,
+    /// Seed for --sample.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print a JSON summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `tello-yaw bench-views` (prints a JSON report).
+#[derive(Debug, Clone, Args)]
+pub struct BenchViewsArgs {}
 
 /// `tello-yaw make-stream`.
 #[derive(Debug, Clone, Args)]
@@ -156,7 +212,7 @@ pub struct FlightArgs {
     /// Land after this many seconds in the air.
     #[arg(long)]
     pub max_flight: Option<f64>,
-    /// Write the flight log (JSONL) to DIR/flight-<time>.jsonl.
+    /// Write the flight log (JSONL) to `DIR/flight-TIME.jsonl` (and the raw video as `.h264`).
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
     /// No terminal UI: connect, take off, Auto for SECS, land, print a JSON summary.

@@ -400,7 +400,11 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     if a.frames == 0 || a.frames > 100_000 {
         bail!("--frames must be within 1..=100000");
     }
-    let cfg = EncoderConfig { preset: a.preset.clone(), bitrate_kbps: a.bitrate, ..EncoderConfig::default() };
+    let cfg = EncoderConfig {
+        preset: a.preset.clone(),
+        bitrate_kbps: a.bitrate,
+        ..EncoderConfig::default()
+    };
     let (w, h) = (cfg.width, cfg.height);
     let mut enc = H264Encoder::new(cfg).context("opening libx264")?;
     let mut out = std::io::BufWriter::new(
@@ -414,6 +418,82 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     }
     out.flush()?;
     let kbps = bytes as f64 * 8.0 / (a.frames as f64 / 30.0) / 1000.0;
-    println!("{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps", a.out.display(), a.frames, bytes, kbps);
+    println!(
+        "{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps",
+        a.out.display(),
+        a.frames,
+        bytes,
+        kbps
+    );
+    Ok(())
+}
+
+/// `tello-yaw views`.
+pub fn views(a: crate::cli::ViewsArgs) -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    let back_mapping: crate::dataset::labels::BackMapping = a
+        .back_mapping
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--back-mapping: {e}"))?;
+    if a.yaws.is_empty() && a.sample.is_none() {
+        bail!("give at least one --yaw DEG or --sample N");
+    }
+    let args = crate::dataset::views::ViewsArgs {
+        inputs: a.inputs,
+        out: a.out,
+        yaws_deg: a.yaws,
+        sample: a.sample,
+        back: a.back,
+        back_mapping,
+        pitch_deg: a.pitch,
+        fov_deg: a.fov,
+        size: a.size,
+        resize: a.resize,
+        frame_step: a.frame_step,
+        max_frames: a.max_frames,
+        seed: a.seed,
+        ..crate::dataset::views::ViewsArgs::default()
+    };
+    let show = !a.json && std::io::stderr().is_terminal();
+    let mut progress = |p: &crate::dataset::views::ViewsProgress| {
+        if show {
+            let done = p.inputs_done as f64 / p.inputs_total.max(1) as f64;
+            let bar = "#".repeat((done * 30.0) as usize);
+            eprint!(
+                "\r[{bar:<30}] {}/{} inputs, {} frames, {} views",
+                p.inputs_done, p.inputs_total, p.frames, p.views
+            );
+        }
+    };
+    let r = crate::dataset::views::run_views_with_progress(&args, &mut progress)?;
+    if show {
+        eprintln!();
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{} views from {} frames of {}/{} inputs -> {} (labels: {})",
+            r.views,
+            r.frames,
+            r.inputs_ok,
+            r.inputs,
+            r.out_dir.display(),
+            r.labels_csv.display()
+        );
+        for s in &r.skipped {
+            println!("  skipped {}: {}", s.path.display(), s.reason);
+        }
+    }
+    if r.inputs_ok == 0 {
+        bail!("no input could be read");
+    }
+    Ok(())
+}
+
+/// `tello-yaw bench-views`: prints a JSON report.
+pub fn bench_views(_a: crate::cli::BenchViewsArgs) -> anyhow::Result<()> {
+    let r = crate::dataset::bench::bench_views(&crate::dataset::bench::BenchConfig::default())?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(())
 }

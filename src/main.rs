@@ -52,6 +52,8 @@ fn main() -> ExitCode {
         Cmd::Demo(a) => tello_yaw::commands::demo(a),
         Cmd::Replay(a) => tello_yaw::commands::replay(a),
         Cmd::MakeStream(a) => tello_yaw::commands::make_stream(a),
+        Cmd::Views(a) => tello_yaw::commands::views(a),
+        Cmd::BenchViews(a) => tello_yaw::commands::bench_views(a),
         Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
