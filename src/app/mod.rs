@@ -901,7 +901,8 @@ impl ControlLoop {
                     _ => {}
                 }
             }
-            self.publish(&d, auto_rc);
+            let recent = &latencies[latencies.len().saturating_sub(60)..];
+            self.publish(&d, recent);
         }
         let elapsed = now()
             .saturating_duration_since(started)
@@ -917,7 +918,9 @@ impl ControlLoop {
         }
     }
 
-    fn publish(&self, d: &crate::control::Decision, _auto_rc: Option<(Rc, Instant)>) {
+    fn publish(&self, d: &crate::control::Decision, recent_latencies_us: &[u64]) {
+        let mut recent = recent_latencies_us.to_vec();
+        recent.sort_unstable();
         let pred = self
             .shared
             .pred
@@ -936,7 +939,7 @@ impl ControlLoop {
             forward: self.controller.config().forward,
             manual_speed: self.manual_speed,
             prediction: pred,
-            latency_p50_ms: None,
+            latency_p50_ms: percentile(&recent, 0.5).map(|v| v as f32),
             emergency_armed: armed,
             show_help: self.show_help,
             log: self.lines.clone(),
