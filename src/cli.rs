@@ -169,6 +169,10 @@ pub struct ReplayArgs {
     /// Write one JSON row per frame to this file.
     #[arg(long, value_name = "FILE")]
     pub rows: Option<PathBuf>,
+    /// Skip H.264's deblocking filter and scale with fast bilinear (lower latency, slightly
+    /// different pictures; as `fly --fast-decode`).
+    #[arg(long)]
+    pub fast_decode: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -206,6 +210,10 @@ pub struct FlightArgs {
     /// Largest |rc yaw|.
     #[arg(long, default_value_t = 60)]
     pub max_yaw: i8,
+    /// Skip H.264's deblocking filter and scale with fast bilinear: lower latency, pictures that
+    /// differ slightly from the reference decoder's (see docs/PERFORMANCE.md).
+    #[arg(long)]
+    pub fast_decode: bool,
     /// Fixed rc rate, Hz (in Auto every new prediction is also sent at once).
     #[arg(long, default_value_t = 30.0)]
     pub rc_hz: f64,

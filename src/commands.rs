@@ -64,7 +64,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let cfg = sim_config(&a)?;
     let rt = runtime()?;
     rt.block_on(async move {
-        let server = SimServer::spawn(a.bind, cfg, None)
+        let server = SimServer::spawn(a.bind, cfg, sim_video(&a.video))
             .await
             .with_context(|| format!("binding {}", a.bind))?;
         eprintln!("simulated Tello on {} (Ctrl-C to stop)", server.addr());
@@ -224,6 +224,7 @@ fn fly_config(
             auto_for: Duration::from_secs_f64(f.auto_for),
         }),
         tui: !f.headless,
+        fast_decode: f.fast_decode,
         panic_after: None,
     })
 }
@@ -362,6 +363,7 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
         file: a.file,
         realtime: a.realtime,
         rows: a.rows,
+        fast_decode: a.fast_decode,
     };
     let r = crate::replay::replay(&cfg)?;
     if a.json {

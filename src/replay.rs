@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
-use crate::video::decode::{H264Decoder, PixelFormat, Rect, Target};
+use crate::video::decode::{H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
 
 /// Replay settings.
 #[derive(Debug, Clone)]
@@ -26,6 +26,8 @@ pub struct ReplayConfig {
     pub realtime: bool,
     /// Per-frame rows (JSONL) go here.
     pub rows: Option<PathBuf>,
+    /// Skip the deblocking filter and convert with fast bilinear (the flight's `--fast-decode`).
+    pub fast_decode: bool,
 }
 
 /// Replay failures.
@@ -164,12 +166,18 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
         None => None,
     };
     let realtime = cfg.realtime;
+    let fast = cfg.fast_decode;
     let (tx, rx) = sync_channel::<Decoded>(4);
     let start = Instant::now();
     let decoder = std::thread::Builder::new()
         .name("replay-decode".into())
         .spawn(move || -> Result<(u64, u64, u32, u32, u64), String> {
-            let mut dec = H264Decoder::new().map_err(|e| e.to_string())?;
+            let alg = if fast {
+                ScaleAlgorithm::FastBilinear
+            } else {
+                ScaleAlgorithm::default()
+            };
+            let mut dec = H264Decoder::with_options(alg, fast).map_err(|e| e.to_string())?;
             let (mut errors, mut skipped, mut seen_idr) = (0u64, 0u64, false);
             let (mut w, mut h) = (0, 0);
             let t0 = Instant::now();

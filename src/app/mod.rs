@@ -64,6 +64,8 @@ pub struct FlyConfig {
     pub mission: Option<Mission>,
     /// Run the terminal UI.
     pub tui: bool,
+    /// Skip the deblocking filter, fast-bilinear scaling (lower latency).
+    pub fast_decode: bool,
     /// Panic the control loop after this long (tests of the panic path only).
     pub panic_after: Option<Duration>,
 }
@@ -220,7 +222,14 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     };
 
     // Video: reassembly on the link task, decoding on its own thread.
-    let worker = DecodeWorker::spawn(PipelineConfig::default()).context("starting the decoder")?;
+    let mut pipeline = PipelineConfig {
+        fast_decode: cfg.fast_decode,
+        ..PipelineConfig::default()
+    };
+    if cfg.fast_decode {
+        pipeline.algorithm = crate::video::decode::ScaleAlgorithm::FastBilinear;
+    }
+    let worker = DecodeWorker::spawn(pipeline).context("starting the decoder")?;
     let slot: Arc<FrameSlot> = worker.slot();
     let sender = worker.sender();
     let mut reasm = Reassembler::new(ReassemblerConfig::default());

@@ -230,6 +230,15 @@ impl H264Decoder {
 
     /// Open a decoder that converts with `algorithm`.
     pub fn with_algorithm(algorithm: ScaleAlgorithm) -> Result<Self, DecodeError> {
+        Self::with_options(algorithm, false)
+    }
+
+    /// Open a decoder; `fast` skips H.264's in-loop deblocking filter (`skip_loop_filter=all`).
+    /// That takes a share of the decode time off every frame; the picture differs from the
+    /// reference decoder by deblocking only (blocking edges, drifting within a GOP until the next
+    /// IDR), which a 7x downscale to the network's 101x101 input mostly averages away. Off by
+    /// default; `fly --fast-decode` turns it on. See docs/PERFORMANCE.md for what it buys.
+    pub fn with_options(algorithm: ScaleAlgorithm, fast: bool) -> Result<Self, DecodeError> {
         super::ffmpeg_init().map_err(DecodeError::Open)?;
         let codec = decoder::find(codec::Id::H264)
             .ok_or(DecodeError::Open(ffmpeg::Error::DecoderNotFound))?;
@@ -240,7 +249,11 @@ impl H264Decoder {
             ..Default::default()
         });
         ctx.set_flags(codec::Flags::LOW_DELAY);
-        let dec = ctx.decoder().video().map_err(DecodeError::Open)?;
+        let mut opening = ctx.decoder();
+        if fast {
+            opening.skip_loop_filter(codec::discard::Discard::All);
+        }
+        let dec = opening.video().map_err(DecodeError::Open)?;
         Ok(Self {
             dec,
             frame: frame::Video::empty(),

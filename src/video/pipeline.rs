@@ -31,6 +31,9 @@ pub struct PipelineConfig {
     pub queue: usize,
     /// swscale algorithm.
     pub algorithm: ScaleAlgorithm,
+    /// Skip the in-loop deblocking filter (see [`H264Decoder::with_options`]).
+    #[serde(default)]
+    pub fast_decode: bool,
 }
 
 impl Default for PipelineConfig {
@@ -51,6 +54,7 @@ impl Default for PipelineConfig {
             }),
             queue: 8,
             algorithm: ScaleAlgorithm::default(),
+            fast_decode: false,
         }
     }
 }
@@ -360,7 +364,7 @@ impl DecodeWorker {
         let thread = std::thread::Builder::new()
             .name("video-decode".to_owned())
             .spawn(move || {
-                let dec = match H264Decoder::with_algorithm(cfg.algorithm) {
+                let dec = match H264Decoder::with_options(cfg.algorithm, cfg.fast_decode) {
                     Ok(d) => {
                         let _ = ready_tx.send(Ok(()));
                         d

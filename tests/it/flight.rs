@@ -45,6 +45,7 @@ fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfi
         log_path: log,
         mission: Some(Mission { auto_for }),
         tui: false,
+        fast_decode: false,
         panic_after: None,
     }
 }

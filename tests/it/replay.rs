@@ -34,6 +34,7 @@ fn cfg(file: PathBuf) -> ReplayConfig {
         model: None,
         realtime: false,
         rows: None,
+        fast_decode: false,
     }
 }
 
