@@ -150,6 +150,9 @@ pub struct MakeStreamArgs {
     /// Bitrate, kbit/s (a real Tello: about 2500).
     #[arg(long, default_value_t = 2500)]
     pub bitrate: u32,
+    /// Print nothing.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// `tello-yaw replay`.
@@ -187,6 +190,9 @@ pub struct BenchArgs {
     /// Forward passes (the first is a warm-up).
     #[arg(long, default_value_t = 1001)]
     pub runs: usize,
+    /// Stream for the end-to-end figure (default: 90 generated drone-shaped frames).
+    #[arg(long)]
+    pub stream: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

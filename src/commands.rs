@@ -340,18 +340,77 @@ pub fn predict(a: crate::cli::PredictArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `tello-yaw bench`.
+/// End-to-end figures per frame of `bench`: decode + conversion + inference on a stream.
+#[derive(Debug, Serialize)]
+struct EndToEnd {
+    stream: String,
+    frames: u64,
+    decode_p50_ms: f64,
+    convert_p50_ms: f64,
+    inference_p50_ms: f64,
+    sum_p50_ms: f64,
+    pipelined_fps: f64,
+}
+
+/// `tello-yaw bench`: the paper's protocol on the model, then decode + preprocess + inference per
+/// frame on a stream (`--stream`, or 90 generated frames shaped like the drone's).
 pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
     if a.runs < 2 {
         bail!("--runs must be at least 2 (the first is a warm-up)");
     }
-    let mut args = crate::model::commands::BenchArgs::paper(resolve_model(&a.model.model));
+    let model = resolve_model(&a.model.model);
+    let mut args = crate::model::commands::BenchArgs::paper(model.clone());
     args.runs = a.runs;
     let r = crate::model::commands::bench(&args)?;
+    let (stream, temp) = match &a.stream {
+        Some(p) => (p.clone(), None),
+        None => {
+            let p =
+                std::env::temp_dir().join(format!("tello-yaw-bench-{}.h264", std::process::id()));
+            make_stream(crate::cli::MakeStreamArgs {
+                out: p.clone(),
+                frames: 90,
+                preset: "veryfast".into(),
+                bitrate: 2500,
+                quiet: true,
+            })?;
+            (p.clone(), Some(p))
+        }
+    };
+    let rep = crate::replay::replay(&crate::replay::ReplayConfig {
+        file: stream.clone(),
+        model: Some(model),
+        realtime: false,
+        rows: None,
+        fast_decode: false,
+    });
+    if let Some(t) = temp {
+        let _ = std::fs::remove_file(t);
+    }
+    let rep = rep?;
+    let inf = rep.inference.map_or(0.0, |i| i.p50_ms);
+    let e2e = EndToEnd {
+        stream: stream.display().to_string(),
+        frames: rep.frames_decoded,
+        decode_p50_ms: rep.decode.p50_ms,
+        convert_p50_ms: rep.convert.p50_ms,
+        inference_p50_ms: inf,
+        sum_p50_ms: rep.decode.p50_ms + rep.convert.p50_ms + inf,
+        pipelined_fps: rep.fps,
+    };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "inference": r, "end_to_end": e2e })
+            )?
+        );
     } else {
         println!("{r}");
+        println!(
+            "end to end per frame ({} frames of {}): decode {:.2} + convert {:.2} + inference {:.2} = {:.2} ms (p50s); {:.0} frames/s pipelined",
+            e2e.frames, e2e.stream, e2e.decode_p50_ms, e2e.convert_p50_ms, e2e.inference_p50_ms, e2e.sum_p50_ms, e2e.pipelined_fps
+        );
     }
     Ok(())
 }

@@ -156,3 +156,41 @@ async fn panic_in_control_loop_still_lands() {
     assert_eq!(sim.snapshot().phase, Phase::Ground);
     sim.shutdown().await;
 }
+
+/// A network that always answers heading `t`: all weights 0, the head's bias atanh((t - 90)/60).
+fn constant_model(dir: &std::path::Path, t: f32) -> PathBuf {
+    use tello_yaw::model::contract::ModelContract;
+    use tello_yaw::model::onnx::{write_model, Activation, TrailNetWeights};
+    let mut w = TrailNetWeights::seeded_uniform(Activation::Tanh, 1, 0.0);
+    w.fc2_bias = vec![((t - 90.0) / 60.0).atanh()];
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join(format!("constant-{t}.onnx"));
+    write_model(&path, &w, ModelContract::paper_defaults("")).unwrap();
+    path
+}
+
+/// The whole chain's sign convention, in the simulator: a way out on the right (t < 90) must turn
+/// the drone clockwise (yaw grows), on the left counter-clockwise.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn direction_convention_end_to_end() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let dir = std::env::temp_dir().join(format!("tello-yaw-dir-{}", std::process::id()));
+    for (t, clockwise) in [(60.0f32, true), (120.0, false)] {
+        let sim = sim().await;
+        let mut cfg = config(&sim, Duration::from_secs(3), None);
+        cfg.model = constant_model(&dir, t);
+        let summary = fly(cfg, CancellationToken::new()).await.unwrap();
+        assert!(summary.auto_seconds >= 2.5, "{summary:?}");
+        let yaw = sim.snapshot().pose.yaw;
+        if clockwise {
+            assert!(yaw > 30.0, "t = {t}: expected a clockwise turn, yaw {yaw}");
+        } else {
+            assert!(
+                yaw < -30.0,
+                "t = {t}: expected a counter-clockwise turn, yaw {yaw}"
+            );
+        }
+        sim.shutdown().await;
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
