@@ -12,7 +12,7 @@ use tello_yaw::sim::{Phase, SimConfig, SimServer};
 use tokio_util::sync::CancellationToken;
 
 /// Flights share two cores with everything else; one at a time keeps their timing meaningful.
-static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+pub(crate) static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 fn model() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/yaw-untrained.onnx")

@@ -5,3 +5,4 @@ mod cli;
 mod flight;
 mod link_sim;
 mod replay;
+mod video_loopback;
