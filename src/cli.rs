@@ -46,7 +46,8 @@ pub enum Cmd {
     /// every IDR) from the moving test scene, for `sim --video`, `replay` and benchmarks.
     MakeStream(MakeStreamArgs),
     /// Run a recorded stream (.h264 with or without timing sidecar, or .mp4 etc.) through the
-    /// flight's decode -> preprocess -> model path, headless.
+    /// flight's decode -> preprocess -> model path, headless; or, given a flight log (.jsonl),
+    /// re-run the controller on its predictions and check it makes the same decisions.
     Replay(ReplayArgs),
     /// Model files: validate and print the contract.
     #[command(subcommand)]

@@ -417,6 +417,32 @@ pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
 
 /// `tello-yaw replay`.
 pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
+    let name = a
+        .file
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if name.ends_with(".jsonl") && !name.ends_with(".h264.jsonl") {
+        // A flight log: re-run the controller on its predictions and compare the decisions.
+        let r = crate::flightlog::rerun_controller(&a.file)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        } else {
+            println!(
+                "{}: {} Auto decisions re-run, {} identical to the flight's",
+                a.file.display(),
+                r.decisions,
+                r.identical
+            );
+            if let Some((seq, logged, now)) = r.first_mismatch {
+                println!("  first difference at frame {seq}: logged rc {logged:?}, re-run {now:?}");
+            }
+        }
+        if r.identical != r.decisions {
+            bail!("the re-run differs from the flight");
+        }
+        return Ok(());
+    }
     let cfg = crate::replay::ReplayConfig {
         model: (!a.no_model).then(|| resolve_model(&a.model.model)),
         file: a.file,

@@ -245,3 +245,89 @@ pub fn read(path: &Path) -> std::io::Result<Vec<serde_json::Value>> {
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect())
 }
+
+/// The outcome of re-running the controller on a flight log.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Rerun {
+    /// Auto decisions that answered a new frame.
+    pub decisions: usize,
+    /// Those whose re-computed `rc` equals the logged one.
+    pub identical: usize,
+    /// The first mismatch: (frame seq, logged rc, re-run rc).
+    pub first_mismatch: Option<(u64, [i8; 4], [i8; 4])>,
+}
+
+/// Errors reading a log for a re-run.
+#[derive(Debug, thiserror::Error)]
+pub enum RerunError {
+    /// Unreadable file.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// Path.
+        path: PathBuf,
+        /// Error.
+        source: std::io::Error,
+    },
+    /// Not a flight log of a known version.
+    #[error("{0}: not a tello-yaw flight log (version {VERSION})")]
+    NotALog(PathBuf),
+}
+
+/// Re-runs the controller on the logged predictions, in order, with the logged settings and the
+/// logged frame times, and compares each Auto decision with the logged `rc`.
+pub fn rerun_controller(path: &Path) -> Result<Rerun, RerunError> {
+    use crate::control::{Controller, ControllerConfig};
+    let lines = read(path).map_err(|source| RerunError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let header = lines
+        .first()
+        .filter(|h| h["type"] == "header" && h["format"] == FORMAT && h["version"] == VERSION);
+    let header = header.ok_or_else(|| RerunError::NotALog(path.to_owned()))?;
+    let cfg: ControllerConfig = serde_json::from_value(header["config"]["controller"].clone())
+        .map_err(|_| RerunError::NotALog(path.to_owned()))?;
+    let mut frames = std::collections::HashMap::new();
+    for l in &lines {
+        if l["type"] == "frame" {
+            if let (Some(seq), Some(deg), Some(arr)) = (
+                l["seq"].as_u64(),
+                l["degrees"].as_f64(),
+                l["arrival_us"].as_u64(),
+            ) {
+                frames.insert(seq, (deg as f32, arr));
+            }
+        }
+    }
+    let base = std::time::Instant::now();
+    let mut ctl = Controller::new(cfg);
+    let mut out = Rerun::default();
+    for l in lines.iter().filter(|l| l["type"] == "control") {
+        let (auto, hold) = (l["mode"] == "Auto", l["mode"] == "Hold");
+        if !auto && !hold {
+            // The flight's controller resets whenever Auto is not engaged (Hold keeps it engaged).
+            ctl.reset();
+            continue;
+        }
+        let Some(seq) = l["frame_seq"].as_u64() else {
+            continue;
+        };
+        let Some(&(deg, arr)) = frames.get(&seq) else {
+            continue;
+        };
+        let (rc, _) = ctl.update(deg, base + Duration::from_micros(arr));
+        if !auto {
+            continue;
+        }
+        let Ok(logged) = serde_json::from_value::<crate::tello::Rc>(l["rc"].clone()) else {
+            continue;
+        };
+        out.decisions += 1;
+        if rc == logged {
+            out.identical += 1;
+        } else if out.first_mismatch.is_none() {
+            out.first_mismatch = Some((seq, logged.values(), rc.values()));
+        }
+    }
+    Ok(out)
+}

@@ -766,7 +766,6 @@ impl ControlLoop {
         let mut link_alarm = false;
         loop {
             let wake = tokio::time::Instant::from_std(next_tick);
-            let mut new_pred = false;
             tokio::select! {
                 biased;
                 _ = cancel.cancelled() => { ended_by = "cancelled".into(); break; }
@@ -775,7 +774,7 @@ impl ControlLoop {
                     if !self.key(k, now(), auto_rc, &done_tx) { ended_by = "quit".into(); break; }
                     next_tick = now();
                 },
-                _ = self.shared.notify.notified() => new_pred = true,
+                _ = self.shared.notify.notified() => {}
                 _ = tokio::time::sleep_until(wake) => {}
             }
             let t = now();
@@ -803,7 +802,7 @@ impl ControlLoop {
                 auto_rc = None;
                 terms = None;
             }
-            let due = t >= next_tick || (new_pred && frame_for_rc.is_some());
+            let due = t >= next_tick || frame_for_rc.is_some();
             if !due {
                 continue;
             }

@@ -104,6 +104,10 @@ async fn headless_mission_flies_auto_and_lands() {
     assert!(lines.iter().any(|l| l["type"] == "link"
         && l["event"]["kind"] == "reply"
         && l["event"]["command"] == "land"));
+    // The log is enough to re-run the controller and get the same decisions.
+    let rerun = tello_yaw::flightlog::rerun_controller(&log).unwrap();
+    assert!(rerun.decisions > 60, "{rerun:?}");
+    assert_eq!(rerun.identical, rerun.decisions, "{rerun:?}");
     let _ = std::fs::remove_dir_all(dir);
     sim.shutdown().await;
 }
@@ -177,9 +181,16 @@ async fn direction_convention_end_to_end() {
     let dir = std::env::temp_dir().join(format!("tello-yaw-dir-{}", std::process::id()));
     for (t, clockwise) in [(60.0f32, true), (120.0, false)] {
         let sim = sim().await;
-        let mut cfg = config(&sim, Duration::from_secs(3), None);
+        let log = dir.join(format!("flight-{t}.jsonl"));
+        let mut cfg = config(&sim, Duration::from_secs(3), Some(log.clone()));
         cfg.model = constant_model(&dir, t);
         let summary = fly(cfg, CancellationToken::new()).await.unwrap();
+        // The rate-limited ramp depends on frame times: the re-run from the log must match it.
+        let rerun = tello_yaw::flightlog::rerun_controller(&log).unwrap();
+        assert!(
+            rerun.decisions > 40 && rerun.identical == rerun.decisions,
+            "{rerun:?}"
+        );
         assert!(summary.auto_seconds >= 2.5, "{summary:?}");
         let yaw = sim.snapshot().pose.yaw;
         if clockwise {
