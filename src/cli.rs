@@ -177,6 +177,10 @@ pub struct ReplayArgs {
     /// different pictures; as `fly --fast-decode`).
     #[arg(long)]
     pub fast_decode: bool,
+    /// FFmpeg frame threads for decoding (throughput; per-frame decode times are only meaningful
+    /// with 1, the flight's low-delay decoder).
+    #[arg(long, default_value_t = 1)]
+    pub decode_threads: usize,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,

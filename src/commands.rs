@@ -383,6 +383,7 @@ pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
         realtime: false,
         rows: None,
         fast_decode: false,
+        decode_threads: 1,
     });
     if let Some(t) = temp {
         let _ = std::fs::remove_file(t);
@@ -449,6 +450,7 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
         realtime: a.realtime,
         rows: a.rows,
         fast_decode: a.fast_decode,
+        decode_threads: a.decode_threads.clamp(1, 16),
     };
     let r = crate::replay::replay(&cfg)?;
     if a.json {

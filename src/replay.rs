@@ -28,6 +28,9 @@ pub struct ReplayConfig {
     pub rows: Option<PathBuf>,
     /// Skip the deblocking filter and convert with fast bilinear (the flight's `--fast-decode`).
     pub fast_decode: bool,
+    /// FFmpeg frame threads (1 = the flight's low-delay decoder; per-frame decode times are only
+    /// meaningful then).
+    pub decode_threads: usize,
 }
 
 /// Replay failures.
@@ -167,6 +170,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     };
     let realtime = cfg.realtime;
     let fast = cfg.fast_decode;
+    let threads = cfg.decode_threads.max(1);
     let (tx, rx) = sync_channel::<Decoded>(4);
     let start = Instant::now();
     let decoder = std::thread::Builder::new()
@@ -177,7 +181,9 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             } else {
                 ScaleAlgorithm::default()
             };
-            let mut dec = H264Decoder::with_options(alg, fast).map_err(|e| e.to_string())?;
+            let mut dec =
+                H264Decoder::with_threads(alg, fast, threads).map_err(|e| e.to_string())?;
+            let mut target = None;
             let (mut errors, mut skipped, mut seen_idr) = (0u64, 0u64, false);
             let (mut w, mut h) = (0, 0);
             let t0 = Instant::now();
@@ -196,6 +202,8 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                 seen_idr = true;
                 let decode = match dec.decode(&au.data) {
                     Ok(d) => d,
+                    // A frame-threaded decoder is still filling up: not an error.
+                    Err(crate::video::decode::DecodeError::NoPicture) if threads > 1 => continue,
                     Err(_) => {
                         errors += 1;
                         continue;
@@ -205,12 +213,12 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                     continue;
                 };
                 (w, h) = (fw, fh);
-                let target = Target {
+                let target = *target.get_or_insert(Target {
                     width: 101,
                     height: 101,
                     format: PixelFormat::Rgb24,
                     crop: Some(Rect::centre_square(fw, fh)),
-                };
+                });
                 match dec.convert(&target) {
                     Ok((img, convert)) => {
                         let d = Decoded {
@@ -225,6 +233,18 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                     }
                     Err(_) => errors += 1,
                 }
+            }
+            if let (true, Some(t)) = (threads > 1, target) {
+                let mut i = units.len() as u64;
+                let _ = dec.flush(&t, &mut |img, convert| {
+                    let _ = tx.send(Decoded {
+                        index: i,
+                        rgb: img.data,
+                        decode_us: 0,
+                        convert_us: convert.as_micros() as u64,
+                    });
+                    i += 1;
+                });
             }
             Ok((errors, skipped, w, h, 0))
         })

@@ -239,16 +239,36 @@ impl H264Decoder {
     /// IDR), which a 7x downscale to the network's 101x101 input mostly averages away. Off by
     /// default; `fly --fast-decode` turns it on. See docs/PERFORMANCE.md for what it buys.
     pub fn with_options(algorithm: ScaleAlgorithm, fast: bool) -> Result<Self, DecodeError> {
+        Self::with_threads(algorithm, fast, 1)
+    }
+
+    /// As [`H264Decoder::with_options`], with `threads` > 1 using FFmpeg frame threading: more
+    /// throughput, but `threads - 1` frames of delay (a picture comes out that many access units
+    /// later; [`H264Decoder::decode`] then returns [`DecodeError::NoPicture`] while it fills up)
+    /// and [`H264Decoder::flush`] to get the last ones. For offline replay, never for flight.
+    pub fn with_threads(
+        algorithm: ScaleAlgorithm,
+        fast: bool,
+        threads: usize,
+    ) -> Result<Self, DecodeError> {
         super::ffmpeg_init().map_err(DecodeError::Open)?;
         let codec = decoder::find(codec::Id::H264)
             .ok_or(DecodeError::Open(ffmpeg::Error::DecoderNotFound))?;
         let mut ctx = codec::context::Context::new_with_codec(codec);
-        ctx.set_threading(codec::threading::Config {
-            kind: codec::threading::Type::None,
-            count: 1,
-            ..Default::default()
-        });
-        ctx.set_flags(codec::Flags::LOW_DELAY);
+        if threads > 1 {
+            ctx.set_threading(codec::threading::Config {
+                kind: codec::threading::Type::Frame,
+                count: threads.min(16),
+                ..Default::default()
+            });
+        } else {
+            ctx.set_threading(codec::threading::Config {
+                kind: codec::threading::Type::None,
+                count: 1,
+                ..Default::default()
+            });
+            ctx.set_flags(codec::Flags::LOW_DELAY);
+        }
         let mut opening = ctx.decoder();
         if fast {
             opening.skip_loop_filter(codec::discard::Discard::All);
@@ -326,6 +346,26 @@ impl H264Decoder {
             return Err(DecodeError::Damaged);
         }
         Ok(())
+    }
+
+    /// End of stream: drains the pictures still inside a frame-threaded decoder, converting each
+    /// to `target` and handing it to `each`. Returns how many came out.
+    pub fn flush(
+        &mut self,
+        target: &Target,
+        each: &mut dyn FnMut(Image, Duration),
+    ) -> Result<usize, DecodeError> {
+        self.dec.send_eof().map_err(DecodeError::Decode)?;
+        let mut n = 0;
+        let mut scratch = frame::Video::empty();
+        while self.dec.receive_frame(&mut scratch).is_ok() {
+            std::mem::swap(&mut self.frame, &mut scratch);
+            self.have_frame = true;
+            let (img, d) = self.convert(target)?;
+            each(img, d);
+            n += 1;
+        }
+        Ok(n)
     }
 
     /// Decode `au` and convert the picture to `target`.

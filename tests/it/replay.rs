@@ -35,6 +35,7 @@ fn cfg(file: PathBuf) -> ReplayConfig {
         realtime: false,
         rows: None,
         fast_decode: false,
+        decode_threads: 1,
     }
 }
 
@@ -47,6 +48,13 @@ fn decodes_every_frame_of_a_recording() {
         (60, 60, 0)
     );
     assert_eq!((r.width, r.height), (960, 720));
+    // Frame-threaded decoding (replay throughput) loses nothing either, the tail included.
+    let r2 = replay(&ReplayConfig {
+        decode_threads: 2,
+        ..cfg(p.clone())
+    })
+    .unwrap();
+    assert_eq!((r2.frames_decoded, r2.decode_errors), (60, 0));
     let _ = std::fs::remove_file(p);
 }
 
