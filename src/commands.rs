@@ -400,7 +400,11 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     if a.frames == 0 || a.frames > 100_000 {
         bail!("--frames must be within 1..=100000");
     }
-    let cfg = EncoderConfig { preset: a.preset.clone(), bitrate_kbps: a.bitrate, ..EncoderConfig::default() };
+    let cfg = EncoderConfig {
+        preset: a.preset.clone(),
+        bitrate_kbps: a.bitrate,
+        ..EncoderConfig::default()
+    };
     let (w, h) = (cfg.width, cfg.height);
     let mut enc = H264Encoder::new(cfg).context("opening libx264")?;
     let mut out = std::io::BufWriter::new(
@@ -414,6 +418,12 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     }
     out.flush()?;
     let kbps = bytes as f64 * 8.0 / (a.frames as f64 / 30.0) / 1000.0;
-    println!("{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps", a.out.display(), a.frames, bytes, kbps);
+    println!(
+        "{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps",
+        a.out.display(),
+        a.frames,
+        bytes,
+        kbps
+    );
     Ok(())
 }

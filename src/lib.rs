@@ -12,6 +12,7 @@
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
+//! - [`world`]: procedural worlds (pure): floor plans, textures, recovery paths, equirect and front-camera renderers.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
 pub mod app;
@@ -26,3 +27,4 @@ pub mod sim;
 pub mod tello;
 pub mod ui;
 pub mod video;
+pub mod world;

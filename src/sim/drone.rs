@@ -178,6 +178,16 @@ struct Maneuver {
     reply_to: SocketAddr,
 }
 
+/// Decides whether a move from one pose to the next hits something (worlds give one). Kept as a
+/// plain predicate so that [`SimDrone`] stays free of any world code.
+pub struct Collider(pub Box<dyn Fn(Pose, Pose) -> bool + Send>);
+
+impl std::fmt::Debug for Collider {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Collider(..)")
+    }
+}
+
 /// The simulated drone.
 #[derive(Debug)]
 pub struct SimDrone {
@@ -209,6 +219,7 @@ pub struct SimDrone {
     auto_lands: u64,
     emergencies: u64,
     collisions: u64,
+    collider: Option<Collider>,
 }
 
 /// Normalises degrees into (-180, 180].
@@ -255,6 +266,7 @@ impl SimDrone {
             auto_lands: 0,
             emergencies: 0,
             collisions: 0,
+            collider: None,
         }
     }
 
@@ -297,6 +309,12 @@ impl SimDrone {
     /// Places the drone (worlds put it at a start pose).
     pub fn set_pose(&mut self, pose: Pose) {
         self.pose = pose;
+    }
+
+    /// Installs (or removes) the wall check run on every move while flying: a move that hits
+    /// is undone and the drone crashes ([`SimDrone::crash`]).
+    pub fn set_collider(&mut self, collider: Option<Collider>) {
+        self.collider = collider;
     }
 
     /// Sets the battery level (fault injection: battery collapse).
@@ -671,13 +689,30 @@ impl SimDrone {
         if let Some(m) = self.maneuver {
             if now >= m.done_at {
                 self.maneuver = None;
+                if self.hits(self.pose, m.target) {
+                    self.crash(now, "collision with a wall during a manoeuvre");
+                    return;
+                }
                 self.pose = m.target;
                 self.last_cmd = now;
                 self.reply(m.reply_to, "ok");
             }
         }
         if self.phase == Phase::Flying {
+            let before = self.pose;
             self.integrate(dt);
+            if self.hits(before, self.pose) {
+                let at = self.pose;
+                self.pose = before;
+                self.crash(
+                    now,
+                    &format!(
+                        "collision with a wall at x {:.0} y {:.0} cm, yaw {:.0}°: motors cut",
+                        at.x, at.y, at.yaw
+                    ),
+                );
+                return;
+            }
             if self.maneuver.is_none()
                 && now.saturating_duration_since(self.last_cmd) >= self.cfg.auto_land_after
             {
@@ -688,6 +723,10 @@ impl SimDrone {
                 self.begin_landing(now, None, "battery empty: landing");
             }
         }
+    }
+
+    fn hits(&self, a: Pose, b: Pose) -> bool {
+        self.collider.as_ref().is_some_and(|c| (c.0)(a, b))
     }
 
     /// First-order response to the sticks, then integration of the pose.
@@ -899,5 +938,33 @@ mod tests {
         assert!(out
             .iter()
             .any(|o| matches!(o, Output::VideoOn { to } if to.port() == 40001)));
+    }
+
+    #[test]
+    fn collider_stops_the_drone_at_the_wall() {
+        let t0 = Instant::now();
+        let cfg = SimConfig {
+            takeoff_time: Duration::from_millis(100),
+            ..SimConfig::default()
+        };
+        let mut d = SimDrone::new(cfg, t0);
+        d.set_collider(Some(Collider(Box::new(|_a, b| b.y > 100.0))));
+        d.handle(t0, addr(), b"command");
+        d.handle(t0, addr(), b"takeoff");
+        let mut t = t0;
+        for _ in 0..10 {
+            t += Duration::from_millis(20);
+            d.step(t);
+        }
+        d.handle(t, addr(), b"rc 0 100 0 0");
+        for _ in 0..300 {
+            t += Duration::from_millis(20);
+            d.step(t);
+        }
+        let s = d.snapshot();
+        assert_eq!(s.collisions, 1);
+        assert_eq!(s.phase, Phase::Ground);
+        assert!(s.pose.y <= 100.0 && s.pose.y > 80.0, "{:?}", s.pose);
+        assert!(d.log().iter().any(|l| l.what.contains("collision")));
     }
 }

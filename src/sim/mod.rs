@@ -6,5 +6,5 @@ pub mod drone;
 pub mod server;
 pub mod video;
 
-pub use drone::{Phase, Pose, SimConfig, SimDrone, SimSnapshot};
+pub use drone::{Collider, Phase, Pose, SimConfig, SimDrone, SimSnapshot};
 pub use server::SimServer;

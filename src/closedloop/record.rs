@@ -1,0 +1,389 @@
+//! Recordings and pictures of worlds (file I/O): equirect PNG frames along a world's recovery
+//! path with the frame centre on the path heading (what the paper's pilots did), as a `drone`
+//! source (80 cm up, small wobble) and a `manual` source (hand-held, 120-160 cm up), listed in the
+//! dataset's `manifest.json` (schema in `docs/WORLDS.md`); and top-down map / trajectory plots.
+
+use std::path::{Path as FsPath, PathBuf};
+
+use image::{Rgb, RgbImage};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::world::{render, Camera, Cell, World, WorldError, CELL_CM};
+
+/// Errors of recording and plotting.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// World generation failed.
+    #[error(transparent)]
+    World(#[from] WorldError),
+    /// A file could not be written or read.
+    #[error("{path}: {err}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        err: std::io::Error,
+    },
+    /// PNG encoding failed.
+    #[error("{path}: {err}")]
+    Image {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        err: String,
+    },
+    /// A manifest could not be parsed or written.
+    #[error("manifest {path}: {err}")]
+    Manifest {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        err: String,
+    },
+    /// Unusable settings.
+    #[error("{0}")]
+    Bad(String),
+}
+
+fn io(path: &FsPath) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
+    move |err| RecordError::Io {
+        path: path.display().to_string(),
+        err,
+    }
+}
+
+/// Writes an RGB24 buffer as PNG.
+pub fn save_png(path: &FsPath, rgb: &[u8], w: usize, h: usize) -> Result<(), RecordError> {
+    let img = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec())
+        .ok_or_else(|| RecordError::Bad(format!("{w}x{h} does not match the buffer")))?;
+    img.save(path).map_err(|e| RecordError::Image {
+        path: path.display().to_string(),
+        err: e.to_string(),
+    })
+}
+
+/// One source of a dataset manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestSource {
+    /// Directory of PNG frames, relative to the manifest.
+    pub path: String,
+    /// `train`, `val` or `test`.
+    pub split: String,
+    /// `drone` or `manual`.
+    pub kind: String,
+    /// Scenario name (one per world).
+    pub scenario: String,
+    /// Yaw of the frame centre relative to the path heading, degrees (0: aligned).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_offset_deg: Option<f64>,
+    /// Number of frames.
+    #[serde(default)]
+    pub frames: usize,
+    /// Frame width, px.
+    #[serde(default)]
+    pub width: usize,
+    /// Frame height, px.
+    #[serde(default)]
+    pub height: usize,
+}
+
+/// A dataset manifest (`manifest.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Schema version (1).
+    pub version: u32,
+    /// The sources.
+    pub sources: Vec<ManifestSource>,
+}
+
+/// The pose of one recorded frame (`poses.json` next to the frames).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FramePose {
+    /// PNG file name.
+    pub file: String,
+    /// Camera pose.
+    pub camera: Camera,
+    /// Arc length along the recovery path, cm.
+    pub path_s_cm: f32,
+    /// The recovery path's heading there, degrees clockwise from north (= the frame centre).
+    pub path_heading_deg: f32,
+}
+
+/// Settings of [`record`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordConfig {
+    /// World seed.
+    pub seed: u64,
+    /// Dataset directory (manifest.json is created or updated there).
+    pub out: PathBuf,
+    /// Frames of the drone recording (the manual one gets half).
+    pub frames: usize,
+    /// Equirect width (height = width / 2).
+    pub width: usize,
+    /// Split override; default from the seed (80 % train, 10 % val, 10 % test).
+    pub split: Option<String>,
+    /// Also write a map of the world with its path here.
+    pub preview: Option<PathBuf>,
+}
+
+/// What [`record`] wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordReport {
+    /// The sources added to the manifest.
+    pub sources: Vec<ManifestSource>,
+    /// The manifest.
+    pub manifest: String,
+    /// Path length, cm.
+    pub path_cm: f32,
+    /// Seconds spent.
+    pub seconds: f64,
+}
+
+/// The split a seed falls in by default (test worlds get no manual source, as in the paper's
+/// drone-only test set).
+pub fn default_split(seed: u64) -> &'static str {
+    match crate::world::texture::hash(seed as i64, 17, 0x5917) % 10 {
+        0 => "test",
+        1 => "val",
+        _ => "train",
+    }
+}
+
+/// Writes the drone and manual recordings of a world and updates the manifest.
+pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
+    let t0 = std::time::Instant::now();
+    if cfg.frames == 0 || cfg.frames > 100_000 {
+        return Err(RecordError::Bad("frames must be 1..=100000".into()));
+    }
+    if cfg.width < 16 || cfg.width > 8192 || cfg.width % 2 != 0 {
+        return Err(RecordError::Bad("width must be even, 16..=8192".into()));
+    }
+    let split = cfg
+        .split
+        .clone()
+        .unwrap_or_else(|| default_split(cfg.seed).to_owned());
+    if !["train", "val", "test"].contains(&split.as_str()) {
+        return Err(RecordError::Bad(format!("split {split} is not train/val/test")));
+    }
+    let world = World::generate(cfg.seed)?;
+    std::fs::create_dir_all(&cfg.out).map_err(io(&cfg.out))?;
+    let scenario = format!("world-{}", cfg.seed);
+    let (w, h) = (cfg.width, cfg.width / 2);
+    let mut kinds = vec![("drone", cfg.frames)];
+    if split != "test" {
+        kinds.push(("manual", (cfg.frames / 2).max(1)));
+    }
+    let mut sources = Vec::new();
+    for (kind, n) in kinds {
+        let name = format!("{scenario}-{kind}");
+        let dir = cfg.out.join(&name);
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ if kind == "drone" { 1 } else { 2 });
+        let len = world.path.length();
+        let mut poses = Vec::new();
+        for k in 0..n {
+            // Stop a little before the opening so the frame is still inside.
+            let s = (len - 40.0).max(0.0) * k as f32 / n.max(2).saturating_sub(1).max(1) as f32;
+            let p = world.path.point_at(s);
+            let heading = world.path.heading_at(s);
+            let (lat, z) = if kind == "drone" {
+                (rng.gen_range(-8.0..8.0), 80.0 + rng.gen_range(-5.0..5.0))
+            } else {
+                (rng.gen_range(-15.0..15.0), rng.gen_range(120.0..160.0))
+            };
+            let r = heading.to_radians();
+            let (mut x, mut y) = (p[0] + r.cos() * lat, p[1] - r.sin() * lat);
+            if world.clearance(x, y) < 20.0 {
+                (x, y) = (p[0], p[1]);
+            }
+            let cam = Camera {
+                x,
+                y,
+                z: z.min(world.params.wall_height_cm - 20.0),
+                yaw: heading,
+            };
+            let rgb = render::equirect(&world, &cam, w, h);
+            let file = format!("frame-{k:05}.png");
+            save_png(&dir.join(&file), &rgb, w, h)?;
+            poses.push(FramePose {
+                file,
+                camera: cam,
+                path_s_cm: s,
+                path_heading_deg: heading,
+            });
+        }
+        let pj = dir.join("poses.json");
+        let text = serde_json::to_string_pretty(&poses).map_err(|e| RecordError::Manifest {
+            path: pj.display().to_string(),
+            err: e.to_string(),
+        })?;
+        std::fs::write(&pj, text).map_err(io(&pj))?;
+        sources.push(ManifestSource {
+            path: name,
+            split: split.clone(),
+            kind: kind.to_owned(),
+            scenario: scenario.clone(),
+            yaw_offset_deg: Some(0.0),
+            frames: n,
+            width: w,
+            height: h,
+        });
+    }
+    let mpath = cfg.out.join("manifest.json");
+    update_manifest(&mpath, &sources)?;
+    if let Some(p) = &cfg.preview {
+        let img = trajectory_plot(&world, &[], 4);
+        img.save(p).map_err(|e| RecordError::Image {
+            path: p.display().to_string(),
+            err: e.to_string(),
+        })?;
+    }
+    Ok(RecordReport {
+        sources,
+        manifest: mpath.display().to_string(),
+        path_cm: world.path.length(),
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Adds (or replaces, by path) sources in a manifest, creating it if needed.
+pub fn update_manifest(path: &FsPath, add: &[ManifestSource]) -> Result<Manifest, RecordError> {
+    let mut m = if path.exists() {
+        let text = std::fs::read_to_string(path).map_err(io(path))?;
+        serde_json::from_str::<Manifest>(&text).map_err(|e| RecordError::Manifest {
+            path: path.display().to_string(),
+            err: e.to_string(),
+        })?
+    } else {
+        Manifest {
+            version: 1,
+            sources: Vec::new(),
+        }
+    };
+    for s in add {
+        m.sources.retain(|o| o.path != s.path);
+        m.sources.push(s.clone());
+    }
+    m.sources.sort_by(|a, b| a.path.cmp(&b.path));
+    let text = serde_json::to_string_pretty(&m).map_err(|e| RecordError::Manifest {
+        path: path.display().to_string(),
+        err: e.to_string(),
+    })?;
+    std::fs::write(path, text).map_err(io(path))?;
+    Ok(m)
+}
+
+fn dot(img: &mut RgbImage, x: i64, y: i64, r: i64, c: [u8; 3]) {
+    for dy in -r..=r {
+        for dx in -r..=r {
+            if dx * dx + dy * dy <= r * r {
+                let (px, py) = (x + dx, y + dy);
+                if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
+                    img.put_pixel(px as u32, py as u32, Rgb(c));
+                }
+            }
+        }
+    }
+}
+
+fn polyline(img: &mut RgbImage, pts: &[[f32; 2]], px: f32, h: u32, r: i64, c: [u8; 3]) {
+    let to = |p: [f32; 2]| (p[0] / CELL_CM * px, h as f32 - p[1] / CELL_CM * px);
+    for w in pts.windows(2) {
+        let (a, b) = (to(w[0]), to(w[1]));
+        let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+        for k in 0..=n {
+            let t = k as f32 / n as f32;
+            dot(
+                img,
+                (a.0 + (b.0 - a.0) * t) as i64,
+                (a.1 + (b.1 - a.1) * t) as i64,
+                r,
+                c,
+            );
+        }
+    }
+}
+
+/// A top-down map (`px` pixels per 25 cm cell, north up): walls dark, floor light, exits green,
+/// the recovery path blue, the start a blue dot; each trajectory in red with a black cross where
+/// it ended in a collision (`(points, crashed)`).
+pub fn trajectory_plot(world: &World, flights: &[(Vec<[f32; 2]>, bool)], px: u32) -> RgbImage {
+    let g = &world.grid;
+    let (w, h) = (g.w as u32 * px, g.h as u32 * px);
+    let mut img = RgbImage::new(w, h);
+    for j in 0..g.h {
+        for i in 0..g.w {
+            let c = match g.get(i as i64, j as i64) {
+                Some(Cell::Wall(_)) => [60, 60, 70],
+                Some(Cell::Exit) => [90, 200, 90],
+                _ => [235, 232, 225],
+            };
+            for y in 0..px {
+                for x in 0..px {
+                    img.put_pixel(i as u32 * px + x, h - 1 - (j as u32 * px + y), Rgb(c));
+                }
+            }
+        }
+    }
+    polyline(&mut img, &world.path.points, px as f32, h, 1, [60, 90, 220]);
+    let to = |p: [f32; 2]| {
+        (
+            (p[0] / CELL_CM * px as f32) as i64,
+            (h as f32 - p[1] / CELL_CM * px as f32) as i64,
+        )
+    };
+    let (sx, sy) = to([world.start.x, world.start.y]);
+    dot(&mut img, sx, sy, 3, [60, 90, 220]);
+    for (traj, crashed) in flights {
+        polyline(&mut img, traj, px as f32, h, 0, [220, 40, 40]);
+        if let Some(&first) = traj.first() {
+            let (x, y) = to(first);
+            dot(&mut img, x, y, 2, [220, 40, 40]);
+        }
+        if let (true, Some(&last)) = (*crashed, traj.last()) {
+            let (x, y) = to(last);
+            for d in -4i64..=4 {
+                dot(&mut img, x + d, y + d, 0, [0, 0, 0]);
+                dot(&mut img, x + d, y - d, 0, [0, 0, 0]);
+            }
+        }
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn record_writes_frames_and_manifest() {
+        let dir = std::env::temp_dir().join(format!("tello-yaw-rec-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = RecordConfig {
+            seed: 4,
+            out: dir.clone(),
+            frames: 3,
+            width: 64,
+            split: Some("train".into()),
+            preview: Some(dir.join("map.png")),
+        };
+        let r = record(&cfg).unwrap();
+        assert_eq!(r.sources.len(), 2);
+        let m: Manifest =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap())
+                .unwrap();
+        assert_eq!(m.sources.len(), 2);
+        assert!(dir.join("world-4-drone/frame-00002.png").exists());
+        assert!(dir.join("world-4-manual/frame-00000.png").exists());
+        assert!(dir.join("map.png").exists());
+        // Recording again replaces, not duplicates.
+        record(&cfg).unwrap();
+        let m: Manifest =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap())
+                .unwrap();
+        assert_eq!(m.sources.len(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
