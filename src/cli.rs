@@ -50,6 +50,100 @@ pub enum Cmd {
     Predict(PredictArgs),
     /// The paper's inference benchmark (Table III protocol: 1001 passes, first is warm-up).
     Bench(BenchArgs),
+    /// Procedural worlds: recordings for the dataset, renders, benchmarks.
+    #[command(subcommand)]
+    World(WorldCmd),
+    /// Complete flights in generated worlds, headless, faster than real time.
+    SimEval(SimEvalArgs),
+}
+
+/// `tello-yaw world ...`.
+#[derive(Debug, Subcommand)]
+pub enum WorldCmd {
+    /// Equirect PNG frames along a world's recovery path (drone and manual sources) + manifest.json.
+    Record {
+        /// World seed.
+        #[arg(long)]
+        seed: u64,
+        /// Dataset directory (manifest.json is created or updated).
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames of the drone recording (the manual one gets half).
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+        /// Equirect width (height = width / 2).
+        #[arg(long, default_value_t = 1024)]
+        width: usize,
+        /// Split (train/val/test); default derived from the seed.
+        #[arg(long)]
+        split: Option<String>,
+        /// Write a map of the world with its recovery path to this PNG.
+        #[arg(long, value_name = "PNG")]
+        preview: Option<PathBuf>,
+    },
+    /// One picture of a world: `equirect`, `front` (960x720 camera) or `map`, at the start or at
+    /// `--at` cm along the recovery path.
+    Render {
+        /// World seed.
+        #[arg(long)]
+        seed: u64,
+        /// What to render.
+        #[arg(long, default_value = "equirect")]
+        kind: String,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Arc length along the recovery path, cm.
+        #[arg(long, default_value_t = 0.0)]
+        at: f32,
+        /// Width (equirect: height = width / 2; front: height = 3/4 width).
+        #[arg(long)]
+        width: Option<usize>,
+    },
+    /// Render and encode throughput on one core.
+    Bench {
+        /// World seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Frames per measurement.
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `tello-yaw sim-eval`.
+#[derive(Debug, Clone, Args)]
+pub struct SimEvalArgs {
+    /// Number of worlds (seeds S, S+1, ...).
+    #[arg(long, default_value_t = 20)]
+    pub worlds: usize,
+    /// First world seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Flights per world (random starts on the recovery path).
+    #[arg(long, default_value_t = 1)]
+    pub starts: usize,
+    /// Who steers: model, straight, oracle, random.
+    #[arg(long, default_value = "oracle")]
+    pub policy: String,
+    /// The model (policy `model`).
+    #[command(flatten)]
+    pub model: ModelArg,
+    /// Constant forward stick (cm/s in the simulator).
+    #[arg(long, default_value_t = 30)]
+    pub speed: i8,
+    /// Camera horizontal FOV, degrees.
+    #[arg(long, default_value_t = 70.0)]
+    pub hfov: f32,
+    /// Print JSON (with per-flight rows).
+    #[arg(long)]
+    pub json: bool,
+    /// Write a top-down trajectory plot per world into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
 }
 
 /// `tello-yaw model ...`.
@@ -187,9 +281,13 @@ pub struct DemoArgs {
     /// Flight settings.
     #[command(flatten)]
     pub flight: FlightArgs,
-    /// Video for the simulated camera: `test` (moving test scene) or a recording to loop.
-    #[arg(long, default_value = "test")]
+    /// Video for the simulated camera: `world` (the world's rendered front camera), `test`
+    /// (moving test scene) or a recording to loop.
+    #[arg(long, default_value = "world")]
     pub video: String,
+    /// Seed of the built-in world the simulated drone flies in (walls stop it).
+    #[arg(long, default_value_t = 1)]
+    pub world: u64,
 }
 
 /// Where the drone is and which local ports to use.
@@ -238,6 +336,9 @@ pub struct SimArgs {
     /// (`.h264` with or without timing sidecar, or any file FFmpeg reads).
     #[arg(long, default_value = "test")]
     pub video: String,
+    /// Fly in the procedural world of this seed: start pose, walls, rendered front camera as video.
+    #[arg(long, value_name = "SEED")]
+    pub world: Option<u64>,
 }
 
 /// `tello-yaw info`.

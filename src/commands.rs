@@ -62,20 +62,44 @@ pub fn sim_config(a: &SimArgs) -> anyhow::Result<SimConfig> {
 /// `tello-yaw sim`: serve until Ctrl-C.
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let cfg = sim_config(&a)?;
+    let world = world_for(a.world)?;
+    let video = match &world {
+        Some(w) => Some(crate::closedloop::source::world_source(
+            w.clone(),
+            crate::closedloop::source::WorldSourceConfig::default(),
+        )),
+        None => sim_video(&a.video),
+    };
     let rt = runtime()?;
     rt.block_on(async move {
-        let server = SimServer::spawn(a.bind, cfg, None)
+        let server = SimServer::spawn(a.bind, cfg, video)
             .await
             .with_context(|| format!("binding {}", a.bind))?;
+        if let Some(w) = &world {
+            place_in_world(&server, w);
+            eprintln!(
+                "world {}: start x {:.0} y {:.0} cm yaw {:.0}°, recovery path {:.1} m, {} exit(s)",
+                w.seed,
+                w.start.x,
+                w.start.y,
+                w.start.yaw,
+                w.path.length() / 100.0,
+                w.exits.len()
+            );
+        }
         eprintln!("simulated Tello on {} (Ctrl-C to stop)", server.addr());
         tokio::signal::ctrl_c()
             .await
             .context("waiting for Ctrl-C")?;
         let snap = server.snapshot();
+        let log = server.log();
         server.shutdown().await;
+        for l in log.iter().filter(|l| l.what.contains("collision")) {
+            eprintln!("  {:8.2} s  {}", l.t, l.what);
+        }
         eprintln!(
-            "stopped: {} datagrams received, battery {:.0} %",
-            snap.commands, snap.battery
+            "stopped: {} datagrams received, battery {:.0} %, {} collision(s)",
+            snap.commands, snap.battery, snap.collisions
         );
         Ok(())
     })
@@ -164,6 +188,27 @@ pub fn resolve_model(flag: &Option<std::path::PathBuf>) -> std::path::PathBuf {
         }
     }
     std::path::PathBuf::from("models/yaw.onnx")
+}
+
+/// The world of `--world SEED`, if given.
+fn world_for(seed: Option<u64>) -> anyhow::Result<Option<std::sync::Arc<crate::world::World>>> {
+    seed.map(|s| {
+        crate::world::World::generate(s)
+            .map(std::sync::Arc::new)
+            .with_context(|| format!("generating world {s}"))
+    })
+    .transpose()
+}
+
+/// Puts the simulated drone at the world's start and lets its walls stop it.
+fn place_in_world(server: &SimServer, w: &std::sync::Arc<crate::world::World>) {
+    server.with_drone(|d| {
+        d.set_pose(crate::closedloop::start_pose(w));
+        d.set_collider(Some(crate::closedloop::world_collider(
+            w.clone(),
+            crate::closedloop::DRONE_RADIUS_CM,
+        )));
+    });
 }
 
 fn sim_video(spec: &str) -> Option<crate::sim::video::VideoSource> {
@@ -293,9 +338,20 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
             ..SimConfig::default()
         };
         let lo = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
-        let server = SimServer::spawn(lo, sim_cfg, sim_video(&a.video))
+        let world = world_for(Some(a.world))?;
+        let video = match (&world, a.video.as_str()) {
+            (Some(w), "world") => Some(crate::closedloop::source::world_source(
+                w.clone(),
+                crate::closedloop::source::WorldSourceConfig::default(),
+            )),
+            (_, spec) => sim_video(spec),
+        };
+        let server = SimServer::spawn(lo, sim_cfg, video)
             .await
             .context("starting the simulator")?;
+        if let Some(w) = &world {
+            place_in_world(&server, w);
+        }
         let cfg = fly_config(&a.flight, LinkConfig::loopback(server.addr()))?;
         let s = fly_until_signal(cfg).await;
         let snap = server.snapshot();
@@ -304,8 +360,8 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
         print_summary(&s, a.flight.json)?;
         if !a.flight.json {
             println!(
-                "  simulator: phase {:?}, yaw {:.0}°, battery {:.0} %",
-                snap.phase, snap.pose.yaw, snap.battery
+                "  simulator: phase {:?}, yaw {:.0}°, battery {:.0} %, world {} collisions {}",
+                snap.phase, snap.pose.yaw, snap.battery, a.world, snap.collisions
             );
         }
         Ok(())
@@ -425,5 +481,170 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
         bytes,
         kbps
     );
+    Ok(())
+}
+
+/// `tello-yaw world ...`.
+pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
+    use crate::cli::WorldCmd;
+    use crate::closedloop::record;
+    use crate::world::{render, Camera, World};
+    match c {
+        WorldCmd::Record {
+            seed,
+            out,
+            frames,
+            width,
+            split,
+            preview,
+        } => {
+            let r = record::record(&record::RecordConfig {
+                seed,
+                out,
+                frames,
+                width,
+                split,
+                preview,
+            })?;
+            for s in &r.sources {
+                println!(
+                    "{}: {} frames {}x{}, {} / {}",
+                    s.path, s.frames, s.width, s.height, s.kind, s.split
+                );
+            }
+            println!(
+                "manifest {} (path {:.1} m, {:.1} s)",
+                r.manifest,
+                r.path_cm / 100.0,
+                r.seconds
+            );
+        }
+        WorldCmd::Render {
+            seed,
+            kind,
+            out,
+            at,
+            width,
+        } => {
+            let w = World::generate(seed).with_context(|| format!("generating world {seed}"))?;
+            let p = w.path.point_at(at);
+            let cam = Camera {
+                x: p[0],
+                y: p[1],
+                z: crate::closedloop::FLIGHT_HEIGHT_CM,
+                yaw: w.path.heading_at(at),
+            };
+            match kind.as_str() {
+                "equirect" => {
+                    let ew = width.unwrap_or(1024);
+                    record::save_png(&out, &render::equirect(&w, &cam, ew, ew / 2), ew, ew / 2)?;
+                }
+                "front" => {
+                    let fw = width.unwrap_or(960);
+                    let fh = fw * 3 / 4;
+                    let img = render::perspective(&w, &cam, fw, fh, crate::world::TELLO_HFOV_DEG);
+                    record::save_png(&out, &img, fw, fh)?;
+                }
+                "map" => {
+                    record::trajectory_plot(&w, &[], 4)
+                        .save(&out)
+                        .with_context(|| format!("writing {}", out.display()))?;
+                }
+                k => bail!("--kind must be equirect, front or map, got {k}"),
+            }
+            println!("{}", out.display());
+        }
+        WorldCmd::Bench { seed, frames, json } => {
+            let r = crate::closedloop::bench(seed, frames.max(1))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("{r}");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `tello-yaw sim-eval`.
+pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
+    use crate::closedloop::eval::{run, EvalConfig, Outcome, Policy};
+    let policy = match a.policy.as_str() {
+        "model" => Policy::Model(resolve_model(&a.model.model)),
+        "straight" => Policy::Straight,
+        "oracle" => Policy::Oracle,
+        "random" => Policy::Random,
+        p => bail!("--policy must be model, straight, oracle or random, got {p}"),
+    };
+    if !(1..=100).contains(&a.speed) {
+        bail!("--speed must be within 1..=100, got {}", a.speed);
+    }
+    if !(a.hfov > 10.0 && a.hfov < 170.0) {
+        bail!("--hfov must be within (10, 170) degrees, got {}", a.hfov);
+    }
+    let mut cfg = EvalConfig {
+        worlds: a.worlds,
+        seed: a.seed,
+        starts: a.starts,
+        policy,
+        hfov_deg: a.hfov,
+        keep_trajectories: a.plots.is_some(),
+        ..EvalConfig::default()
+    };
+    cfg.controller.forward = a.speed;
+    let r = run(&cfg)?;
+    if let Some(dir) = &a.plots {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for k in 0..a.worlds {
+            let seed = a.seed + k as u64;
+            let flights: Vec<(Vec<[f32; 2]>, bool)> = r
+                .rows
+                .iter()
+                .filter(|row| row.world == seed)
+                .map(|row| (row.trajectory.clone(), row.outcome == Outcome::Collision))
+                .collect();
+            let w = crate::world::World::generate(seed)?;
+            let path = dir.join(format!("world-{seed}-{}.png", r.policy));
+            crate::closedloop::record::trajectory_plot(&w, &flights, 3)
+                .save(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("world  start_m  path_m  outcome    secs  flown_m  head_mae  yaw_mae");
+        for row in &r.rows {
+            println!(
+                "{:5}  {:7.1}  {:6.1}  {:9}  {:5.1}  {:7.1}  {:8.1}  {:7.1}",
+                row.world,
+                row.start_s_cm / 100.0,
+                row.path_cm / 100.0,
+                format!("{:?}", row.outcome).to_lowercase(),
+                row.seconds,
+                row.distance_cm / 100.0,
+                row.heading_mae_deg,
+                row.yaw_vs_path_mae_deg
+            );
+        }
+        println!(
+            "policy {}: {} flights in {} worlds, success {:.1} %, collisions {}, timeouts {}, \
+             mean distance before failure {}, heading MAE {:.1}°, yaw-vs-path MAE {:.1}°",
+            r.policy,
+            r.flights,
+            r.worlds,
+            100.0 * r.success_rate,
+            r.collisions,
+            r.timeouts,
+            r.mean_distance_before_failure_cm
+                .map_or("-".into(), |d| format!("{:.1} m", d / 100.0)),
+            r.heading_mae_deg,
+            r.yaw_vs_path_mae_deg
+        );
+        println!(
+            "  {:.0} virtual s in {:.1} wall s ({:.0}x real time)",
+            r.virtual_seconds, r.wall_seconds, r.speedup
+        );
+    }
     Ok(())
 }

@@ -12,11 +12,14 @@
 //! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
+//! - [`closedloop`]: worlds meet the drone: world video source, `sim-eval` flights, recordings and plots
+//!   (the one module importing both control and sim).
 //! - [`world`]: procedural worlds (pure): floor plans, textures, recovery paths, equirect and front-camera renderers.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
 pub mod app;
 pub mod cli;
+pub mod closedloop;
 pub mod commands;
 pub mod control;
 pub mod flightlog;

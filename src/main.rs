@@ -55,6 +55,8 @@ fn main() -> ExitCode {
         Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
+        Cmd::World(c) => tello_yaw::commands::world(c),
+        Cmd::SimEval(a) => tello_yaw::commands::sim_eval(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

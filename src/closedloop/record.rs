@@ -165,7 +165,9 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
         .clone()
         .unwrap_or_else(|| default_split(cfg.seed).to_owned());
     if !["train", "val", "test"].contains(&split.as_str()) {
-        return Err(RecordError::Bad(format!("split {split} is not train/val/test")));
+        return Err(RecordError::Bad(format!(
+            "split {split} is not train/val/test"
+        )));
     }
     let world = World::generate(cfg.seed)?;
     std::fs::create_dir_all(&cfg.out).map_err(io(&cfg.out))?;
@@ -188,7 +190,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
             let s = (len - 40.0).max(0.0) * k as f32 / n.max(2).saturating_sub(1).max(1) as f32;
             let p = world.path.point_at(s);
             let heading = world.path.heading_at(s);
-            let (lat, z) = if kind == "drone" {
+            let (lat, z): (f32, f32) = if kind == "drone" {
                 (rng.gen_range(-8.0..8.0), 80.0 + rng.gen_range(-5.0..5.0))
             } else {
                 (rng.gen_range(-15.0..15.0), rng.gen_range(120.0..160.0))
