@@ -69,7 +69,7 @@ impl WorldParams {
             door_prob: 0.3,
         };
         let brightness = if r.gen_bool(0.7) {
-            r.gen_range(0.6..1.3)
+            r.gen_range(0.6..1.15)
         } else {
             r.gen_range(0.08..0.6)
         };
@@ -361,14 +361,14 @@ fn appearance(p: &WorldParams, r: &mut ChaCha8Rng) -> (Vec<Style>, [Style; 2]) {
 
 /// Light level at a point from the lamps (no shadows): ambient plus inverse-square-ish falloff.
 fn lamp_light(lamps: &[[f32; 2]], h: f32, x: f32, y: f32, z: f32) -> f32 {
-    let mut l = 0.25;
+    let mut l = 0.3;
     for p in lamps {
         let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2) + (h - z).powi(2);
         if d2 < 1.0e6 {
-            l += 0.9 / (1.0 + d2 / (260.0 * 260.0));
+            l += 0.7 / (1.0 + d2 / (260.0 * 260.0));
         }
     }
-    l.min(1.6)
+    l.min(1.1)
 }
 
 impl World {
