@@ -182,17 +182,12 @@ async fn errors_and_foreign_datagrams() {
 #[tokio::test(start_paused = true)]
 async fn timeouts_and_keepalive_in_paused_time() {
     let drone = tokio::net::UdpSocket::bind(lo()).await.unwrap();
-    let link = Link::start(LinkConfig::loopback(drone.local_addr().unwrap()), None)
-        .await
-        .unwrap();
+    let link = Link::start(LinkConfig::loopback(drone.local_addr().unwrap()), None).await.unwrap();
     let t0 = tokio::time::Instant::now();
     let r = link.send(Command::Query(Query::Battery)).await;
     assert!(matches!(r, Err(LinkError::Timeout(_))), "{r:?}");
     let waited = t0.elapsed();
-    assert!(
-        waited >= Duration::from_secs(3) && waited < Duration::from_secs(4),
-        "read timeout is 3 s, waited {waited:?}"
-    );
+    assert!(waited >= Duration::from_secs(3) && waited < Duration::from_secs(4), "read timeout is 3 s, waited {waited:?}");
     let mut buf = [0u8; 64];
     let (n, _) = drone.recv_from(&mut buf).await.unwrap();
     assert_eq!(&buf[..n], b"battery?");
@@ -212,12 +207,7 @@ async fn timeouts_and_keepalive_in_paused_time() {
         }
     }
     assert!(stamps.len() >= 6, "{stamps:?}");
-    assert!(
-        stamps
-            .windows(2)
-            .all(|w| w[1] - w[0] <= Duration::from_millis(5100)),
-        "{stamps:?}"
-    );
+    assert!(stamps.windows(2).all(|w| w[1] - w[0] <= Duration::from_millis(5100)), "{stamps:?}");
     assert!(link.counters().session.keepalives >= 5);
     link.close();
 }
