@@ -16,10 +16,14 @@
 //!   with augmentation, the `views` extractor and the view benchmark (imports only [`pano`]).
 //! - [`ui`]: terminal UI as pure code: view-model, renderer, keymap (no I/O, no other project modules).
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
+//! - [`closedloop`]: worlds meet the drone: world video source, `sim-eval` flights, recordings and plots
+//!   (the one module importing both control and sim).
+//! - [`world`]: procedural worlds (pure): floor plans, textures, recovery paths, equirect and front-camera renderers.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
 pub mod app;
 pub mod cli;
+pub mod closedloop;
 pub mod commands;
 pub mod control;
 pub mod dataset;
@@ -32,3 +36,4 @@ pub mod sim;
 pub mod tello;
 pub mod ui;
 pub mod video;
+pub mod world;

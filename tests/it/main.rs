@@ -6,3 +6,4 @@ mod flight;
 mod link_sim;
 mod replay;
 mod video_loopback;
+mod world_sim;
