@@ -48,7 +48,7 @@ pub fn camera(p: Pose) -> crate::world::Camera {
     }
 }
 
-/// Errors of [`bench`].
+/// Errors of [`bench()`].
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
     /// World generation failed.
