@@ -55,6 +55,89 @@ pub enum Cmd {
     Predict(PredictArgs),
     /// The paper's inference benchmark (Table III protocol: 1001 passes, first is warm-up).
     Bench(BenchArgs),
+    /// Train a TrailNet variant on a 360° dataset directory and export it as ONNX + sidecar
+    /// (needs the `train` feature, on by default).
+    Train(TrainArgs),
+    /// Evaluate models on a dataset's test split (paper metrics, confusion matrix, scatter plot,
+    /// Table II for several models).
+    Eval(EvalArgs),
+}
+
+/// `tello-yaw train`.
+#[derive(Debug, Clone, Args)]
+pub struct TrainArgs {
+    /// Dataset directory with manifest.json (docs/DATASET.md).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Variant: tanh, relu, relu-dropout0.2/0.3/0.5, relu-bn, leaky0.01/0.05/0.1; append
+    /// -class3 for the 3-class head.
+    #[arg(long, default_value = "leaky0.05")]
+    pub variant: String,
+    /// Recipe: paper (SGD 5e-3 x0.95, batch 3, 100 epochs) or fast (Adam 1e-3, batch 16, early stop).
+    #[arg(long, default_value = "fast")]
+    pub recipe: String,
+    /// First seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of runs with seeds seed, seed+1, ... (each in OUT/seed-N).
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
+    /// Override the recipe's epochs.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Override the recipe's batch size.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Override the recipe's learning rate.
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Output directory.
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    /// Continue from OUT/checkpoint.json.
+    #[arg(long)]
+    pub resume: bool,
+    /// Micro-batch threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Views per frame (front, and as many back views for drone sources).
+    #[arg(long)]
+    pub views_per_frame: Option<usize>,
+    /// Keep every N-th video frame.
+    #[arg(long)]
+    pub frame_step: Option<u64>,
+    /// Back-view label mapping: rotate, mirror or paper.
+    #[arg(long, default_value = "rotate")]
+    pub back_mapping: String,
+    /// β of the 3-class split, degrees.
+    #[arg(long, default_value_t = 15.0)]
+    pub beta: f64,
+}
+
+/// `tello-yaw eval`.
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// Models (ONNX with sidecar); several give a Table II.
+    #[arg(long = "model", required = true)]
+    pub models: Vec<PathBuf>,
+    /// Dataset directory with manifest.json.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write scatter plots (PNG) here.
+    #[arg(long)]
+    pub plots: Option<PathBuf>,
+    /// β of the 3-class split, degrees.
+    #[arg(long, default_value_t = 15.0)]
+    pub beta: f64,
+    /// Views per test frame.
+    #[arg(long)]
+    pub views_per_frame: Option<usize>,
+    /// Also evaluate manual test sources (the paper's test set is drone-only).
+    #[arg(long)]
+    pub include_manual: bool,
 }
 
 /// `tello-yaw model ...`.

@@ -497,3 +497,122 @@ pub fn bench_views(_a: crate::cli::BenchViewsArgs) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(())
 }
+
+/// `tello-yaw train`: one run per seed, each in `OUT/seed-N` when several.
+pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
+    #[cfg(not(feature = "train"))]
+    {
+        let _ = a;
+        bail!("this binary was built without the `train` feature (rebuild with default features)");
+    }
+    #[cfg(feature = "train")]
+    {
+        use crate::train::{Recipe, TrainConfig, Variant};
+        let variant = Variant::parse(&a.variant)?;
+        let mut recipe = Recipe::by_name(&a.recipe)?;
+        if let Some(e) = a.epochs {
+            recipe.epochs = e;
+        }
+        if let Some(b) = a.batch {
+            recipe.batch = b;
+        }
+        if let Some(lr) = a.lr {
+            recipe.lr = lr;
+        }
+        let back = crate::dataset::BackMapping::ALL
+            .into_iter()
+            .find(|m| m.as_str() == a.back_mapping)
+            .with_context(|| {
+                format!(
+                    "unknown back mapping {:?} (rotate, mirror, paper)",
+                    a.back_mapping
+                )
+            })?;
+        if a.threads > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            // Parallelism comes from micro-batches; keep candle's matmuls single-threaded.
+            std::env::set_var("RAYON_NUM_THREADS", "1");
+        }
+        let mut summaries = Vec::new();
+        for k in 0..a.seeds.max(1) {
+            let seed = a.seed + k;
+            let out = if a.seeds > 1 {
+                a.out.join(format!("seed-{seed}"))
+            } else {
+                a.out.clone()
+            };
+            let mut cfg = TrainConfig::new(a.data.clone(), variant, recipe.clone(), seed, out);
+            cfg.resume = a.resume;
+            cfg.threads = a.threads.max(1);
+            cfg.beta_deg = a.beta;
+            cfg.generator.back_mapping = back;
+            if let Some(v) = a.views_per_frame {
+                cfg.generator.views_per_frame = v;
+            }
+            if let Some(f) = a.frame_step {
+                cfg.generator.frame_step = f;
+            }
+            eprintln!(
+                "training {} seed {seed}: {}",
+                variant.name(),
+                recipe.describe()
+            );
+            let s = crate::train::train(&cfg, &mut |line| eprintln!("{line}"))
+                .with_context(|| format!("training {} seed {seed}", variant.name()))?;
+            if let Some(t) = &s.test {
+                println!(
+                    "seed {seed}: test RMSE {:.4} ({:.2}°) MAE {:.4} ({:.2}°) R² {:.4}",
+                    t.rmse, t.rmse_deg, t.mae, t.mae_deg, t.r2
+                );
+            }
+            if let Some(c) = &s.test_class3 {
+                println!(
+                    "seed {seed}: test 3-class accuracy {:.4} (β {}°)",
+                    c.accuracy, c.beta_deg
+                );
+            }
+            match &s.model {
+                Some(m) => println!("model: {}", m.display()),
+                None => println!("weights: {}", s.weights.display()),
+            }
+            summaries.push(s);
+        }
+        if summaries.len() > 1 {
+            let p = a.out.join("runs.json");
+            std::fs::write(&p, serde_json::to_string_pretty(&summaries)? + "\n")
+                .with_context(|| format!("writing {}", p.display()))?;
+            println!("all runs: {}", p.display());
+        }
+        Ok(())
+    }
+}
+
+/// `tello-yaw eval`.
+pub fn eval(a: crate::cli::EvalArgs) -> anyhow::Result<()> {
+    let mut cfg = crate::eval::EvalConfig {
+        beta_deg: a.beta,
+        include_manual: a.include_manual,
+        plots: a.plots.clone(),
+        ..Default::default()
+    };
+    if let Some(v) = a.views_per_frame {
+        cfg.generator.views_per_frame = v;
+    }
+    let mut reports = Vec::new();
+    for m in &a.models {
+        reports.push(
+            crate::eval::evaluate_model(m, &a.data, &cfg)
+                .with_context(|| format!("evaluating {}", m.display()))?,
+        );
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    } else {
+        for r in &reports {
+            println!("{}\n", crate::eval::report_markdown(r));
+        }
+        if reports.len() > 1 {
+            println!("## Table II\n\n{}", crate::eval::table_ii(&reports));
+        }
+    }
+    Ok(())
+}

@@ -18,11 +18,16 @@
 //! - [`video`]: H.264 video: datagram reassembly, libx264 test encoder, FFmpeg decoder and scaler, decode worker, recording.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
+//! - [`train`] (feature `train`): candle trainer: variants, fast custom ops, recipes, checkpoints,
+//!   ONNX export with sidecar, synthetic dataset writer (imports [`dataset`], [`model`], [`eval`]).
+//! - [`eval`]: test-split metrics of exported models (paper Table II, confusion matrix, scatter
+//!   PNG, per-scenario breakdown) through the flight runtime (imports [`dataset`], [`model`]).
 pub mod app;
 pub mod cli;
 pub mod commands;
 pub mod control;
 pub mod dataset;
+pub mod eval;
 pub mod flightlog;
 pub mod link;
 pub mod model;
@@ -30,5 +35,7 @@ pub mod pano;
 pub mod replay;
 pub mod sim;
 pub mod tello;
+#[cfg(feature = "train")]
+pub mod train;
 pub mod ui;
 pub mod video;

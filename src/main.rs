@@ -57,6 +57,8 @@ fn main() -> ExitCode {
         Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
+        Cmd::Train(a) => tello_yaw::commands::train(a),
+        Cmd::Eval(a) => tello_yaw::commands::eval(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,432 @@
+//! Evaluation of exported models on a dataset's test split, as in the paper: MSE, RMSE, MAE in
+//! normalised units and degrees (x60), R², the three-class accuracy with its confusion matrix
+//! (β configurable, default 15°), a per-scenario breakdown, a predicted-vs-target scatter PNG like
+//! the paper's Fig. 3 and a Markdown table in the form of its Table II for several models.
+//!
+//! Models run through the flight runtime ([`crate::model::YawModel`], tract), so what is evaluated
+//! is exactly what flies. Needs no candle: available without the `train` feature.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{Batch, Dataset, GeneratorConfig, SampleStream, Skipped, SourceKind, Subset};
+use crate::model::YawModel;
+
+/// Errors of the evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The dataset could not be read.
+    #[error("dataset: {0}")]
+    Dataset(#[from] crate::dataset::DatasetError),
+    /// The model could not be loaded or run.
+    #[error("model: {0}")]
+    Model(#[from] crate::model::ModelError),
+    /// Nothing to evaluate.
+    #[error("{0}")]
+    Empty(String),
+    /// Writing a plot failed.
+    #[error("cannot write {path}: {reason}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Regression metrics; `_deg` values are 60x the normalised ones (degrees = 90 + 60·y).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RegressionMetrics {
+    /// Samples.
+    pub n: usize,
+    /// Mean squared error (normalised units).
+    pub mse: f64,
+    /// sqrt(MSE).
+    pub rmse: f64,
+    /// Mean absolute error.
+    pub mae: f64,
+    /// 1 - SS_res / SS_tot (same in both units).
+    pub r2: f64,
+    /// RMSE in degrees.
+    pub rmse_deg: f64,
+    /// MAE in degrees.
+    pub mae_deg: f64,
+}
+
+/// Degrees per normalised unit.
+pub const DEG_PER_UNIT: f64 = 60.0;
+
+impl RegressionMetrics {
+    /// Adds the metrics to a sidecar map with a prefix (e.g. `test_rmse_deg`).
+    pub fn insert_into(&self, m: &mut BTreeMap<String, f64>, prefix: &str) {
+        for (k, v) in [
+            ("mse", self.mse),
+            ("rmse", self.rmse),
+            ("mae", self.mae),
+            ("r2", self.r2),
+            ("rmse_deg", self.rmse_deg),
+            ("mae_deg", self.mae_deg),
+            ("n", self.n as f64),
+        ] {
+            m.insert(format!("{prefix}{k}"), v);
+        }
+    }
+}
+
+/// Metrics of predictions against targets (normalised units).
+pub fn regression_metrics(pred: &[f32], target: &[f32]) -> RegressionMetrics {
+    let n = pred.len().min(target.len());
+    let nf = n.max(1) as f64;
+    let mean_t = target[..n].iter().map(|&t| f64::from(t)).sum::<f64>() / nf;
+    let (mut se, mut ae, mut tot) = (0.0, 0.0, 0.0);
+    for (&p, &t) in pred[..n].iter().zip(&target[..n]) {
+        let d = f64::from(p) - f64::from(t);
+        se += d * d;
+        ae += d.abs();
+        tot += (f64::from(t) - mean_t).powi(2);
+    }
+    let mse = se / nf;
+    let mae = ae / nf;
+    RegressionMetrics {
+        n,
+        mse,
+        rmse: mse.sqrt(),
+        mae,
+        r2: if tot > 0.0 { 1.0 - se / tot } else { f64::NAN },
+        rmse_deg: mse.sqrt() * DEG_PER_UNIT,
+        mae_deg: mae * DEG_PER_UNIT,
+    }
+}
+
+/// Class names, in index order.
+pub const CLASSES: [&str; 3] = ["left", "straight", "right"];
+
+/// The class of a normalised heading y: with t = 90 + 60·y, left if t - 90° < -β, straight if
+/// |t - 90°| <= β, right otherwise.
+pub fn class_of(y: f32, beta_deg: f64) -> usize {
+    let off = f64::from(y) * DEG_PER_UNIT;
+    if off < -beta_deg {
+        0
+    } else if off <= beta_deg {
+        1
+    } else {
+        2
+    }
+}
+
+/// Three-class accuracy and confusion matrix (`confusion[target][predicted]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClassMetrics {
+    /// β in degrees.
+    pub beta_deg: f64,
+    /// Fraction correct.
+    pub accuracy: f64,
+    /// Rows: target class, columns: predicted class (left, straight, right).
+    pub confusion: [[u64; 3]; 3],
+}
+
+impl ClassMetrics {
+    /// From class indices.
+    pub fn from_classes(pred: &[usize], target: &[usize], beta_deg: f64) -> Self {
+        let mut confusion = [[0u64; 3]; 3];
+        let mut ok = 0u64;
+        for (&p, &t) in pred.iter().zip(target) {
+            confusion[t.min(2)][p.min(2)] += 1;
+            ok += u64::from(p == t);
+        }
+        let n = pred.len().min(target.len()).max(1) as f64;
+        Self {
+            beta_deg,
+            accuracy: ok as f64 / n,
+            confusion,
+        }
+    }
+
+    /// The confusion matrix as Markdown.
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "| target \\ predicted (β = {}°) | left | straight | right |\n|---|---|---|---|\n",
+            self.beta_deg
+        );
+        for (i, row) in self.confusion.iter().enumerate() {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} |\n",
+                CLASSES[i], row[0], row[1], row[2]
+            ));
+        }
+        s
+    }
+}
+
+/// Three-class metrics of regression outputs.
+pub fn class_metrics(pred: &[f32], target: &[f32], beta_deg: f64) -> ClassMetrics {
+    let p: Vec<usize> = pred.iter().map(|&y| class_of(y, beta_deg)).collect();
+    let t: Vec<usize> = target.iter().map(|&y| class_of(y, beta_deg)).collect();
+    ClassMetrics::from_classes(&p, &t, beta_deg)
+}
+
+/// Writes a predicted-vs-target scatter plot (both in degrees, 30..150, with the diagonal and the
+/// ±β band edges) as a PNG, drawn pixel by pixel.
+pub fn scatter_png(
+    path: &Path,
+    pred: &[f32],
+    target: &[f32],
+    beta_deg: f64,
+) -> Result<(), EvalError> {
+    let (size, margin) = (520u32, 40u32);
+    let mut img = image::RgbImage::from_pixel(size, size, image::Rgb([255, 255, 255]));
+    let plot = size - 2 * margin;
+    let to_px = |deg: f64| -> f64 { (deg - 30.0) / 120.0 * f64::from(plot) };
+    let put = |img: &mut image::RgbImage, x: f64, y: f64, c: [u8; 3]| {
+        let (px, py) = (f64::from(margin) + x, f64::from(size - margin) - y);
+        if px >= 0.0 && py >= 0.0 && px < f64::from(size) && py < f64::from(size) {
+            img.put_pixel(px as u32, py as u32, image::Rgb(c));
+        }
+    };
+    // Frame, grid every 30°, diagonal, β lines.
+    for i in 0..=plot {
+        let f = f64::from(i);
+        for g in [30.0, 60.0, 90.0, 120.0, 150.0] {
+            let c = if g == 30.0 || g == 150.0 {
+                [0, 0, 0]
+            } else {
+                [220, 220, 220]
+            };
+            put(&mut img, to_px(g), f, c);
+            put(&mut img, f, to_px(g), c);
+        }
+        put(&mut img, f, f, [120, 120, 120]);
+        for b in [90.0 - beta_deg, 90.0 + beta_deg] {
+            put(&mut img, to_px(b), f, [250, 200, 120]);
+            put(&mut img, f, to_px(b), [250, 200, 120]);
+        }
+    }
+    for (&p, &t) in pred.iter().zip(target) {
+        let (x, y) = (
+            to_px(90.0 + DEG_PER_UNIT * f64::from(t)),
+            to_px(90.0 + DEG_PER_UNIT * f64::from(p.clamp(-1.0, 1.0))),
+        );
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                put(
+                    &mut img,
+                    x + f64::from(dx),
+                    y + f64::from(dy),
+                    [30, 90, 200],
+                );
+            }
+        }
+    }
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| EvalError::Write {
+            path: path.into(),
+            reason: e.to_string(),
+        })
+}
+
+/// Evaluation settings.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    /// β of the three-class split, degrees.
+    pub beta_deg: f64,
+    /// The generator for the test split (augmentation off, fixed seed by default).
+    pub generator: GeneratorConfig,
+    /// Also count manual test sources (the paper's test set is drone-only).
+    pub include_manual: bool,
+    /// Write `<plots>/<model stem>-scatter.png`.
+    pub plots: Option<PathBuf>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            beta_deg: 15.0,
+            generator: GeneratorConfig {
+                augment: crate::dataset::Augment::off(),
+                shuffle_buffer: 0,
+                ..GeneratorConfig::default()
+            },
+            include_manual: false,
+            plots: None,
+        }
+    }
+}
+
+/// The evaluation of one model.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// The model file.
+    pub model: PathBuf,
+    /// Its architecture (from the sidecar).
+    pub architecture: Option<String>,
+    /// The dataset.
+    pub data: PathBuf,
+    /// Overall metrics.
+    pub overall: RegressionMetrics,
+    /// Three-class check.
+    pub class3: ClassMetrics,
+    /// Per scenario.
+    pub per_scenario: BTreeMap<String, RegressionMetrics>,
+    /// The scatter plot, if written.
+    pub scatter: Option<PathBuf>,
+    /// Sources or frames the generator skipped.
+    pub skipped: Vec<Skipped>,
+}
+
+/// Runs `model` over the test split of `data`.
+pub fn evaluate_model(
+    model: &Path,
+    data: &Path,
+    cfg: &EvalConfig,
+) -> Result<EvalReport, EvalError> {
+    let ds = Dataset::open(data)?;
+    let mut m = YawModel::load(model)?;
+    let stream = SampleStream::spawn(&ds, Subset::Test, &cfg.generator)?;
+    let (mut pred, mut target) = (Vec::new(), Vec::new());
+    let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
+    let mut stream = stream;
+    for s in stream.by_ref() {
+        if !cfg.include_manual && s.kind != SourceKind::Drone {
+            continue;
+        }
+        let b = Batch::from_samples(std::slice::from_ref(&s))?;
+        let p = m.predict(&b.data)?.y_raw;
+        pred.push(p);
+        target.push(s.label_y);
+        let e = by_scn.entry(s.scenario.to_string()).or_default();
+        e.0.push(p);
+        e.1.push(s.label_y);
+    }
+    let skipped = stream.report().skipped;
+    if pred.is_empty() {
+        return Err(EvalError::Empty(format!(
+            "{}: the test split yielded no {}samples (mark sources \"split\": \"test\")",
+            data.display(),
+            if cfg.include_manual { "" } else { "drone " }
+        )));
+    }
+    let scatter = match &cfg.plots {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|e| EvalError::Write {
+                path: dir.clone(),
+                reason: e.to_string(),
+            })?;
+            let stem = model
+                .file_stem()
+                .map_or("model".into(), |s| s.to_string_lossy());
+            let p = dir.join(format!("{stem}-scatter.png"));
+            scatter_png(&p, &pred, &target, cfg.beta_deg)?;
+            Some(p)
+        }
+        None => None,
+    };
+    Ok(EvalReport {
+        model: model.into(),
+        architecture: m.contract().contract.architecture.clone(),
+        data: data.into(),
+        overall: regression_metrics(&pred, &target),
+        class3: class_metrics(&pred, &target, cfg.beta_deg),
+        per_scenario: by_scn
+            .into_iter()
+            .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
+            .collect(),
+        scatter,
+        skipped,
+    })
+}
+
+/// One model's report as Markdown.
+pub fn report_markdown(r: &EvalReport) -> String {
+    let o = &r.overall;
+    let mut s = format!(
+        "## {} ({})\n\n{} test samples from {}\n\n| metric | normalised | degrees |\n|---|---|---|\n\
+         | MSE | {:.4} | {:.1} |\n| RMSE | {:.4} | {:.2} |\n| MAE | {:.4} | {:.2} |\n| R² | {:.4} | {:.4} |\n\n\
+         Three-class accuracy: {:.4}\n\n{}\n| scenario | n | RMSE° | MAE° | R² |\n|---|---|---|---|---|\n",
+        r.model.display(),
+        r.architecture.as_deref().unwrap_or("?"),
+        o.n,
+        r.data.display(),
+        o.mse,
+        o.mse * DEG_PER_UNIT * DEG_PER_UNIT,
+        o.rmse,
+        o.rmse_deg,
+        o.mae,
+        o.mae_deg,
+        o.r2,
+        o.r2,
+        r.class3.accuracy,
+        r.class3.markdown()
+    );
+    for (k, m) in &r.per_scenario {
+        s.push_str(&format!(
+            "| {} | {} | {:.2} | {:.2} | {:.4} |\n",
+            if k.is_empty() { "(none)" } else { k },
+            m.n,
+            m.rmse_deg,
+            m.mae_deg,
+            m.r2
+        ));
+    }
+    if let Some(p) = &r.scatter {
+        s.push_str(&format!("\nScatter: {}\n", p.display()));
+    }
+    for k in &r.skipped {
+        s.push_str(&format!("\nskipped {}: {}", k.path.display(), k.reason));
+    }
+    s
+}
+
+/// The paper's Table II for several models (normalised units, plus degrees and 3-class).
+pub fn table_ii(reports: &[EvalReport]) -> String {
+    let mut s = String::from(
+        "| model | MSE | RMSE | MAE | R² | RMSE° | MAE° | 3-class |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in reports {
+        let o = &r.overall;
+        s.push_str(&format!(
+            "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.2} | {:.2} | {:.4} |\n",
+            r.architecture
+                .clone()
+                .unwrap_or_else(|| r.model.display().to_string()),
+            o.mse,
+            o.rmse,
+            o.mae,
+            o.r2,
+            o.rmse_deg,
+            o.mae_deg,
+            r.class3.accuracy
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_match_hand_computation() {
+        let m = regression_metrics(&[0.0, 0.5, -0.5], &[0.0, 1.0, -1.0]);
+        assert!((m.mse - 0.5 / 3.0).abs() < 1e-9);
+        assert!((m.mae - 1.0 / 3.0).abs() < 1e-9);
+        assert!((m.rmse_deg - 60.0 * (0.5f64 / 3.0).sqrt()).abs() < 1e-9);
+        assert!((m.r2 - (1.0 - 0.5 / 2.0)).abs() < 1e-9);
+        assert_eq!(class_of(-0.3, 15.0), 0);
+        assert_eq!(class_of(0.25, 15.0), 1);
+        assert_eq!(class_of(0.26, 15.0), 2);
+        let c = class_metrics(&[-0.5, 0.0, 0.5, 0.5], &[-0.5, 0.0, 0.5, 0.0], 15.0);
+        assert_eq!(c.accuracy, 0.75);
+        assert_eq!(c.confusion[1][2], 1);
+    }
+
+    #[test]
+    fn scatter_is_a_png() {
+        let p = std::env::temp_dir().join(format!("tello-yaw-scatter-{}.png", std::process::id()));
+        scatter_png(&p, &[0.1, -0.4], &[0.0, -0.5], 15.0).unwrap();
+        let img = image::open(&p).unwrap();
+        assert_eq!(img.width(), 520);
+        let _ = std::fs::remove_file(&p);
+    }
+}

@@ -1,0 +1,165 @@
+//! Training TrailNet with candle on the CPU (feature `train`, on by default): the paper's nine
+//! variants and the 3-class sanity-check head ([`net`]), fast custom ops ([`ops`]), the paper's
+//! and a fast recipe with resumable checkpoints, micro-batch parallelism and early stopping
+//! ([`trainer`]), ONNX export through [`crate::model::onnx::write_model`] with a filled-in sidecar,
+//! and a synthetic 360° dataset writer for tests and demos ([`synth`]).
+//!
+//! Data comes from [`crate::dataset::SampleStream`] (a manifest directory); metrics from
+//! [`crate::eval`]. See `docs/TRAINING.md`.
+
+pub mod net;
+pub mod ops;
+pub mod synth;
+pub mod trainer;
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+pub use net::{Head, Net, Variant};
+pub use trainer::{grad_step, train, RunSummary, StepOutput, TrainConfig};
+
+/// Errors of the trainer.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A bad option or combination of options.
+    #[error("bad training configuration: {0}")]
+    Config(String),
+    /// The dataset could not be opened or yielded nothing usable.
+    #[error("dataset: {0}")]
+    Dataset(#[from] crate::dataset::DatasetError),
+    /// A tensor operation failed.
+    #[error("tensor op: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// Export failed.
+    #[error("export: {0}")]
+    Model(#[from] crate::model::ModelError),
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A checkpoint is unreadable or does not match the run.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    /// Evaluation failed.
+    #[error("evaluation: {0}")]
+    Eval(#[from] crate::eval::EvalError),
+}
+
+impl TrainError {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
+
+/// The optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Optimiser {
+    /// Plain SGD (the paper).
+    Sgd,
+    /// Adam (β = 0.9, 0.999, ε = 1e-8).
+    Adam,
+}
+
+/// A training recipe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Recipe {
+    /// `paper` or `fast`.
+    pub name: String,
+    /// The optimiser.
+    pub optimiser: Optimiser,
+    /// Initial learning rate.
+    pub lr: f32,
+    /// Learning-rate factor per epoch.
+    pub lr_decay: f32,
+    /// Samples per step.
+    pub batch: usize,
+    /// Epochs.
+    pub epochs: usize,
+    /// Fraction of the train sources held out for validation.
+    pub val_fraction: f64,
+    /// Stop after this many epochs without a better validation loss (None: never).
+    pub patience: Option<usize>,
+    /// The paper's augmentations (translation ±10 %, rotation ±15°, scale ±10 %).
+    pub augment: bool,
+}
+
+impl Recipe {
+    /// The paper: SGD lr 5e-3 ×0.95 per epoch, batch 3, 100 epochs, 90/10 split, MSE, augmentation.
+    pub fn paper() -> Self {
+        Self {
+            name: "paper".into(),
+            optimiser: Optimiser::Sgd,
+            lr: 5e-3,
+            lr_decay: 0.95,
+            batch: 3,
+            epochs: 100,
+            val_fraction: 0.1,
+            patience: None,
+            augment: true,
+        }
+    }
+
+    /// Practical for small data: Adam 1e-3 ×0.97 per epoch, batch 16, 30 epochs, early stopping
+    /// after 5 epochs without improvement, same augmentation and split.
+    pub fn fast() -> Self {
+        Self {
+            name: "fast".into(),
+            optimiser: Optimiser::Adam,
+            lr: 1e-3,
+            lr_decay: 0.97,
+            batch: 16,
+            epochs: 30,
+            val_fraction: 0.1,
+            patience: Some(5),
+            augment: true,
+        }
+    }
+
+    /// `paper` or `fast`.
+    pub fn by_name(name: &str) -> Result<Self, TrainError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "fast" => Ok(Self::fast()),
+            _ => Err(TrainError::Config(format!(
+                "unknown recipe {name:?} (paper, fast)"
+            ))),
+        }
+    }
+
+    /// One line for the sidecar.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}: {:?} lr {} x{}/epoch, batch {}, {} epochs, val {:.0}% of train sources, {}, \
+             augmentation {}",
+            self.name,
+            self.optimiser,
+            self.lr,
+            self.lr_decay,
+            self.batch,
+            self.epochs,
+            self.val_fraction * 100.0,
+            match self.patience {
+                Some(p) => format!("early stopping patience {p}"),
+                None => "no early stopping".into(),
+            },
+            if self.augment {
+                "paper (±10% shift, ±15° rotation, ±10% scale)"
+            } else {
+                "off"
+            }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,378 @@
+//! Custom candle ops (through candle's public `CustomOp1`/`CustomOp2` API) that make TrailNet
+//! training fast on a CPU, all channels-last (NHWC):
+//!
+//! * [`Im2Col`]: the 4x4 patches of an NHWC image as rows of a matrix, so that a convolution is one
+//!   matmul with a `[k·k·c_in, c_out]` weight (column order `(ky, kx, c)`); its backward is
+//!   [`Col2Im`]. When the input is not a variable (conv1 on the image) candle never calls the
+//!   backward, so the image gradient is skipped for free.
+//! * [`PoolAct`]: a fused 2x2/2 max-pool + activation (`act(max(x))`, which equals
+//!   `max(act(x))` for the monotone activations used here); its backward is [`PoolActBwd`].
+//!
+//! They are checked against candle's stock `conv2d` / `max_pool2d` / activations in the tests.
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+
+/// Activation fused into [`PoolAct`] (and used by the dense layer).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Act {
+    /// tanh.
+    Tanh,
+    /// max(x, 0).
+    Relu,
+    /// x if x >= 0 else alpha·x.
+    Leaky(f32),
+}
+
+impl Act {
+    #[inline]
+    fn f(self, x: f32) -> f32 {
+        match self {
+            Act::Tanh => x.tanh(),
+            Act::Relu => x.max(0.0),
+            Act::Leaky(a) => {
+                if x >= 0.0 {
+                    x
+                } else {
+                    a * x
+                }
+            }
+        }
+    }
+
+    /// Derivative at `x` (pre-activation).
+    #[inline]
+    fn df(self, x: f32) -> f32 {
+        match self {
+            Act::Tanh => {
+                let t = x.tanh();
+                1.0 - t * t
+            }
+            Act::Relu => {
+                if x > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Act::Leaky(a) => {
+                if x >= 0.0 {
+                    1.0
+                } else {
+                    a
+                }
+            }
+        }
+    }
+
+    /// The activation as candle ops (for the dense layer).
+    pub fn apply(self, t: &Tensor) -> Result<Tensor> {
+        match self {
+            Act::Tanh => t.tanh(),
+            Act::Relu => t.relu(),
+            Act::Leaky(a) => t.maximum(&(t * f64::from(a))?),
+        }
+    }
+}
+
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    let data = s.as_slice::<f32>()?;
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => Err(candle_core::Error::Msg(
+            "custom op needs a contiguous input".into(),
+        )),
+    }
+}
+
+/// NHWC image -> `[n·oh·ow, k·k·c]` patch matrix (valid convolution, stride 1).
+#[derive(Debug, Clone, Copy)]
+pub struct Im2Col {
+    /// Kernel side.
+    pub k: usize,
+}
+
+impl CustomOp1 for Im2Col {
+    fn name(&self) -> &'static str {
+        "im2col-nhwc"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = l.shape().dims4()?;
+        let x = f32_slice(s, l)?;
+        let k = self.k;
+        if h < k || w < k {
+            return Err(candle_core::Error::Msg(
+                "im2col: image smaller than kernel".into(),
+            ));
+        }
+        let (oh, ow) = (h - k + 1, w - k + 1);
+        let (kc, kkc) = (k * c, k * k * c);
+        let mut out = vec![0f32; n * oh * ow * kkc];
+        for (r, row) in out.chunks_exact_mut(kkc).enumerate() {
+            let b = r / (oh * ow);
+            let oy = (r / ow) % oh;
+            let ox = r % ow;
+            for ky in 0..k {
+                let src = ((b * h + oy + ky) * w + ox) * c;
+                row[ky * kc..(ky + 1) * kc].copy_from_slice(&x[src..src + kc]);
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, kkc))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let (_, h, w, c) = arg.dims4()?;
+        let g = grad
+            .contiguous()?
+            .apply_op1_no_bwd(&Col2Im { k: self.k, h, w, c })?;
+        Ok(Some(g))
+    }
+}
+
+/// The adjoint of [`Im2Col`]: sums patch-matrix gradients back into an NHWC image.
+#[derive(Debug, Clone, Copy)]
+pub struct Col2Im {
+    /// Kernel side.
+    pub k: usize,
+    /// Image height.
+    pub h: usize,
+    /// Image width.
+    pub w: usize,
+    /// Channels.
+    pub c: usize,
+}
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "col2im-nhwc"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (m, kkc) = l.shape().dims2()?;
+        let g = f32_slice(s, l)?;
+        let Col2Im { k, h, w, c } = *self;
+        let (oh, ow, kc) = (h + 1 - k, w + 1 - k, k * c);
+        if kkc != k * kc || m % (oh * ow) != 0 {
+            return Err(candle_core::Error::Msg("col2im: bad shape".into()));
+        }
+        let n = m / (oh * ow);
+        let mut out = vec![0f32; n * h * w * c];
+        for (r, row) in g.chunks_exact(kkc).enumerate() {
+            let b = r / (oh * ow);
+            let oy = (r / ow) % oh;
+            let ox = r % ow;
+            for ky in 0..k {
+                let dst = ((b * h + oy + ky) * w + ox) * c;
+                for (o, v) in out[dst..dst + kc]
+                    .iter_mut()
+                    .zip(&row[ky * kc..(ky + 1) * kc])
+                {
+                    *o += v;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
+    }
+}
+
+/// Fused 2x2/2 max-pool (floor: an odd last row/column is dropped) + activation on NHWC.
+#[derive(Debug, Clone, Copy)]
+pub struct PoolAct {
+    /// The activation applied after the max.
+    pub act: Act,
+}
+
+impl CustomOp1 for PoolAct {
+    fn name(&self) -> &'static str {
+        "maxpool2-act-nhwc"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = l.shape().dims4()?;
+        let x = f32_slice(s, l)?;
+        let (ph, pw) = (h / 2, w / 2);
+        let mut out = vec![0f32; n * ph * pw * c];
+        for b in 0..n {
+            for py in 0..ph {
+                for px in 0..pw {
+                    let i00 = ((b * h + 2 * py) * w + 2 * px) * c;
+                    let rows = [&x[i00..i00 + 2 * c], &x[i00 + w * c..i00 + w * c + 2 * c]];
+                    let o = ((b * ph + py) * pw + px) * c;
+                    for (ch, dst) in out[o..o + c].iter_mut().enumerate() {
+                        let m = rows[0][ch]
+                            .max(rows[0][c + ch])
+                            .max(rows[1][ch])
+                            .max(rows[1][c + ch]);
+                        *dst = self.act.f(m);
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n, ph, pw, c))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let g = arg.apply_op2_no_bwd(&grad.contiguous()?, &PoolActBwd { act: self.act })?;
+        Ok(Some(g))
+    }
+}
+
+/// Backward of [`PoolAct`]: `(x, grad_out) -> grad_x` (the gradient goes to the first max of each
+/// window, times the activation's derivative there).
+#[derive(Debug, Clone, Copy)]
+pub struct PoolActBwd {
+    /// The fused activation.
+    pub act: Act,
+}
+
+impl CustomOp2 for PoolActBwd {
+    fn name(&self) -> &'static str {
+        "maxpool2-act-nhwc-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = l1.shape().dims4()?;
+        let x = f32_slice(s1, l1)?;
+        let g = f32_slice(s2, l2)?;
+        let (ph, pw) = (h / 2, w / 2);
+        if g.len() != n * ph * pw * c {
+            return Err(candle_core::Error::Msg(
+                "pool backward: bad grad shape".into(),
+            ));
+        }
+        let mut out = vec![0f32; x.len()];
+        for b in 0..n {
+            for py in 0..ph {
+                for px in 0..pw {
+                    let o = ((b * ph + py) * pw + px) * c;
+                    let i00 = ((b * h + 2 * py) * w + 2 * px) * c;
+                    for ch in 0..c {
+                        let base = i00 + ch;
+                        let mut best = base;
+                        for i in [base + c, base + w * c, base + w * c + c] {
+                            if x[i] > x[best] {
+                                best = i;
+                            }
+                        }
+                        out[best] = g[o + ch] * self.act.df(x[best]);
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// A valid 4x4 convolution on NHWC `x` with a `[k·k·c_in, c_out]` weight and `[c_out]` bias,
+/// returned as the `[n·oh·ow, c_out]` matrix (rows in NHW order) plus `(n, oh, ow)`.
+pub fn conv_rows(x: &Tensor, w: &Tensor, b: &Tensor, k: usize) -> Result<(Tensor, [usize; 3])> {
+    let (n, h, wd, _) = x.dims4()?;
+    let cols = x.apply_op1(Im2Col { k })?;
+    let y = cols.matmul(w)?.broadcast_add(b)?;
+    Ok((y, [n, h + 1 - k, wd + 1 - k]))
+}
+
+/// [`PoolAct`] as a tensor op.
+pub fn pool_act(x: &Tensor, act: Act) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(PoolAct { act })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn rnd(shape: &[usize], seed: u64) -> Vec<f32> {
+        use rand::{Rng, SeedableRng};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..shape.iter().product::<usize>())
+            .map(|_| r.gen_range(-1.0f32..1.0))
+            .collect()
+    }
+
+    fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
+        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        a.iter()
+            .zip(&b)
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    }
+
+    /// Custom conv + fused pool/act against stock candle (NCHW conv2d, max_pool2d, activation):
+    /// forward values and the gradients w.r.t. input, weight and bias.
+    #[test]
+    fn custom_ops_match_stock_candle_with_gradients() {
+        let dev = Device::Cpu;
+        for act in [Act::Tanh, Act::Relu, Act::Leaky(0.05)] {
+            let (n, c, h, w, co, k) = (2, 3, 13, 13, 5, 4); // even conv outputs (10x10)
+            let x = Var::from_vec(rnd(&[n, c, h, w], 1), (n, c, h, w), &dev).unwrap();
+            let w_oihw = rnd(&[co, c, k, k], 2);
+            let wt = Var::from_vec(w_oihw.clone(), (co, c, k, k), &dev).unwrap();
+            let bias = Var::from_vec(rnd(&[co], 3), co, &dev).unwrap();
+            let proj = Tensor::from_vec(rnd(&[n, co, 5, 5], 4), (n, co, 5, 5), &dev).unwrap();
+
+            // Stock.
+            let y = x
+                .as_tensor()
+                .conv2d(wt.as_tensor(), 0, 1, 1, 1)
+                .unwrap()
+                .broadcast_add(&bias.as_tensor().reshape((1, co, 1, 1)).unwrap())
+                .unwrap();
+            // Max-pool as reshape + max: candle 0.11's `max_pool2d` backward multiplies the
+            // gradient by the window's share of maxima (1/4 for a unique max) instead of routing
+            // it to the max, so it is 4x too small; the reduction's backward is correct.
+            let y = act
+                .apply(&y)
+                .unwrap()
+                .reshape((n, co, 5, 2, 5, 2))
+                .unwrap()
+                .max(5)
+                .unwrap()
+                .max(3)
+                .unwrap();
+            let loss = (&y * &proj).unwrap().sum_all().unwrap();
+            let g = loss.backward().unwrap();
+            let (gx, gw, gb) = (
+                g.get(x.as_tensor()).unwrap().clone(),
+                g.get(wt.as_tensor()).unwrap().clone(),
+                g.get(bias.as_tensor()).unwrap().clone(),
+            );
+
+            // Custom: weight as [(ky, kx, ci), co].
+            let wmat = wt
+                .as_tensor()
+                .permute((2, 3, 1, 0))
+                .unwrap()
+                .reshape((k * k * c, co))
+                .unwrap();
+            let xn = x
+                .as_tensor()
+                .permute((0, 2, 3, 1))
+                .unwrap()
+                .contiguous()
+                .unwrap();
+            let (rows, [_, oh, ow]) = conv_rows(&xn, &wmat, bias.as_tensor(), k).unwrap();
+            let z = pool_act(&rows.reshape((n, oh, ow, co)).unwrap(), act).unwrap();
+            let z = z.permute((0, 3, 1, 2)).unwrap();
+            assert!(max_rel(&z, &y) < 1e-5, "{act:?} forward");
+            let loss2 = (&z * &proj).unwrap().sum_all().unwrap();
+            let g2 = loss2.backward().unwrap();
+            let ex = max_rel(g2.get(x.as_tensor()).unwrap(), &gx);
+            let ew = max_rel(g2.get(wt.as_tensor()).unwrap(), &gw);
+            let eb = max_rel(g2.get(bias.as_tensor()).unwrap(), &gb);
+            assert!(
+                ex < 1e-5 && ew < 1e-5 && eb < 1e-5,
+                "{act:?}: {ex} {ew} {eb}"
+            );
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! Trainer tests: export parity through tract, variants, and a short training smoke test on
+//! generated rooms.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rand::{Rng, SeedableRng};
+
+use super::net::{Net, Variant};
+use super::synth::{write_synthetic, SynthConfig};
+use super::trainer::{grad_step, OptState};
+use super::*;
+use crate::dataset::{Batch, Dataset, GeneratorConfig, SampleStream, Subset};
+use crate::model::contract::ModelContract;
+use crate::model::onnx::write_model;
+use crate::model::{YawModel, INPUT_LEN};
+
+fn tmpdir(name: &str) -> PathBuf {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "tello-yaw-train-{}-{}-{name}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::SeqCst)
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn random_inputs(n: usize, seed: u64) -> Vec<f32> {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n * INPUT_LEN)
+        .map(|_| r.gen_range(-1.0f32..1.0))
+        .collect()
+}
+
+#[test]
+fn variant_names_round_trip() {
+    for name in Variant::NAMES {
+        assert_eq!(Variant::parse(name).unwrap().name(), name);
+        let c = format!("{name}-class3");
+        assert_eq!(Variant::parse(&c).unwrap().name(), c);
+    }
+    assert!(Variant::parse("sigmoid").is_err());
+}
+
+/// Max |tract(exported ONNX) - trainer forward| on random inputs, and the reference forward.
+fn export_parity(variant: &str) -> f32 {
+    let v = Variant::parse(variant).unwrap();
+    let mut net = Net::init(v, 5).unwrap();
+    // Non-trivial BN statistics and affine parameters, so the fold is exercised.
+    for (i, bn) in net.bn.iter_mut().enumerate() {
+        for c in 0..bn.running_mean.len() {
+            bn.running_mean[c] = 0.01 * (c as f32 - 16.0) * (i as f32 + 1.0);
+            bn.running_var[c] = 0.002 + 0.0005 * c as f32;
+        }
+        let g: Vec<f32> = (0..32).map(|c| 0.5 + 0.03 * c as f32).collect();
+        bn.gamma
+            .set(&candle_core::Tensor::from_vec(g, 32, &candle_core::Device::Cpu).unwrap())
+            .unwrap();
+    }
+    let dir = tmpdir("parity");
+    let path = dir.join("yaw.onnx");
+    let w = net.to_weights().unwrap();
+    let mut c = ModelContract::paper_defaults(String::new());
+    c.trained = true;
+    write_model(&path, &w, c).unwrap();
+    let mut m = YawModel::load(&path).unwrap();
+    let n = 4;
+    let x = random_inputs(n, 9);
+    let ours = net.predict_nchw(&x, n).unwrap();
+    let mut worst = 0f32;
+    for i in 0..n {
+        let input = &x[i * INPUT_LEN..(i + 1) * INPUT_LEN];
+        let t = m.predict(input).unwrap().y_raw;
+        let r = w.forward_reference(input).unwrap();
+        worst = worst.max((t - ours[i]).abs()).max((r - ours[i]).abs());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    worst
+}
+
+#[test]
+fn exported_onnx_matches_trainer_forward() {
+    for v in ["tanh", "leaky0.05", "relu-bn", "relu-dropout0.5"] {
+        let d = export_parity(v);
+        eprintln!("{v}: max |tract - trainer| = {d:e}");
+        assert!(d <= 1e-5, "{v}: {d}");
+    }
+}
+
+#[test]
+fn micro_batches_sum_to_the_full_batch_gradient() {
+    let net = Net::init(Variant::parse("leaky0.05").unwrap(), 3).unwrap();
+    let n = 3;
+    let batch = Batch {
+        n,
+        c: 3,
+        h: 101,
+        w: 101,
+        data: random_inputs(n, 4),
+        labels: vec![0.3, -0.7, 0.1],
+        theta_deg: vec![0.0; n],
+        source_ids: Vec::new(),
+        scenarios: Vec::new(),
+    };
+    let s1 = grad_step(&net, &batch, 1, 0, 15.0).unwrap();
+    let (l1, g1) = (s1.loss, s1.grads);
+    let s2 = grad_step(&net, &batch, 2, 0, 15.0).unwrap();
+    let (l2, g2) = (s2.loss, s2.grads);
+    assert!((l1 - l2).abs() < 1e-6 * l1.abs().max(1.0));
+    for (a, b) in g1.iter().zip(&g2) {
+        let scale = a.iter().fold(1e-12f32, |m, v| m.max(v.abs()));
+        let d = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(d / scale < 1e-4, "{d} / {scale}");
+    }
+}
+
+/// A few Adam steps on one small batch of generated room views: the loss must go down; then one
+/// short `train` run end to end (checkpoint, export, sidecar, resume).
+#[test]
+fn smoke_training_reduces_loss_and_exports() {
+    let dir = tmpdir("smoke");
+    let data = dir.join("data");
+    write_synthetic(
+        &data,
+        &SynthConfig {
+            train: 3,
+            test: 1,
+            height: 64,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    let gen = GeneratorConfig {
+        views_per_frame: 3,
+        val_fraction: 0.0,
+        ..GeneratorConfig::default()
+    };
+    let batch = SampleStream::spawn(&ds, Subset::Train, &gen)
+        .unwrap()
+        .batches(6, false)
+        .next()
+        .unwrap();
+    let net = Net::init(Variant::parse("leaky0.05").unwrap(), 1).unwrap();
+    let mut opt = OptState {
+        kind: Optimiser::Adam,
+        t: 0,
+        m: Vec::new(),
+        v: Vec::new(),
+    };
+    let mut losses = Vec::new();
+    for _ in 0..8 {
+        let s = grad_step(&net, &batch, 2, 0, 15.0).unwrap();
+        losses.push(s.loss);
+        opt.step(&net, &s.grads, 1e-3).unwrap();
+    }
+    eprintln!("smoke losses: {losses:?}");
+    assert!(
+        losses[losses.len() - 1] < 0.5 * losses[0],
+        "loss did not go down: {losses:?}"
+    );
+
+    let mut recipe = Recipe::fast();
+    recipe.epochs = 1;
+    recipe.batch = 4;
+    let v = Variant::parse("relu-bn").unwrap();
+    let mut cfg = TrainConfig::new(data.clone(), v, recipe.clone(), 2, dir.join("out"));
+    cfg.generator.views_per_frame = 2;
+    cfg.max_steps_per_epoch = Some(2);
+    let mut lines = Vec::new();
+    let s = train(&cfg, &mut |l| lines.push(l.to_string())).unwrap();
+    assert_eq!(s.history.len(), 1);
+    let model = s.model.unwrap();
+    let m = YawModel::load(&model).unwrap();
+    let c = &m.contract().contract;
+    assert!(c.trained);
+    assert_eq!(c.provenance.seed, Some(2));
+    assert!(c.provenance.recipe.as_deref().unwrap().contains("fast"));
+    assert!(c.metrics.contains_key("test_rmse_deg"), "{:?}", c.metrics);
+    // Resume: one more epoch continues from the checkpoint.
+    cfg.recipe.epochs = 2;
+    cfg.resume = true;
+    let s2 = train(&cfg, &mut |l| lines.push(l.to_string())).unwrap();
+    assert_eq!(s2.history.len(), 2);
+    assert!(lines.iter().any(|l| l.contains("resuming")), "{lines:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_dataset_dirs_are_clear_errors() {
+    let dir = tmpdir("bad");
+    let v = Variant::parse("tanh").unwrap();
+    let cfg = TrainConfig::new(dir.join("nope"), v, Recipe::fast(), 1, dir.join("o"));
+    let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("does not exist"), "{e}");
+    let cfg = TrainConfig::new(dir.clone(), v, Recipe::fast(), 1, dir.join("o"));
+    let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("manifest.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

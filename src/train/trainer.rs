@@ -1,0 +1,706 @@
+//! The training loop: per epoch a fresh [`SampleStream`] (new angles and augmentations), steps
+//! split into micro-batches over threads with summed gradients and one optimiser step, validation
+//! on held-out train sources, resumable JSON checkpoints after every epoch, early stopping, test
+//! metrics with the trainer's own forward pass and ONNX export with a filled-in sidecar.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::net::{nchw_to_nhwc, BnStats, Head, Net, NetState, Variant};
+use super::{Optimiser, Recipe, TrainError};
+use crate::dataset::{
+    Augment, Batch, Dataset, GeneratorConfig, SampleStream, Skipped, SourceKind, Subset,
+};
+use crate::eval::{class_metrics, class_of, regression_metrics, ClassMetrics, RegressionMetrics};
+use crate::model::contract::{ModelContract, Provenance};
+use crate::model::onnx::write_model;
+use crate::model::INPUT_SIDE;
+
+/// Everything a run needs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Dataset directory (with `manifest.json`).
+    pub data: PathBuf,
+    /// Network variant.
+    pub variant: Variant,
+    /// Recipe (epochs may be overridden by the caller before).
+    pub recipe: Recipe,
+    /// Seed of init, sampling and dropout.
+    pub seed: u64,
+    /// Output directory (checkpoint, model, metrics).
+    pub out: PathBuf,
+    /// Continue from `out/checkpoint.json` if it exists.
+    pub resume: bool,
+    /// Micro-batch threads (1 or 2 on this machine).
+    pub threads: usize,
+    /// The generator settings (augmentation and epoch are set per epoch from the recipe).
+    pub generator: GeneratorConfig,
+    /// At most this many validation samples per epoch.
+    pub max_val_samples: usize,
+    /// At most this many steps per epoch (None: the whole stream). For smoke tests.
+    pub max_steps_per_epoch: Option<usize>,
+    /// β of the 3-class split, degrees.
+    pub beta_deg: f64,
+    /// Compute test metrics after training.
+    pub test: bool,
+}
+
+impl TrainConfig {
+    /// A config with the generator defaults (the paper's 10 views per frame, frame step 10).
+    pub fn new(data: PathBuf, variant: Variant, recipe: Recipe, seed: u64, out: PathBuf) -> Self {
+        Self {
+            data,
+            variant,
+            recipe,
+            seed,
+            out,
+            resume: false,
+            threads: 2,
+            generator: GeneratorConfig::default(),
+            max_val_samples: 2000,
+            max_steps_per_epoch: None,
+            beta_deg: 15.0,
+            test: true,
+        }
+    }
+}
+
+/// One epoch in the history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// 0-based epoch.
+    pub epoch: usize,
+    /// Learning rate used.
+    pub lr: f32,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Validation loss (None without validation data).
+    pub val_loss: Option<f64>,
+    /// Training samples seen.
+    pub samples: u64,
+    /// Seconds.
+    pub seconds: f64,
+    /// Training samples per second.
+    pub samples_per_s: f64,
+}
+
+/// Optimiser state (serialisable, for checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OptState {
+    /// Which optimiser.
+    pub kind: Optimiser,
+    /// Steps taken.
+    pub t: u64,
+    /// Adam first moments.
+    pub m: Vec<Vec<f32>>,
+    /// Adam second moments.
+    pub v: Vec<Vec<f32>>,
+}
+
+impl OptState {
+    fn new(kind: Optimiser) -> Self {
+        Self {
+            kind,
+            t: 0,
+            m: Vec::new(),
+            v: Vec::new(),
+        }
+    }
+
+    /// One update of every variable with its (summed, already averaged) gradient.
+    pub fn step(&mut self, net: &Net, grads: &[Vec<f32>], lr: f32) -> Result<(), TrainError> {
+        let vars = net.vars();
+        if self.kind == Optimiser::Adam && self.m.is_empty() {
+            self.m = grads.iter().map(|g| vec![0.0; g.len()]).collect();
+            self.v = self.m.clone();
+        }
+        self.t += 1;
+        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+        let t = self.t as i32;
+        let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
+        for (i, (v, g)) in vars.iter().zip(grads).enumerate() {
+            let mut w = v.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            match self.kind {
+                Optimiser::Sgd => w.iter_mut().zip(g).for_each(|(w, g)| *w -= lr * g),
+                Optimiser::Adam => {
+                    let (m, s) = (&mut self.m[i], &mut self.v[i]);
+                    for j in 0..w.len() {
+                        m[j] = b1 * m[j] + (1.0 - b1) * g[j];
+                        s[j] = b2 * s[j] + (1.0 - b2) * g[j] * g[j];
+                        w[j] -= lr * (m[j] / c1) / ((s[j] / c2).sqrt() + eps);
+                    }
+                }
+            }
+            v.set(&Tensor::from_vec(w, v.as_tensor().shape(), &Device::Cpu)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// The resumable state of a run (`out/checkpoint.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The run's settings (checked on resume: variant, recipe, seed).
+    pub variant: Variant,
+    /// Recipe.
+    pub recipe: Recipe,
+    /// Seed.
+    pub seed: u64,
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Current weights.
+    pub net: NetState,
+    /// Optimiser.
+    pub opt: OptState,
+    /// Best weights by validation loss.
+    pub best: Option<(f64, NetState)>,
+    /// Epochs since the best.
+    pub bad_epochs: usize,
+    /// History.
+    pub history: Vec<EpochRecord>,
+    /// Skipped sources/frames reported by the generator.
+    pub skipped: Vec<Skipped>,
+}
+
+/// What a finished run produced.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Variant name.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// Recipe.
+    pub recipe: Recipe,
+    /// Per-epoch history.
+    pub history: Vec<EpochRecord>,
+    /// Best validation loss.
+    pub best_val_loss: Option<f64>,
+    /// Early stopping ended the run.
+    pub early_stopped: bool,
+    /// Test metrics (regression head), trainer's forward.
+    pub test: Option<RegressionMetrics>,
+    /// Three-class metrics on the test split (either head).
+    pub test_class3: Option<ClassMetrics>,
+    /// The exported ONNX file (regression head).
+    pub model: Option<PathBuf>,
+    /// The weights JSON (always written; the only export of the 3-class head).
+    pub weights: PathBuf,
+    /// Skipped sources/frames.
+    pub skipped: Vec<Skipped>,
+}
+
+fn class_target(y: f32, beta_deg: f64) -> usize {
+    class_of(y, beta_deg)
+}
+
+/// Per-variable gradients in [`Net::vars`] order, flattened.
+pub type Grads = Vec<Vec<f32>>;
+
+/// What [`grad_step`] returns.
+#[derive(Debug, Clone)]
+pub struct StepOutput {
+    /// Mean loss of the batch.
+    pub loss: f64,
+    /// Summed micro-batch gradients (= the full batch's gradient).
+    pub grads: Grads,
+    /// BN batch statistics per micro-batch.
+    pub bn: Vec<BnStats>,
+}
+
+type Part = (f64, Grads, BnStats);
+
+/// Forward + backward of one batch, split into `threads` micro-batches run in parallel; returns the
+/// batch's mean loss, the summed gradients (in [`Net::vars`] order) and the BN batch statistics.
+pub fn grad_step(
+    net: &Net,
+    batch: &Batch,
+    threads: usize,
+    dropout_seed: u64,
+    beta_deg: f64,
+) -> Result<StepOutput, TrainError> {
+    let n = batch.n;
+    let s = INPUT_SIDE;
+    if batch.c != 3 || batch.h != s || batch.w != s {
+        return Err(TrainError::Config(format!(
+            "samples are {}x{}x{}, the network needs 3x{s}x{s}",
+            batch.c, batch.h, batch.w
+        )));
+    }
+    let x = nchw_to_nhwc(&batch.data, n, 3, s, s);
+    let per = s * s * 3;
+    let chunks = threads.clamp(1, n.max(1));
+    let size = n.div_ceil(chunks);
+    let run = |k: usize| -> Result<Part, TrainError> {
+        let (a, b) = (k * size, ((k + 1) * size).min(n));
+        let m = b - a;
+        let xt = Tensor::from_slice(&x[a * per..b * per], (m, s, s, 3), &Device::Cpu)?;
+        let (out, stats) =
+            net.forward(&xt, true, dropout_seed ^ (k as u64).wrapping_mul(0x9e37))?;
+        let labels = &batch.labels[a..b];
+        let loss = match net.variant.head {
+            Head::Regression => {
+                let t = Tensor::from_slice(labels, (m, 1), &Device::Cpu)?;
+                ((out - t)?.sqr()?.sum_all()? / n as f64)?
+            }
+            Head::Class3 => {
+                let mut onehot = vec![0f32; m * 3];
+                for (i, y) in labels.iter().enumerate() {
+                    onehot[i * 3 + class_target(*y, beta_deg)] = 1.0;
+                }
+                let oh = Tensor::from_vec(onehot, (m, 3), &Device::Cpu)?;
+                let lsm = candle_nn::ops::log_softmax(&out, 1)?;
+                ((lsm * oh)?.sum_all()? / (-(n as f64)))?
+            }
+        };
+        let value = f64::from(loss.to_scalar::<f32>()?);
+        let grads = loss.backward()?;
+        let mut g = Vec::new();
+        for v in net.vars() {
+            g.push(match grads.get(v.as_tensor()) {
+                Some(t) => t.flatten_all()?.to_vec1::<f32>()?,
+                None => vec![0.0; v.as_tensor().elem_count()],
+            });
+        }
+        Ok((value, g, stats))
+    };
+    let results: Vec<Result<Part, TrainError>> = if chunks == 1 {
+        vec![run(0)]
+    } else {
+        std::thread::scope(|sc| {
+            let hs: Vec<_> = (0..chunks)
+                .filter(|k| k * size < n)
+                .map(|k| sc.spawn(move || run(k)))
+                .collect();
+            hs.into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(TrainError::Config("a worker panicked".into())))
+                })
+                .collect()
+        })
+    };
+    let mut loss = 0.0;
+    let mut sum: Vec<Vec<f32>> = Vec::new();
+    let mut stats = Vec::new();
+    for r in results {
+        let (l, g, s) = r?;
+        loss += l;
+        if sum.is_empty() {
+            sum = g;
+        } else {
+            for (a, b) in sum.iter_mut().zip(&g) {
+                a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+            }
+        }
+        stats.push(s);
+    }
+    Ok(StepOutput {
+        loss,
+        grads: sum,
+        bn: stats,
+    })
+}
+
+/// Loss and predictions of `net` on a stream (inference mode), batch 32.
+fn evaluate_stream(
+    net: &Net,
+    stream: SampleStream,
+    max: usize,
+    drone_only: bool,
+) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+    let mut preds = Vec::new();
+    let mut targets = Vec::new();
+    let mut buf = Vec::new();
+    let outs = net.variant.outputs();
+    let mut flush = |buf: &mut Vec<crate::dataset::Sample>| -> Result<(), TrainError> {
+        if buf.is_empty() {
+            return Ok(());
+        }
+        let b = Batch::from_samples(buf)?;
+        let p = net.predict_nchw(&b.data, b.n)?;
+        debug_assert_eq!(p.len(), b.n * outs);
+        preds.extend(p);
+        targets.extend(b.labels);
+        buf.clear();
+        Ok(())
+    };
+    for s in stream.take(max) {
+        if drone_only && s.kind != SourceKind::Drone {
+            continue;
+        }
+        buf.push(s);
+        if buf.len() == 32 {
+            flush(&mut buf)?;
+        }
+    }
+    flush(&mut buf)?;
+    Ok((preds, targets))
+}
+
+fn loss_of(head: Head, preds: &[f32], targets: &[f32], beta_deg: f64) -> Option<f64> {
+    if targets.is_empty() {
+        return None;
+    }
+    let n = targets.len() as f64;
+    Some(match head {
+        Head::Regression => {
+            preds
+                .iter()
+                .zip(targets)
+                .map(|(p, t)| f64::from(p - t).powi(2))
+                .sum::<f64>()
+                / n
+        }
+        Head::Class3 => {
+            preds
+                .chunks(3)
+                .zip(targets)
+                .map(|(p, t)| -f64::from(p[class_target(*t, beta_deg)].max(1e-12)).ln())
+                .sum::<f64>()
+                / n
+        }
+    })
+}
+
+/// The current commit, when run inside a git checkout.
+pub fn git_commit() -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+        .filter(|s| !s.is_empty())
+}
+
+fn fmt_secs(s: f64) -> String {
+    let s = s.max(0.0) as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else {
+        format!("{}m{:02}s", s / 60, s % 60)
+    }
+}
+
+fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
+    let text = serde_json::to_string(v)
+        .map_err(|e| TrainError::Checkpoint(format!("cannot serialise: {e}")))?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| TrainError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+}
+
+/// Trains one run; `progress` receives human-readable lines (progress, skipped files, results).
+pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSummary, TrainError> {
+    let r = &cfg.recipe;
+    if r.batch == 0 || r.epochs == 0 || !(r.lr.is_finite() && r.lr > 0.0) {
+        return Err(TrainError::Config(
+            "batch, epochs and lr must be positive".into(),
+        ));
+    }
+    if !cfg.data.exists() {
+        return Err(TrainError::Config(format!(
+            "dataset directory {} does not exist",
+            cfg.data.display()
+        )));
+    }
+    let manifest = if cfg.data.is_dir() {
+        cfg.data.join("manifest.json")
+    } else {
+        cfg.data.clone()
+    };
+    if !manifest.exists() {
+        return Err(TrainError::Config(format!(
+            "{} has no manifest.json (see docs/DATASET.md for the layout)",
+            cfg.data.display()
+        )));
+    }
+    let ds = Dataset::open(&cfg.data)?;
+    std::fs::create_dir_all(&cfg.out).map_err(|e| TrainError::io(&cfg.out, e))?;
+    let ckpt_path = cfg.out.join("checkpoint.json");
+
+    let mut net = Net::init(cfg.variant, cfg.seed)?;
+    let mut ck = Checkpoint {
+        variant: cfg.variant,
+        recipe: r.clone(),
+        seed: cfg.seed,
+        epochs_done: 0,
+        net: net.state()?,
+        opt: OptState::new(r.optimiser),
+        best: None,
+        bad_epochs: 0,
+        history: Vec::new(),
+        skipped: Vec::new(),
+    };
+    if cfg.resume && ckpt_path.exists() {
+        let text =
+            std::fs::read_to_string(&ckpt_path).map_err(|e| TrainError::io(&ckpt_path, e))?;
+        let old: Checkpoint = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", ckpt_path.display())))?;
+        if old.variant != cfg.variant || old.seed != cfg.seed || old.recipe.name != r.name {
+            return Err(TrainError::Checkpoint(format!(
+                "{} is for variant {} seed {} recipe {}, not this run",
+                ckpt_path.display(),
+                old.variant.name(),
+                old.seed,
+                old.recipe.name
+            )));
+        }
+        net.load_state(&old.net)?;
+        progress(&format!(
+            "resuming {} after epoch {}",
+            ckpt_path.display(),
+            old.epochs_done
+        ));
+        ck = Checkpoint {
+            recipe: r.clone(),
+            ..old
+        };
+    }
+
+    let mut gen = cfg.generator.clone();
+    gen.seed = cfg.seed;
+    gen.val_fraction = r.val_fraction;
+    let mut early_stopped = false;
+    let mut samples_per_epoch: Option<u64> = ck.history.last().map(|h| h.samples);
+    let run_start = Instant::now();
+    let mut trained_samples = 0u64;
+    let mut step_seed = cfg.seed.wrapping_mul(0x2545_f491_4f6c_dd1d);
+    for epoch in ck.epochs_done..r.epochs {
+        if let Some(p) = r.patience {
+            if ck.bad_epochs >= p {
+                early_stopped = true;
+                break;
+            }
+        }
+        let lr = r.lr * r.lr_decay.powi(epoch as i32);
+        let mut g = gen.clone();
+        g.epoch = epoch as u64;
+        g.augment = if r.augment {
+            Augment::default()
+        } else {
+            Augment::off()
+        };
+        let stream = SampleStream::spawn(&ds, Subset::Train, &g)?;
+        let mut batches = stream.batches(r.batch, false);
+        let t0 = Instant::now();
+        let (mut loss_sum, mut seen, mut steps) = (0.0f64, 0u64, 0usize);
+        let mut last_print = Instant::now();
+        let last_val = ck.history.last().and_then(|h| h.val_loss);
+        for batch in batches.by_ref() {
+            if cfg.max_steps_per_epoch.is_some_and(|m| steps >= m) {
+                break;
+            }
+            step_seed = step_seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let StepOutput {
+                loss,
+                grads,
+                bn: stats,
+            } = grad_step(&net, &batch, cfg.threads, step_seed, cfg.beta_deg)?;
+            if !loss.is_finite() {
+                return Err(TrainError::Config(format!(
+                    "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
+                )));
+            }
+            ck.opt.step(&net, &grads, lr)?;
+            net.update_bn(&stats);
+            loss_sum += loss * batch.n as f64;
+            seen += batch.n as u64;
+            steps += 1;
+            trained_samples += batch.n as u64;
+            if last_print.elapsed().as_secs_f64() >= 2.0 {
+                last_print = Instant::now();
+                let rate = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+                let eta = samples_per_epoch.map(|spe| {
+                    let left = spe.saturating_sub(seen) + spe * (r.epochs - epoch - 1) as u64;
+                    fmt_secs(left as f64 / rate.max(1e-9))
+                });
+                progress(&format!(
+                    "epoch {}/{} step {steps} loss {:.4} | val {} | {rate:.0} samples/s | ETA {}",
+                    epoch + 1,
+                    r.epochs,
+                    loss_sum / seen.max(1) as f64,
+                    last_val.map_or("-".into(), |v| format!("{v:.4}")),
+                    eta.unwrap_or_else(|| "after epoch 1".into())
+                ));
+            }
+        }
+        let report = batches.report();
+        for s in &report.skipped {
+            if !ck.skipped.contains(s) {
+                progress(&format!(
+                    "skipped {}{}: {}",
+                    s.path.display(),
+                    s.frame.map(|f| format!(" frame {f}")).unwrap_or_default(),
+                    s.reason
+                ));
+                ck.skipped.push(s.clone());
+            }
+        }
+        drop(batches);
+        if seen == 0 {
+            return Err(TrainError::Config(format!(
+                "{} yielded no training samples (no usable train sources?)",
+                cfg.data.display()
+            )));
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        samples_per_epoch = Some(seen);
+        // Validation: held-out train sources (and val sources), no augmentation, fixed angles.
+        let mut vg = gen.clone();
+        vg.augment = Augment::off();
+        vg.epoch = 0;
+        vg.shuffle_buffer = 0;
+        let (vp, vt) = evaluate_stream(
+            &net,
+            SampleStream::spawn(&ds, Subset::Val, &vg)?,
+            cfg.max_val_samples,
+            false,
+        )?;
+        let val_loss = loss_of(net.variant.head, &vp, &vt, cfg.beta_deg);
+        let train_loss = loss_sum / seen as f64;
+        ck.history.push(EpochRecord {
+            epoch,
+            lr,
+            train_loss,
+            val_loss,
+            samples: seen,
+            seconds: secs,
+            samples_per_s: seen as f64 / secs.max(1e-9),
+        });
+        let crit = val_loss.unwrap_or(train_loss);
+        if ck.best.as_ref().is_none_or(|(b, _)| crit < *b) {
+            ck.best = Some((crit, net.state()?));
+            ck.bad_epochs = 0;
+        } else {
+            ck.bad_epochs += 1;
+        }
+        ck.epochs_done = epoch + 1;
+        ck.net = net.state()?;
+        write_json(&ckpt_path, &ck)?;
+        let left = (r.epochs - epoch - 1) as f64 * secs;
+        progress(&format!(
+            "epoch {}/{} done: loss {train_loss:.4} val {} lr {lr:.2e} {seen} samples {:.0}/s, \
+             ETA {}",
+            epoch + 1,
+            r.epochs,
+            val_loss.map_or("- (no val data)".into(), |v| format!("{v:.4}")),
+            seen as f64 / secs.max(1e-9),
+            fmt_secs(left)
+        ));
+    }
+    if !early_stopped {
+        early_stopped = r.patience.is_some_and(|p| ck.bad_epochs >= p) && ck.epochs_done < r.epochs;
+    }
+    let _ = (run_start, trained_samples);
+    if let Some((_, best)) = &ck.best {
+        net.load_state(best)?;
+    }
+
+    // Test metrics with the trainer's own forward (drone-only test sources, no augmentation).
+    let (mut test, mut test_class3) = (None, None);
+    if cfg.test
+        && ds
+            .sources()
+            .iter()
+            .any(|s| s.split == crate::dataset::Split::Test)
+    {
+        let mut tg = gen.clone();
+        tg.augment = Augment::off();
+        tg.epoch = 0;
+        tg.shuffle_buffer = 0;
+        let (p, t) = evaluate_stream(
+            &net,
+            SampleStream::spawn(&ds, Subset::Test, &tg)?,
+            usize::MAX,
+            true,
+        )?;
+        if !t.is_empty() {
+            match net.variant.head {
+                Head::Regression => {
+                    test = Some(regression_metrics(&p, &t));
+                    test_class3 = Some(class_metrics(&p, &t, cfg.beta_deg));
+                }
+                Head::Class3 => {
+                    let pred_class: Vec<usize> = p
+                        .chunks(3)
+                        .map(|c| (0..3).max_by(|&a, &b| c[a].total_cmp(&c[b])).unwrap_or(1))
+                        .collect();
+                    test_class3 = Some(ClassMetrics::from_classes(
+                        &pred_class,
+                        &t.iter()
+                            .map(|y| class_of(*y, cfg.beta_deg))
+                            .collect::<Vec<_>>(),
+                        cfg.beta_deg,
+                    ));
+                }
+            }
+        }
+    }
+
+    let weights = net.to_weights()?;
+    let weights_path = cfg.out.join("weights.json");
+    write_json(&weights_path, &weights)?;
+    let mut model = None;
+    if net.variant.head == Head::Regression {
+        let path = cfg.out.join("yaw.onnx");
+        let mut c = ModelContract::paper_defaults(String::new());
+        c.trained = true;
+        c.architecture = Some(format!("trailnet-{}", net.variant.name()));
+        c.provenance = Provenance {
+            data: Some(format!(
+                "{} ({} sources; generator: {} views/frame, back views {}, back mapping {}, \
+                 frame step {})",
+                cfg.data.display(),
+                ds.sources().len(),
+                gen.views_per_frame,
+                gen.back_views,
+                gen.back_mapping.as_str(),
+                gen.frame_step
+            )),
+            recipe: Some(format!(
+                "{}; variant {}; {} epochs run{}",
+                r.describe(),
+                net.variant.name(),
+                ck.epochs_done,
+                if early_stopped { " (early stop)" } else { "" }
+            )),
+            seed: Some(cfg.seed),
+            commit: git_commit(),
+            created: Some("tello-yaw train".into()),
+        };
+        if let Some((b, _)) = &ck.best {
+            c.metrics.insert("val_loss".into(), *b);
+        }
+        if let Some(m) = &test {
+            m.insert_into(&mut c.metrics, "test_");
+        }
+        if let Some(m) = &test_class3 {
+            c.metrics.insert("test_class3_accuracy".into(), m.accuracy);
+        }
+        write_model(&path, &weights, c)?;
+        model = Some(path);
+    }
+    let summary = RunSummary {
+        variant: net.variant.name(),
+        seed: cfg.seed,
+        recipe: r.clone(),
+        history: ck.history.clone(),
+        best_val_loss: ck.best.as_ref().map(|b| b.0),
+        early_stopped,
+        test,
+        test_class3,
+        model,
+        weights: weights_path,
+        skipped: ck.skipped.clone(),
+    };
+    let sum_path = cfg.out.join("summary.json");
+    let text = serde_json::to_string_pretty(&summary)
+        .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+    std::fs::write(&sum_path, text + "\n").map_err(|e| TrainError::io(&sum_path, e))?;
+    Ok(summary)
+}
