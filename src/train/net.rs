@@ -307,6 +307,7 @@ impl Net {
                 self.conv_w[i].as_tensor(),
                 self.conv_b[i].as_tensor(),
                 CONV_K,
+                i > 0,
             )?;
             if let Some(bn) = self.bn.get(i) {
                 let (mean, var_t) = if train {

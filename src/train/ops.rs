@@ -10,7 +10,9 @@
 //!
 //! They are checked against candle's stock `conv2d` / `max_pool2d` / activations in the tests.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Device, Layout, Result, Shape, Tensor,
+};
 
 /// Activation fused into [`PoolAct`] (and used by the dense layer).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,6 +93,27 @@ pub struct Im2Col {
     pub k: usize,
 }
 
+/// Patch matrix of an NHWC image, with a trailing column of ones when `ones` (the bias).
+fn im2col(x: &[f32], [n, h, w, c]: [usize; 4], k: usize, ones: bool) -> Vec<f32> {
+    let (oh, ow) = (h + 1 - k, w + 1 - k);
+    let kc = k * c;
+    let width = k * kc + usize::from(ones);
+    let mut out = vec![0f32; n * oh * ow * width];
+    for (r, row) in out.chunks_exact_mut(width).enumerate() {
+        let b = r / (oh * ow);
+        let oy = (r / ow) % oh;
+        let ox = r % ow;
+        for ky in 0..k {
+            let src = ((b * h + oy + ky) * w + ox) * c;
+            row[ky * kc..(ky + 1) * kc].copy_from_slice(&x[src..src + kc]);
+        }
+        if ones {
+            row[k * kc] = 1.0;
+        }
+    }
+    out
+}
+
 impl CustomOp1 for Im2Col {
     fn name(&self) -> &'static str {
         "im2col-nhwc"
@@ -106,18 +129,8 @@ impl CustomOp1 for Im2Col {
             ));
         }
         let (oh, ow) = (h - k + 1, w - k + 1);
-        let (kc, kkc) = (k * c, k * k * c);
-        let mut out = vec![0f32; n * oh * ow * kkc];
-        for (r, row) in out.chunks_exact_mut(kkc).enumerate() {
-            let b = r / (oh * ow);
-            let oy = (r / ow) % oh;
-            let ox = r % ow;
-            for ky in 0..k {
-                let src = ((b * h + oy + ky) * w + ox) * c;
-                row[ky * kc..(ky + 1) * kc].copy_from_slice(&x[src..src + kc]);
-            }
-        }
-        Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, kkc))))
+        let out = im2col(x, [n, h, w, c], k, false);
+        Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, k * k * c))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -172,6 +185,85 @@ impl CustomOp1 for Col2Im {
             }
         }
         Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
+    }
+}
+
+/// A whole valid convolution as one op: `(x NHWC, w [k·k·c_in, c_out], b [c_out]) -> y NHWC`,
+/// computed as im2col (with a ones column for the bias) + one matmul. The backward computes
+/// `dW, db = colsᵀ·dY` and, only when `input_grad`, `dX = col2im(dY·Wᵀ)`: nothing is spent on
+/// the image gradient of conv1 (candle's own matmul backward would always build it).
+#[derive(Debug, Clone, Copy)]
+pub struct ConvOp {
+    /// Kernel side.
+    pub k: usize,
+    /// Compute the input gradient.
+    pub input_grad: bool,
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        "conv-im2col-nhwc"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = l1.shape().dims4()?;
+        let k = self.k;
+        let (kkc, co) = l2.shape().dims2()?;
+        if kkc != k * k * c || l3.shape().elem_count() != co || h < k || w < k {
+            return Err(candle_core::Error::Msg("conv: bad shapes".into()));
+        }
+        let (oh, ow) = (h + 1 - k, w + 1 - k);
+        let cols = im2col(f32_slice(s1, l1)?, [n, h, w, c], k, true);
+        let mut wa = Vec::with_capacity((kkc + 1) * co);
+        wa.extend_from_slice(f32_slice(s2, l2)?);
+        wa.extend_from_slice(f32_slice(s3, l3)?);
+        let dev = Device::Cpu;
+        let y = Tensor::from_vec(cols, (n * oh * ow, kkc + 1), &dev)?.matmul(&Tensor::from_vec(
+            wa,
+            (kkc + 1, co),
+            &dev,
+        )?)?;
+        let out = y.flatten_all()?.to_vec1::<f32>()?;
+        Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, co))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (n, h, wd, c) = x.dims4()?;
+        let (kkc, co) = w.dims2()?;
+        let k = self.k;
+        let m = n * (h + 1 - k) * (wd + 1 - k);
+        let g = grad.reshape((m, co))?.contiguous()?;
+        let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let cols = Tensor::from_vec(
+            im2col(&xv, [n, h, wd, c], k, true),
+            (m, kkc + 1),
+            &Device::Cpu,
+        )?;
+        let gwa = cols.t()?.matmul(&g)?;
+        let gw = gwa.narrow(0, 0, kkc)?;
+        let gb = gwa.narrow(0, kkc, 1)?.reshape(co)?;
+        let gx = if self.input_grad {
+            let gc = g.matmul(&w.t()?)?;
+            Some(gc.apply_op1_no_bwd(&Col2Im { k, h, w: wd, c })?)
+        } else {
+            None
+        };
+        Ok((gx, Some(gw), Some(gb)))
     }
 }
 
@@ -271,11 +363,19 @@ impl CustomOp2 for PoolActBwd {
 
 /// A valid 4x4 convolution on NHWC `x` with a `[k·k·c_in, c_out]` weight and `[c_out]` bias,
 /// returned as the `[n·oh·ow, c_out]` matrix (rows in NHW order) plus `(n, oh, ow)`.
-pub fn conv_rows(x: &Tensor, w: &Tensor, b: &Tensor, k: usize) -> Result<(Tensor, [usize; 3])> {
+/// `input_grad: false` skips the input gradient (conv1 on the image).
+pub fn conv_rows(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    k: usize,
+    input_grad: bool,
+) -> Result<(Tensor, [usize; 3])> {
     let (n, h, wd, _) = x.dims4()?;
-    let cols = x.apply_op1(Im2Col { k })?;
-    let y = cols.matmul(w)?.broadcast_add(b)?;
-    Ok((y, [n, h + 1 - k, wd + 1 - k]))
+    let co = w.dim(1)?;
+    let y = x.contiguous()?.apply_op3(w, b, ConvOp { k, input_grad })?;
+    let (oh, ow) = (h + 1 - k, wd + 1 - k);
+    Ok((y.reshape((n * oh * ow, co))?, [n, oh, ow]))
 }
 
 /// [`PoolAct`] as a tensor op.
@@ -360,7 +460,7 @@ mod tests {
                 .unwrap()
                 .contiguous()
                 .unwrap();
-            let (rows, [_, oh, ow]) = conv_rows(&xn, &wmat, bias.as_tensor(), k).unwrap();
+            let (rows, [_, oh, ow]) = conv_rows(&xn, &wmat, bias.as_tensor(), k, true).unwrap();
             let z = pool_act(&rows.reshape((n, oh, ow, co)).unwrap(), act).unwrap();
             let z = z.permute((0, 3, 1, 2)).unwrap();
             assert!(max_rel(&z, &y) < 1e-5, "{act:?} forward");
