@@ -21,6 +21,8 @@ if [ ! -x "$bin" ]; then
 fi
 mkdir -p "$out"
 export RAYON_NUM_THREADS=1
+# Keep big buffers in the allocator instead of page-faulting them back every step (~30 %, docs/PERFORMANCE.md).
+export MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=8589934592 MALLOC_TOP_PAD_=268435456
 variants="tanh relu relu-dropout0.2 relu-dropout0.3 relu-dropout0.5 relu-bn leaky0.01 leaky0.05 leaky0.1"
 models=()
 for v in $variants; do

@@ -365,12 +365,19 @@ fn loss_of(head: Head, preds: &[f32], targets: &[f32], beta_deg: f64) -> Option<
     })
 }
 
-/// The current commit, when run inside a git checkout.
+/// The commit of the code: `git rev-parse HEAD` in the source tree this binary was built from
+/// (falling back to the working directory), when git and the checkout are there.
 pub fn git_commit() -> Option<String> {
-    let out = std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()?;
+    let src = env!("CARGO_MANIFEST_DIR");
+    rev_parse(Some(src)).or_else(|| rev_parse(None))
+}
+
+fn rev_parse(dir: Option<&str>) -> Option<String> {
+    let mut cmd = std::process::Command::new("git");
+    if let Some(d) = dir {
+        cmd.args(["-C", d]);
+    }
+    let out = cmd.args(["rev-parse", "HEAD"]).output().ok()?;
     out.status
         .success()
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
@@ -612,6 +619,8 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         let mut tg = gen.clone();
         tg.augment = Augment::off();
         tg.epoch = 0;
+        // The same test samples as `tello-yaw eval` (seed 0), whatever the training seed.
+        tg.seed = crate::eval::EvalConfig::default().generator.seed;
         tg.shuffle_buffer = 0;
         let (p, t) = evaluate_stream(
             &net,
