@@ -132,6 +132,20 @@ fn smoke_training_reduces_loss_and_exports() {
         },
     )
     .unwrap();
+    // One corrupt frame: skipped and reported, never fatal.
+    std::fs::write(data.join("frames/broken.png"), b"not a png").unwrap();
+    let mut manifest: crate::dataset::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    let mut broken = manifest.sources[0].clone();
+    broken.path = "frames/broken.png".into();
+    broken.id = Some("broken".into());
+    manifest.sources.push(broken);
+    std::fs::write(
+        data.join("manifest.json"),
+        serde_json::to_string(&manifest).unwrap(),
+    )
+    .unwrap();
     let ds = Dataset::open(&data).unwrap();
     let gen = GeneratorConfig {
         views_per_frame: 3,
@@ -172,6 +186,13 @@ fn smoke_training_reduces_loss_and_exports() {
     let mut lines = Vec::new();
     let s = train(&cfg, &mut |l| lines.push(l.to_string())).unwrap();
     assert_eq!(s.history.len(), 1);
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("skipped") && l.contains("broken.png")),
+        "{lines:?}"
+    );
+    assert_eq!(s.skipped.len(), 1);
     let model = s.model.unwrap();
     let m = YawModel::load(&model).unwrap();
     let c = &m.contract().contract;

@@ -304,13 +304,16 @@ pub fn grad_step(
     })
 }
 
+/// Predictions, targets and skipped files of one evaluation stream.
+type Evaluated = (Vec<f32>, Vec<f32>, Vec<Skipped>);
+
 /// Loss and predictions of `net` on a stream (inference mode), batch 32.
 fn evaluate_stream(
     net: &Net,
-    stream: SampleStream,
+    mut stream: SampleStream,
     max: usize,
     drone_only: bool,
-) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+) -> Result<Evaluated, TrainError> {
     let mut preds = Vec::new();
     let mut targets = Vec::new();
     let mut buf = Vec::new();
@@ -327,7 +330,7 @@ fn evaluate_stream(
         buf.clear();
         Ok(())
     };
-    for s in stream.take(max) {
+    for s in stream.by_ref().take(max) {
         if drone_only && s.kind != SourceKind::Drone {
             continue;
         }
@@ -337,7 +340,23 @@ fn evaluate_stream(
         }
     }
     flush(&mut buf)?;
-    Ok((preds, targets))
+    let skipped = stream.report().skipped;
+    Ok((preds, targets, skipped))
+}
+
+/// Records newly skipped sources/frames and reports them.
+fn note_skipped(known: &mut Vec<Skipped>, new: &[Skipped], progress: &mut dyn FnMut(&str)) {
+    for s in new {
+        if !known.contains(s) {
+            progress(&format!(
+                "skipped {}{}: {}",
+                s.path.display(),
+                s.frame.map(|f| format!(" frame {f}")).unwrap_or_default(),
+                s.reason
+            ));
+            known.push(s.clone());
+        }
+    }
 }
 
 fn loss_of(head: Head, preds: &[f32], targets: &[f32], beta_deg: f64) -> Option<f64> {
@@ -537,17 +556,7 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             }
         }
         let report = batches.report();
-        for s in &report.skipped {
-            if !ck.skipped.contains(s) {
-                progress(&format!(
-                    "skipped {}{}: {}",
-                    s.path.display(),
-                    s.frame.map(|f| format!(" frame {f}")).unwrap_or_default(),
-                    s.reason
-                ));
-                ck.skipped.push(s.clone());
-            }
-        }
+        note_skipped(&mut ck.skipped, &report.skipped, progress);
         drop(batches);
         if seen == 0 {
             return Err(TrainError::Config(format!(
@@ -562,12 +571,13 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         vg.augment = Augment::off();
         vg.epoch = 0;
         vg.shuffle_buffer = 0;
-        let (vp, vt) = evaluate_stream(
+        let (vp, vt, vskip) = evaluate_stream(
             &net,
             SampleStream::spawn(&ds, Subset::Val, &vg)?,
             cfg.max_val_samples,
             false,
         )?;
+        note_skipped(&mut ck.skipped, &vskip, progress);
         let val_loss = loss_of(net.variant.head, &vp, &vt, cfg.beta_deg);
         let train_loss = loss_sum / seen as f64;
         ck.history.push(EpochRecord {
@@ -622,12 +632,13 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         // The same test samples as `tello-yaw eval` (seed 0), whatever the training seed.
         tg.seed = crate::eval::EvalConfig::default().generator.seed;
         tg.shuffle_buffer = 0;
-        let (p, t) = evaluate_stream(
+        let (p, t, tskip) = evaluate_stream(
             &net,
             SampleStream::spawn(&ds, Subset::Test, &tg)?,
             usize::MAX,
             true,
         )?;
+        note_skipped(&mut ck.skipped, &tskip, progress);
         if !t.is_empty() {
             match net.variant.head {
                 Head::Regression => {
