@@ -59,6 +59,8 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
         Cmd::World(c) => tello_yaw::commands::world(c),
         Cmd::SimEval(a) => tello_yaw::commands::sim_eval(a),
+        Cmd::Train(a) => tello_yaw::commands::train(a),
+        Cmd::Eval(a) => tello_yaw::commands::eval(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
