@@ -28,7 +28,6 @@ pub enum SourceKind {
 
 /// One source: an equirect still (`.jpg`, `.jpeg`, `.png`) or a video (anything else FFmpeg reads).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct SourceEntry {
     /// Path relative to the manifest's directory (or absolute).
     pub path: PathBuf,
@@ -56,7 +55,6 @@ impl SourceEntry {
 
 /// The parsed `manifest.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct Manifest {
     #[serde(default = "default_version")]
     pub version: u32,

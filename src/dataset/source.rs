@@ -14,9 +14,14 @@ use crate::pano::{Panorama, RgbImage};
 pub enum MediaType {
     Still,
     Video,
+    /// A directory of equirect stills, taken in file-name order (e.g. `world record`'s sources).
+    Sequence,
 }
 
 pub fn media_type(path: &Path) -> MediaType {
+    if path.is_dir() {
+        return MediaType::Sequence;
+    }
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -111,7 +116,56 @@ pub fn for_each_frame(
             })
         }
         MediaType::Video => decode_video(path, step, max_frames, &mut f),
+        MediaType::Sequence => sequence(path, step, max_frames, &mut f),
     }
+}
+
+/// Every `step`-th still of a directory, in file-name order; an unreadable or non-2:1 file is
+/// counted in `errors` and skipped.
+fn sequence(
+    dir: &Path,
+    step: u64,
+    max_frames: Option<u64>,
+    f: &mut dyn FnMut(u64, RgbImage) -> bool,
+) -> Result<FrameStats, DatasetError> {
+    let io = |source| DatasetError::Io {
+        path: dir.to_path_buf(),
+        source,
+    };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(io)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && media_type(p) == MediaType::Still)
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(DatasetError::NoFrames {
+            path: dir.to_path_buf(),
+        });
+    }
+    let mut st = FrameStats::default();
+    for (i, p) in files.iter().enumerate() {
+        if i as u64 % step != 0 {
+            continue;
+        }
+        if max_frames.is_some_and(|m| st.kept >= m) {
+            break;
+        }
+        st.decoded += 1;
+        match load_equirect(p) {
+            Ok(pano) => {
+                st.kept += 1;
+                if !f(i as u64, pano.into_source()) {
+                    break;
+                }
+            }
+            Err(e) => {
+                st.errors += 1;
+                tracing::warn!(%e, "skipped a frame");
+            }
+        }
+    }
+    Ok(st)
 }
 
 fn decode_video(
