@@ -26,8 +26,12 @@ pub enum SourceKind {
     Manual,
 }
 
-/// One source: an equirect still (`.jpg`, `.jpeg`, `.png`) or a video (anything else FFmpeg reads).
+/// One source: an equirect still (`.jpg`, `.jpeg`, `.png`), a directory of stills (frames in
+/// file-name order, as `tello-yaw world record` writes them) or a video (anything else FFmpeg
+/// reads). Unknown fields are errors (typos must not pass silently); `frames`, `width` and `height`
+/// are informative only.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SourceEntry {
     /// Path relative to the manifest's directory (or absolute).
     pub path: PathBuf,
@@ -43,6 +47,15 @@ pub struct SourceEntry {
     /// Stable identifier; defaults to the path.
     #[serde(default)]
     pub id: Option<String>,
+    /// Informative: frames in the source (recordings write it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<u64>,
+    /// Informative: frame width.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub width: Option<u32>,
+    /// Informative: frame height.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height: Option<u32>,
 }
 
 impl SourceEntry {
@@ -55,6 +68,7 @@ impl SourceEntry {
 
 /// The parsed `manifest.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     #[serde(default = "default_version")]
     pub version: u32,

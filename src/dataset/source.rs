@@ -288,3 +288,40 @@ fn decode_video(
     }
     Ok(stats)
 }
+
+#[cfg(test)]
+mod sequence_tests {
+    use super::*;
+
+    #[test]
+    fn a_directory_of_stills_is_a_frame_sequence_and_bad_files_are_skipped() {
+        let dir = std::env::temp_dir().join(format!("tello-yaw-seq-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let img = crate::pano::testscene::smooth(64).unwrap();
+        for name in ["f000.png", "f001.png", "f003.png"] {
+            save_png(&img, &dir.join(name)).unwrap();
+        }
+        std::fs::write(dir.join("f002.png"), b"not a png").unwrap();
+        std::fs::write(dir.join("notes.txt"), b"ignored").unwrap();
+        assert_eq!(media_type(&dir), MediaType::Sequence);
+        let mut seen = Vec::new();
+        let st = for_each_frame(&dir, 1, None, |i, im| {
+            seen.push((i, im.width()));
+            true
+        })
+        .unwrap();
+        assert_eq!(seen, vec![(0, 128), (1, 128), (3, 128)]);
+        assert_eq!((st.decoded, st.kept, st.errors), (4, 3, 1));
+        let mut every_other = 0;
+        for_each_frame(&dir, 2, None, |_, _| {
+            every_other += 1;
+            true
+        })
+        .unwrap();
+        assert_eq!(every_other, 1, "frames 0 and 2 taken, 2 is broken");
+        let empty = dir.join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        assert!(for_each_frame(&empty, 1, None, |_, _| true).is_err());
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

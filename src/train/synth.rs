@@ -67,6 +67,9 @@ pub fn write_synthetic(dir: &Path, cfg: &SynthConfig) -> Result<Manifest, TrainE
             scenario: if wide { "wide" } else { "narrow" }.into(),
             yaw_offset_deg: lon,
             id: Some(format!("room{i:03}")),
+            frames: None,
+            width: None,
+            height: None,
         });
     }
     let manifest = Manifest {
