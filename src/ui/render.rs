@@ -771,7 +771,7 @@ mod tests {
             manual_speed: 50,
             forward_speed: 20,
             log: vec![
-                LogLine::new(LogLevel::Info, "connected to 192.168.10.1:8889"),
+                LogLine::new(LogLevel::Info, "connected to 127.100.10.1:8889"),
                 LogLine::new(LogLevel::Info, "SDK mode entered"),
             ],
             ..View::default()
