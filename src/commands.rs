@@ -20,6 +20,16 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
+/// Prints a report as pretty JSON or as its human-readable text.
+fn emit<T: Serialize + std::fmt::Display>(report: &T, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        println!("{report}");
+    }
+    Ok(())
+}
+
 /// A link configuration from the drone flags.
 pub fn link_config(d: &DroneArgs) -> LinkConfig {
     LinkConfig {
@@ -373,11 +383,7 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
 pub fn model_check(path: std::path::PathBuf, json: bool) -> anyhow::Result<()> {
     let r =
         crate::model::commands::model_check(&crate::model::commands::CheckArgs { model: path })?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
-    } else {
-        println!("{r}");
-    }
+    emit(&r, json)?;
     Ok(())
 }
 
@@ -388,11 +394,7 @@ pub fn predict(a: crate::cli::PredictArgs) -> anyhow::Result<()> {
         images: a.images,
         crop: crate::model::preprocess::Crop::default(),
     })?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
-    } else {
-        println!("{r}");
-    }
+    emit(&r, a.json)?;
     Ok(())
 }
 
@@ -708,11 +710,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
         }
         WorldCmd::Bench { seed, frames, json } => {
             let r = crate::closedloop::bench(seed, frames.max(1))?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                println!("{r}");
-            }
+            emit(&r, json)?;
         }
     }
     Ok(())
