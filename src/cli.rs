@@ -446,6 +446,9 @@ pub struct DemoArgs {
     /// Seed of the built-in world the simulated drone flies in (walls stop it).
     #[arg(long, default_value_t = 1)]
     pub world: u64,
+    /// Faults the built-in simulator injects (as `sim --faults`, docs/SAFETY.md).
+    #[arg(long, value_name = "SPEC", default_value = "")]
+    pub faults: String,
 }
 
 /// Where the drone is and which local ports to use.
@@ -478,6 +481,9 @@ pub struct SimArgs {
     /// Battery at start, %.
     #[arg(long, default_value_t = 87.0)]
     pub battery: f32,
+    /// Battery drain in flight, % per second (0.12: about 12 minutes; 0 for long soaks).
+    #[arg(long, default_value_t = 0.12)]
+    pub drain: f32,
     /// Seconds from `takeoff` to its `ok`.
     #[arg(long, default_value_t = 4.0)]
     pub takeoff_secs: f32,
@@ -497,6 +503,10 @@ pub struct SimArgs {
     /// Fly in the procedural world of this seed: start pose, walls, rendered front camera as video.
     #[arg(long, value_name = "SEED")]
     pub world: Option<u64>,
+    /// Faults to inject, e.g. `loss=20%,state-blackout=10s+3s,video-stall=20s+2s` (times from
+    /// the first `takeoff`; every key in docs/SAFETY.md).
+    #[arg(long, value_name = "SPEC", default_value = "")]
+    pub faults: String,
 }
 
 /// `tello-yaw info`.

@@ -49,6 +49,12 @@ pub fn sim_config(a: &SimArgs) -> anyhow::Result<SimConfig> {
         }
         Ok(Duration::from_secs_f32(s))
     };
+    if !(0.0..=10.0).contains(&a.drain) {
+        bail!(
+            "--drain must be within 0..=10 % per second, got {}",
+            a.drain
+        );
+    }
     if !(0.0..=100.0).contains(&a.battery) {
         bail!("--battery must be within 0..=100, got {}", a.battery);
     }
@@ -61,17 +67,26 @@ pub fn sim_config(a: &SimArgs) -> anyhow::Result<SimConfig> {
     Ok(SimConfig {
         edu: a.edu,
         battery_start: a.battery,
+        drain_flying: a.drain,
         takeoff_time: secs("--takeoff-secs", a.takeoff_secs)?,
         land_time: secs("--land-secs", a.land_secs)?,
         emergency_reply_probability: a.emergency_reply,
         seed: a.seed,
+        faults: faults(&a.faults)?,
         ..SimConfig::default()
     })
+}
+
+fn faults(spec: &str) -> anyhow::Result<crate::sim::FaultSpec> {
+    crate::sim::FaultSpec::parse(spec)
+        .map_err(anyhow::Error::msg)
+        .context("--faults (keys in docs/SAFETY.md)")
 }
 
 /// `tello-yaw sim`: serve until Ctrl-C.
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let cfg = sim_config(&a)?;
+    let cfg_faults = cfg.faults.clone();
     let world = world_for(a.world)?;
     let video = match &world {
         Some(w) => Some(crate::closedloop::source::world_source(
@@ -97,6 +112,9 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
                 w.exits.len()
             );
         }
+        if !cfg_faults.is_healthy() {
+            eprintln!("injecting faults: {cfg_faults}");
+        }
         eprintln!("simulated Tello on {} (Ctrl-C to stop)", server.addr());
         tokio::signal::ctrl_c()
             .await
@@ -107,10 +125,19 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         for l in log.iter().filter(|l| l.what.contains("collision")) {
             eprintln!("  {:8.2} s  {}", l.t, l.what);
         }
+        for l in log.iter().filter(|l| l.what.starts_with("fault")) {
+            eprintln!("  {:8.2} s  {}", l.t, l.what);
+        }
         eprintln!(
             "stopped: {} datagrams received, battery {:.0} %, {} collision(s)",
             snap.commands, snap.battery, snap.collisions
         );
+        if !cfg_faults.is_healthy() {
+            eprintln!(
+                "faults: {}",
+                serde_json::to_string(&snap.faults).unwrap_or_default()
+            );
+        }
         Ok(())
     })
 }
@@ -289,6 +316,9 @@ fn print_summary(s: &crate::app::FlightSummary, json: bool) -> anyhow::Result<()
         println!("{}", serde_json::to_string_pretty(s)?);
     } else {
         println!("flight ended: {}", s.ended_by);
+        if let Some(e) = &s.error {
+            println!("  error: {e}");
+        }
         println!(
             "  frames decoded {}, with a prediction {} ({:.1} %)",
             s.frames_decoded,
@@ -320,7 +350,9 @@ fn print_summary(s: &crate::app::FlightSummary, json: bool) -> anyhow::Result<()
     Ok(())
 }
 
-async fn fly_until_signal(cfg: crate::app::FlyConfig) -> anyhow::Result<crate::app::FlightSummary> {
+type Flight = (crate::app::FlightSummary, anyhow::Result<()>);
+
+async fn fly_until_signal(cfg: crate::app::FlyConfig) -> anyhow::Result<Flight> {
     let cancel = CancellationToken::new();
     let c = cancel.clone();
     tokio::spawn(async move {
@@ -328,15 +360,16 @@ async fn fly_until_signal(cfg: crate::app::FlyConfig) -> anyhow::Result<crate::a
             c.cancel();
         }
     });
-    crate::app::fly(cfg, cancel).await
+    crate::app::fly_report(cfg, cancel).await
 }
 
 /// `tello-yaw fly`.
 pub fn fly(a: crate::cli::FlyArgs) -> anyhow::Result<()> {
     let cfg = fly_config(&a.flight, link_config(&a.drone))?;
     let rt = runtime()?;
-    let s = rt.block_on(fly_until_signal(cfg))?;
-    print_summary(&s, a.flight.json)
+    let (s, r) = rt.block_on(fly_until_signal(cfg))?;
+    print_summary(&s, a.flight.json)?;
+    r
 }
 
 /// `tello-yaw demo`: the simulator on loopback and `fly` against it, in one process.
@@ -346,6 +379,7 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
         let sim_cfg = SimConfig {
             takeoff_time: Duration::from_millis(2500),
             land_time: Duration::from_millis(2000),
+            faults: faults(&a.faults)?,
             ..SimConfig::default()
         };
         let lo = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
@@ -367,7 +401,7 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
         let s = fly_until_signal(cfg).await;
         let snap = server.snapshot();
         server.shutdown().await;
-        let s = s?;
+        let (s, r) = s?;
         print_summary(&s, a.flight.json)?;
         if !a.flight.json {
             println!(
@@ -375,7 +409,7 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
                 snap.phase, snap.pose.yaw, snap.battery, a.world, snap.collisions
             );
         }
-        Ok(())
+        r
     })
 }
 

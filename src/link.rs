@@ -314,7 +314,16 @@ impl Link {
                     reply: "local port below 1025".into(),
                 });
             };
-            self.send(Command::Port(s, v)).await?;
+            // Idempotent like `command`: a lost reply is worth another try.
+            let mut tries = 0;
+            loop {
+                tries += 1;
+                match self.send(Command::Port(s, v)).await {
+                    Ok(_) => break,
+                    Err(LinkError::Timeout(_)) if tries < attempts.max(1) => {}
+                    Err(e) => return Err(e),
+                }
+            }
         }
         Ok(())
     }

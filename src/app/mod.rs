@@ -107,6 +107,10 @@ pub struct FlightSummary {
     pub shutdown: Vec<String>,
     /// Why the flight ended.
     pub ended_by: String,
+    /// The error that ended the flight, if one did.
+    pub error: Option<String>,
+    /// Damaged (concealed) pictures among the decoded frames.
+    pub frames_damaged: u64,
 }
 
 /// Flight phase as the client knows it.
@@ -181,6 +185,16 @@ fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
 
 /// Runs a flight. Always ends with the drone commanded safe.
 pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<FlightSummary> {
+    let (summary, result) = fly_report(cfg, cancel).await?;
+    result.map(|()| summary)
+}
+
+/// [`fly`], but a flight that started and then failed still returns its summary (with
+/// `error` set) next to the error; the outer error is for a flight that never started.
+pub async fn fly_report(
+    cfg: FlyConfig,
+    cancel: CancellationToken,
+) -> anyhow::Result<(FlightSummary, anyhow::Result<()>)> {
     cfg.controller
         .validate()
         .map_err(anyhow::Error::msg)
@@ -224,6 +238,7 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     // Video: reassembly on the link task, decoding on its own thread.
     let mut pipeline = PipelineConfig {
         fast_decode: cfg.fast_decode,
+        publish_damaged: true,
         ..PipelineConfig::default()
     };
     if cfg.fast_decode {
@@ -232,7 +247,11 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     let worker = DecodeWorker::spawn(pipeline).context("starting the decoder")?;
     let slot: Arc<FrameSlot> = worker.slot();
     let sender = worker.sender();
-    let mut reasm = Reassembler::new(ReassemblerConfig::default());
+    // Lossy Wi-Fi: drop only damaged units and let the decoder conceal (docs/SAFETY.md).
+    let mut reasm = Reassembler::new(ReassemblerConfig {
+        lenient: true,
+        ..ReassemblerConfig::default()
+    });
     let mut aus = Vec::new();
     // The raw stream, exactly as received, next to the flight log.
     let recorder = match &cfg.log_path {
@@ -347,6 +366,7 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
             tui::UiInputs {
                 link: link.clone(),
                 slot: slot.clone(),
+                video_stats: worker.stats_handle(),
                 status: status_rx,
                 model_trained: trained,
             },
@@ -363,7 +383,16 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
         link.enter_sdk(cfg.link.connect_attempts)
             .await
             .with_context(|| format!("no answer from the drone at {}", cfg.link.drone))?;
-        link.send(Command::StreamOn).await.context("streamon")?;
+        // `streamon` is idempotent: a lost reply is worth another try.
+        let mut tries = 0;
+        loop {
+            tries += 1;
+            match link.send(Command::StreamOn).await {
+                Ok(_) => break,
+                Err(e) if tries < 3 => tracing::warn!(%e, "streamon, trying again"),
+                Err(e) => return Err(e).context("streamon"),
+            }
+        }
         link.set_in_control(true).await;
         anyhow::Ok(())
     };
@@ -411,7 +440,10 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     summary.shutdown =
         safe_shutdown(&link, shared.airborne.load(Ordering::Relaxed), &log, t0).await;
     summary.landed = !shared.airborne.load(Ordering::Relaxed)
-        || summary.shutdown.iter().any(|s| s == "land: ok");
+        || summary
+            .shutdown
+            .iter()
+            .any(|s| s == "land: ok" || s == "land: the drone reports it is on the ground");
     cancel.cancel();
     if let Some(ui) = ui {
         ui.join().await;
@@ -431,6 +463,8 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
     latencies.sort_unstable();
     summary.frames_decoded = vstats.frames;
     summary.decode_errors = vstats.decode_errors;
+    summary.frames_damaged = vstats.damaged;
+    summary.error = result.as_ref().err().map(|e| format!("{e:#}"));
     summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
     summary.predicted_fraction = if vstats.frames > 0 {
         summary.frames_predicted as f64 / vstats.frames as f64
@@ -455,7 +489,7 @@ pub async fn fly(cfg: FlyConfig, cancel: CancellationToken) -> anyhow::Result<Fl
             tracing::warn!(%e, "flight log could not be completed");
         }
     }
-    result.map(|()| summary)
+    Ok((summary, result))
 }
 
 /// `rc 0 0 0 0`, then `land` if airborne, then `streamoff`, then close the link.
@@ -483,7 +517,19 @@ pub async fn safe_shutdown(
                 // One more try: `land` on a landed drone is harmless, a flying one must come down.
                 match link.send(Command::Land).await {
                     Ok(_) => note("land: ok".into(), &mut steps),
-                    Err(e) => note(format!("land again: {e}"), &mut steps),
+                    Err(e) => {
+                        note(format!("land again: {e}"), &mut steps);
+                        let down = link.state().borrow().as_ref().is_some_and(|s| {
+                            s.at.elapsed() < Duration::from_secs(1)
+                                && s.state.tof.is_some_and(|t| t <= 15)
+                        });
+                        if down {
+                            note(
+                                "land: the drone reports it is on the ground".into(),
+                                &mut steps,
+                            );
+                        }
+                    }
                 }
             }
         }
@@ -525,7 +571,19 @@ struct ControlLoop {
     emergency_armed: Option<Instant>,
     show_help: bool,
     lines: Vec<(crate::ui::view::LogLevel, String)>,
+    land_attempts: u32,
+    /// Since when fresh state lines say the drone is on the ground while we think it flies.
+    down_since: Option<Instant>,
+    up_since: Option<Instant>,
+    /// Why the arbiter last landed on its own (battery, link, video, flight time).
+    safety_landing: Option<&'static str>,
+    /// A `command` (+ `streamon`) sent to bring a lost link back is under way.
+    reconnecting: Arc<AtomicBool>,
+    last_reconnect: Option<Instant>,
 }
+
+/// Land is re-sent this many times while the drone still reports being in the air.
+const MAX_LAND_ATTEMPTS: u32 = 5;
 
 type Done = (Action, Result<(), LinkError>);
 
@@ -555,7 +613,101 @@ impl ControlLoop {
             emergency_armed: None,
             show_help: false,
             lines: Vec::new(),
+            land_attempts: 0,
+            down_since: None,
+            up_since: None,
+            safety_landing: None,
+            reconnecting: Arc::new(AtomicBool::new(false)),
+            last_reconnect: None,
         }
+    }
+
+    /// Fresh state (younger than 1 s) saying the drone sits on the ground.
+    fn state_says_down(&self, now: Instant) -> bool {
+        let st = self.link.state();
+        let st = st.borrow();
+        st.as_ref().is_some_and(|s| {
+            now.saturating_duration_since(s.at) < Duration::from_secs(1)
+                && s.state.tof.is_some_and(|t| t <= 15)
+                && s.state.h.is_none_or(|h| h <= 5)
+        })
+    }
+
+    /// The drone says it is down while we think it flies (it landed by itself, crashed,
+    /// rebooted, or our `land` reply was lost): after 1.5 s of agreeing state lines, believe it.
+    fn check_ground_truth(&mut self, now: Instant) {
+        // Taking off and the height sensor says it is up: do not wait for a reply that may be lost.
+        if self.phase == Phase::TakingOff {
+            let st = self.link.state();
+            let high = st.borrow().as_ref().is_some_and(|s| {
+                now.saturating_duration_since(s.at) < Duration::from_millis(500)
+                    && s.state.tof.is_some_and(|t| t > 50)
+            });
+            drop(st);
+            if high {
+                let since = *self.up_since.get_or_insert(now);
+                if now.saturating_duration_since(since) >= Duration::from_secs(1) {
+                    self.up_since = None;
+                    self.say(
+                        crate::ui::view::LogLevel::Info,
+                        "the drone reports it is in the air".into(),
+                    );
+                    self.set_phase(Phase::Flying);
+                }
+            } else {
+                self.up_since = None;
+            }
+            return;
+        }
+        let up = matches!(self.phase, Phase::Flying | Phase::Landing);
+        if !up || !self.state_says_down(now) {
+            self.down_since = None;
+            return;
+        }
+        let since = *self.down_since.get_or_insert(now);
+        if now.saturating_duration_since(since) >= Duration::from_millis(1500) {
+            self.say(
+                crate::ui::view::LogLevel::Warn,
+                "the drone reports it is on the ground".into(),
+            );
+            self.down_since = None;
+            self.set_phase(Phase::Grounded);
+        }
+    }
+
+    /// Link lost: every 2 s, send `command` (a rebooted drone left SDK mode) and `streamon`.
+    fn try_reconnect(&mut self, now: Instant) {
+        if self.reconnecting.load(Ordering::Relaxed)
+            || self
+                .last_reconnect
+                .is_some_and(|t| now.saturating_duration_since(t) < Duration::from_secs(2))
+        {
+            return;
+        }
+        self.last_reconnect = Some(now);
+        self.reconnecting.store(true, Ordering::Relaxed);
+        let (link, flag, log, t0) = (
+            self.link.clone(),
+            self.reconnecting.clone(),
+            self.log.clone(),
+            self.t0,
+        );
+        tokio::spawn(async move {
+            // `command` (+ `port`: a rebooted drone forgot it), then `streamon`.
+            let r = async {
+                link.enter_sdk(1).await?;
+                link.send(Command::StreamOn).await
+            }
+            .await;
+            log.log(Record::Note {
+                t_us: micros(t0, self::now()),
+                text: match r {
+                    Ok(_) => "link lost: `command` and `streamon` answered".into(),
+                    Err(e) => format!("link lost: reconnect attempt: {e}"),
+                },
+            });
+            flag.store(false, Ordering::Relaxed);
+        });
     }
 
     fn say(&mut self, level: crate::ui::view::LogLevel, text: String) {
@@ -609,6 +761,10 @@ impl ControlLoop {
                 if self.phase == Phase::Grounded {
                     return;
                 }
+                if self.phase != Phase::Landing {
+                    self.land_attempts = 0;
+                }
+                self.land_attempts += 1;
                 self.set_phase(Phase::Landing)
             }
             Action::Emergency => {
@@ -629,7 +785,8 @@ impl ControlLoop {
         });
     }
 
-    fn finish_action(&mut self, (a, r): Done) {
+    /// Handles a finished action; returns true when `land` must be sent again.
+    fn finish_action(&mut self, (a, r): Done) -> bool {
         match (a, r) {
             (Action::Takeoff, Ok(())) => self.set_phase(Phase::Flying),
             (Action::Takeoff, Err(e)) => {
@@ -659,10 +816,13 @@ impl ControlLoop {
                     .is_some_and(|t| t <= 15);
                 if down {
                     self.set_phase(Phase::Grounded);
+                } else if self.phase == Phase::Landing && self.land_attempts < MAX_LAND_ATTEMPTS {
+                    return true;
                 }
             }
             (Action::Emergency, _) => {}
         }
+        false
     }
 
     /// A key from the UI -> an arbiter request (or a UI-only change).
@@ -762,6 +922,7 @@ impl ControlLoop {
         let ended_by;
         let mut result = Ok(());
         let mut mission_step = 0u8;
+        let mut takeoff_attempts = 0u32;
         let mut auto_since: Option<Instant> = None;
         let mut link_alarm = false;
         loop {
@@ -769,7 +930,14 @@ impl ControlLoop {
             tokio::select! {
                 biased;
                 _ = cancel.cancelled() => { ended_by = "cancelled".into(); break; }
-                Some(d) = done_rx.recv() => self.finish_action(d),
+                Some(d) = done_rx.recv() => if self.finish_action(d) {
+                    let n = self.land_attempts + 1;
+                    self.say(
+                        crate::ui::view::LogLevel::Warn,
+                        format!("land again (attempt {n}): the drone still reports flying"),
+                    );
+                    self.start_action(Action::Land, &done_tx);
+                },
                 k = keys.recv() => if let Some(k) = k {
                     if !self.key(k, now(), auto_rc, &done_tx) { ended_by = "quit".into(); break; }
                     next_tick = now();
@@ -835,6 +1003,9 @@ impl ControlLoop {
                 action: d.action,
             });
             if let Some(a) = d.action {
+                if a == Action::Land {
+                    self.safety_landing = d.why;
+                }
                 self.say(
                     crate::ui::view::LogLevel::Warn,
                     format!("{a:?}: {}", d.why.unwrap_or("")),
@@ -862,6 +1033,10 @@ impl ControlLoop {
                 self.say(crate::ui::view::LogLevel::Info, "link back".into());
             }
             link_alarm = lost && seq > 0;
+            if lost && seq > 0 {
+                self.try_reconnect(t);
+            }
+            self.check_ground_truth(t);
 
             // Headless mission.
             if let Some(m) = mission {
@@ -889,8 +1064,28 @@ impl ControlLoop {
                         }
                     }
                     1 if self.phase == Phase::Grounded => {
-                        result = Err(anyhow::anyhow!("takeoff failed"));
-                        ended_by = "takeoff failed".into();
+                        takeoff_attempts += 1;
+                        if takeoff_attempts >= 3 {
+                            result = Err(anyhow::anyhow!("takeoff failed 3 times"));
+                            ended_by = "takeoff failed".into();
+                            break;
+                        }
+                        self.say(
+                            crate::ui::view::LogLevel::Warn,
+                            "takeoff failed: trying again".into(),
+                        );
+                        mission_step = 0;
+                    }
+                    2 | 3 if self.phase == Phase::Grounded && self.safety_landing.is_some() => {
+                        ended_by = format!(
+                            "safety landing: {}",
+                            self.safety_landing.unwrap_or_default()
+                        );
+                        break;
+                    }
+                    2 if self.phase == Phase::Grounded => {
+                        result = Err(anyhow::anyhow!("the drone came down during the mission"));
+                        ended_by = "drone down during the mission".into();
                         break;
                     }
                     2 if auto_since

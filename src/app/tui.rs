@@ -22,6 +22,7 @@ use crate::video::pipeline::FrameSlot;
 pub(crate) struct UiInputs {
     pub link: Link,
     pub slot: Arc<FrameSlot>,
+    pub video_stats: crate::video::pipeline::StatsHandle,
     pub status: watch::Receiver<Option<Status>>,
     pub model_trained: bool,
 }
@@ -114,6 +115,7 @@ fn build_view(inp: &UiInputs) -> View {
     let st = inp.link.state().borrow().clone();
     let c = inp.link.counters();
     let frame = inp.slot.latest();
+    let vs = inp.video_stats.stats();
     let mut v = View {
         model_trained: inp.model_trained,
         ..View::default()
@@ -150,13 +152,14 @@ fn build_view(inp: &UiInputs) -> View {
     }
     if let Some(f) = &frame {
         v.video = VideoStats {
-            fps: 0.0,
+            fps: vs.fps as f32,
             decode_ms: f.decode.as_secs_f32() * 1e3,
             latency_p50_ms: None,
-            drops: 0,
+            drops: vs.dropped_queue_full + vs.skipped_until_idr,
             frame_age_ms: Some(ms(now.saturating_duration_since(f.last_arrival))),
-            frames_decoded: f.seq,
-            decode_errors: 0,
+            frames_decoded: vs.frames,
+            decode_errors: vs.decode_errors,
+            damaged: vs.damaged,
         };
         if let Some(p) = &f.preview {
             v.picture = Some(Picture {

@@ -5,9 +5,11 @@
 //! 1. `emergency` (motors off) and `land` always win and cannot be overridden;
 //! 2. safety landings: battery below `land_battery`, flight time above `max_flight`;
 //! 3. any manual stick key takes over at once and leaves Auto (Auto resumes only when asked);
-//! 4. lost link (no state line for `link_timeout`): hover, with an alarm;
+//! 4. lost link (no state line for `link_timeout`): hover, with an alarm; still lost after
+//!    `land_after_link_loss`: land (the PX4/ArduPilot data-link-loss pattern: hold, then land);
 //! 5. Auto: the controller's `rc`, but only from a prediction younger than `stale_prediction`
 //!    whose frame is younger than `stale_frame`; otherwise hover (Hold) until fresh ones arrive;
+//!    no video for `land_after_no_video` while Auto is engaged: land;
 //! 6. otherwise hover.
 //!
 //! Whatever the mode, the caller sends the returned `rc` at a fixed rate, which also keeps the
@@ -100,6 +102,10 @@ pub struct ArbiterConfig {
     pub max_flight: Option<Duration>,
     /// A stick key acts this long after its last press (terminals report no key releases).
     pub manual_hold: Duration,
+    /// In the air with the link lost this long (and no stick key held): land.
+    pub land_after_link_loss: Option<Duration>,
+    /// Auto engaged in the air with no video this long: land.
+    pub land_after_no_video: Option<Duration>,
 }
 
 impl Default for ArbiterConfig {
@@ -112,6 +118,8 @@ impl Default for ArbiterConfig {
             land_battery: 10,
             max_flight: None,
             manual_hold: Duration::from_millis(500),
+            land_after_link_loss: Some(Duration::from_secs(10)),
+            land_after_no_video: Some(Duration::from_secs(10)),
         }
     }
 }
@@ -176,6 +184,8 @@ pub struct Arbiter {
     landing: bool,
     emergency: bool,
     sticks: Option<(Rc, Instant)>,
+    link_lost_since: Option<Instant>,
+    no_video_since: Option<Instant>,
 }
 
 impl Arbiter {
@@ -187,7 +197,18 @@ impl Arbiter {
             landing: false,
             emergency: false,
             sticks: None,
+            link_lost_since: None,
+            no_video_since: None,
         }
+    }
+
+    fn land_now(&mut self, d: &mut Decision, why: &'static str) {
+        self.landing = true;
+        self.auto = false;
+        self.sticks = None;
+        d.mode = Mode::Landing;
+        d.action = Some(Action::Land);
+        d.why = Some(why);
     }
 
     /// Settings.
@@ -286,20 +307,38 @@ impl Arbiter {
                 _ => false,
             };
             if battery_low || too_long {
-                self.landing = true;
-                self.auto = false;
-                self.sticks = None;
-                d.mode = Mode::Landing;
-                d.action = Some(Action::Land);
-                d.why = Some(if battery_low {
-                    "battery below the landing threshold"
-                } else {
-                    "maximum flight time reached"
-                });
+                self.land_now(
+                    &mut d,
+                    if battery_low {
+                        "battery below the landing threshold"
+                    } else {
+                        "maximum flight time reached"
+                    },
+                );
                 return d;
             }
         }
         let link_lost = age(inp.last_state).is_none_or(|a| a > self.cfg.link_timeout);
+        if link_lost {
+            // Lost since the newest state line's deadline (or now, if there never was one).
+            let since = inp
+                .last_state
+                .map_or(now, |t| t + self.cfg.link_timeout)
+                .min(now);
+            self.link_lost_since.get_or_insert(since);
+        } else {
+            self.link_lost_since = None;
+        }
+        let video_ok = age(inp.last_frame).is_some_and(|a| a <= self.cfg.stale_frame);
+        if video_ok || !self.auto || !inp.airborne {
+            self.no_video_since = None;
+        } else {
+            let since = inp
+                .last_frame
+                .map_or(now, |t| t + self.cfg.stale_frame)
+                .min(now);
+            self.no_video_since.get_or_insert(since);
+        }
         if let Some((rc, at)) = self.sticks {
             if now.saturating_duration_since(at) <= self.cfg.manual_hold {
                 d.rc = rc;
@@ -310,6 +349,15 @@ impl Arbiter {
             self.sticks = None;
         }
         if link_lost {
+            let too_long = match (self.cfg.land_after_link_loss, self.link_lost_since) {
+                (Some(max), Some(since)) => now.saturating_duration_since(since) >= max,
+                _ => false,
+            };
+            if inp.airborne && too_long {
+                self.land_now(&mut d, "link lost for too long");
+                d.hold = Some(HoldReason::LinkLost);
+                return d;
+            }
             d.mode = if self.auto { Mode::Hold } else { Mode::Manual };
             d.hold = Some(HoldReason::LinkLost);
             return d;
@@ -321,7 +369,15 @@ impl Arbiter {
             self.auto = false;
             return d;
         }
-        if age(inp.last_frame).is_none_or(|a| a > self.cfg.stale_frame) {
+        if !video_ok {
+            let too_long = match (self.cfg.land_after_no_video, self.no_video_since) {
+                (Some(max), Some(since)) => now.saturating_duration_since(since) >= max,
+                _ => false,
+            };
+            if too_long {
+                self.land_now(&mut d, "no video for too long in Auto");
+                return d;
+            }
             d.mode = Mode::Hold;
             d.hold = Some(HoldReason::NoVideo);
             return d;
@@ -463,6 +519,55 @@ mod tests {
         low.battery = Some(9);
         let d = a.tick(t0, &low);
         assert_eq!((d.action, d.mode), (Some(Action::Land), Mode::Landing));
+    }
+
+    #[test]
+    fn long_link_loss_and_long_video_loss_land() {
+        let t0 = Instant::now();
+        let mut a = Arbiter::new(ArbiterConfig::default());
+        let mut inp = flying(t0);
+        a.request(t0, Request::ToggleAuto, &inp).unwrap();
+        // A 3 s state blackout: hover, no landing, Auto resumes after.
+        for ms in (0..3000).step_by(100) {
+            let d = a.tick(t0 + Duration::from_millis(1100 + ms), &inp);
+            assert_eq!(d.hold, Some(HoldReason::LinkLost));
+            assert_eq!(d.rc, Rc::HOVER);
+            assert_eq!(d.action, None);
+        }
+        let t1 = t0 + Duration::from_millis(4200);
+        inp.last_state = Some(t1);
+        inp.last_frame = Some(t1);
+        inp.auto_rc = Some((Rc::saturating(0, 20, 0, 15), t1));
+        assert_eq!(a.tick(t1, &inp).mode, Mode::Auto);
+        // The link stays away: hover, then land 10 s after it was declared lost.
+        let lost_at = t1 + Duration::from_secs(1);
+        let d = a.tick(lost_at + Duration::from_millis(9_900), &inp);
+        assert_eq!((d.mode, d.action), (Mode::Hold, None));
+        let d = a.tick(lost_at + Duration::from_millis(10_050), &inp);
+        assert_eq!((d.mode, d.action), (Mode::Landing, Some(Action::Land)));
+        assert_eq!(d.rc, Rc::HOVER);
+
+        // Video lost in Auto with the link fine: hold, then land.
+        let mut a = Arbiter::new(ArbiterConfig::default());
+        let mut inp = flying(t0);
+        a.request(t0, Request::ToggleAuto, &inp).unwrap();
+        let mut t = t0;
+        while t < t0 + Duration::from_secs(11) {
+            t += Duration::from_millis(100);
+            inp.last_state = Some(t);
+            let d = a.tick(t, &inp);
+            if d.action.is_some() {
+                break;
+            }
+            if t > t0 + Duration::from_millis(300) {
+                assert_eq!((d.rc, d.hold), (Rc::HOVER, Some(HoldReason::NoVideo)));
+            }
+        }
+        let waited = t.duration_since(t0);
+        assert!(
+            (Duration::from_millis(10_200)..Duration::from_millis(10_500)).contains(&waited),
+            "{waited:?}"
+        );
     }
 
     #[test]

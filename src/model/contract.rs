@@ -151,6 +151,16 @@ impl ModelContract {
         }
     }
 
+    /// Parses and checks a sidecar's text (what [`load`] does with the file next to the model).
+    pub fn from_json(path: &Path, text: &str) -> Result<Self, ModelError> {
+        let c: ModelContract = serde_json::from_str(text).map_err(|e| ModelError::SidecarJson {
+            path: path.into(),
+            source: e,
+        })?;
+        c.validate_fields()?;
+        Ok(c)
+    }
+
     /// Checks the fields this runtime depends on (format, version, layout, normalisation...).
     pub fn validate_fields(&self) -> Result<(), ModelError> {
         let unsupported = |field: &'static str, value: String, expected: &str| {
@@ -272,14 +282,7 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
     let side = sidecar_path(onnx_path);
     let mut warnings = Vec::new();
     let (contract, sidecar) = match std::fs::read_to_string(&side) {
-        Ok(text) => {
-            let c: ModelContract =
-                serde_json::from_str(&text).map_err(|e| ModelError::SidecarJson {
-                    path: side.clone(),
-                    source: e,
-                })?;
-            (c, Some(side))
-        }
+        Ok(text) => (ModelContract::from_json(&side, &text)?, Some(side)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             warnings.push(format!(
                 "no sidecar {} next to the model: assuming the paper's contract (1x3x101x101 \
@@ -290,7 +293,9 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
         }
         Err(e) => return Err(ModelError::io(side, e)),
     };
-    contract.validate_fields()?;
+    if sidecar.is_none() {
+        contract.validate_fields()?;
+    }
     if !contract.sha256.eq_ignore_ascii_case(&sha) {
         return Err(ModelError::ShaMismatch {
             path: onnx_path.into(),
@@ -343,6 +348,36 @@ fn check_shape(what: &'static str, sidecar: &[i64], graph: &[i64]) -> Result<(),
 mod tests {
     use super::*;
     use crate::model::onnx::untrained_artifacts;
+    use proptest::prelude::*;
+
+    proptest! {
+        // Hostile sidecars: arbitrary text, and the real one with one byte changed.
+        #[test]
+        fn sidecar_parser_never_panics(text in "\\PC{0,300}") {
+            let _ = ModelContract::from_json(Path::new("x.json"), &text);
+        }
+
+        #[test]
+        fn mutated_sidecar_never_panics(pos in 0usize..4000, byte in any::<u8>()) {
+            let good = std::fs::read(shipped().with_extension("json")).unwrap();
+            let mut bad = good.clone();
+            let i = pos % bad.len();
+            bad[i] = byte;
+            let text = String::from_utf8_lossy(&bad);
+            let _ = ModelContract::from_json(Path::new("x.json"), &text);
+        }
+
+        #[test]
+        fn onnx_inspector_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
+            let _ = crate::model::onnx::inspect(&bytes);
+        }
+
+        #[test]
+        fn truncated_onnx_never_panics(cut in 0usize..200_000) {
+            let good = std::fs::read(shipped()).unwrap();
+            let _ = crate::model::onnx::inspect(&good[..cut.min(good.len())]);
+        }
+    }
     use crate::model::runtime::tests::{scratch, shipped};
 
     fn copy_shipped(dir: &Path) -> PathBuf {

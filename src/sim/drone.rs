@@ -16,6 +16,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use super::faults::{FaultSpec, ERROR_REPLIES};
 use crate::tello::command::{Command, CommandError, Query};
 use crate::tello::{State, STATE_PORT, VIDEO_PORT};
 
@@ -58,6 +59,8 @@ pub struct SimConfig {
     pub tau: f32,
     /// Rotation rate of `cw`/`ccw`, degrees/s.
     pub rotate_rate: f32,
+    /// What to get wrong on purpose (`--faults`; default: nothing).
+    pub faults: FaultSpec,
 }
 
 impl Default for SimConfig {
@@ -81,6 +84,7 @@ impl Default for SimConfig {
             speed_per_stick: 1.0,
             tau: 0.3,
             rotate_rate: 90.0,
+            faults: FaultSpec::default(),
         }
     }
 }
@@ -169,6 +173,35 @@ pub struct SimSnapshot {
     pub emergencies: u64,
     /// Times it was stopped by a wall (worlds).
     pub collisions: u64,
+    /// What the injected faults did so far.
+    pub faults: FaultCounts,
+}
+
+/// Counts of injected faults (all zero for a healthy drone).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FaultCounts {
+    /// Datagrams to the command port dropped.
+    pub cmd_lost: u64,
+    /// Replies dropped.
+    pub replies_lost: u64,
+    /// Replies sent twice.
+    pub replies_duplicated: u64,
+    /// Replies sent after `late-by`.
+    pub replies_late: u64,
+    /// Commands refused with an injected `error ...`.
+    pub error_replies: u64,
+    /// Emergencies left unanswered on purpose.
+    pub emergencies_silent: u64,
+    /// State lines dropped at random.
+    pub state_lost: u64,
+    /// State lines not sent during a blackout.
+    pub state_blacked_out: u64,
+    /// Reboots.
+    pub reboots: u64,
+    /// Datagrams ignored while rebooting.
+    pub ignored_rebooting: u64,
+    /// Battery collapses.
+    pub battery_collapses: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -220,7 +253,16 @@ pub struct SimDrone {
     emergencies: u64,
     collisions: u64,
     collider: Option<Collider>,
+    fault_rng: ChaCha8Rng,
+    fault_epoch: Option<Instant>,
+    fault_counts: FaultCounts,
+    reboots_done: usize,
+    /// Outputs waiting for their (possibly delayed) send time, in time order.
+    pending: VecDeque<(Instant, Output)>,
 }
+
+/// At most this many delayed outputs are kept (a bounded queue even under absurd delays).
+const MAX_PENDING: usize = 1024;
 
 /// Normalises degrees into (-180, 180].
 pub fn wrap_deg(d: f32) -> f32 {
@@ -237,6 +279,7 @@ pub fn wrap_deg(d: f32) -> f32 {
 impl SimDrone {
     /// A drone on the ground, switched on at `now`.
     pub fn new(cfg: SimConfig, now: Instant) -> SimDrone {
+        let fault_seed = cfg.faults.seed.unwrap_or(cfg.seed ^ 0x5eed_fa17);
         SimDrone {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             battery: cfg.battery_start,
@@ -267,6 +310,11 @@ impl SimDrone {
             emergencies: 0,
             collisions: 0,
             collider: None,
+            fault_rng: ChaCha8Rng::seed_from_u64(fault_seed),
+            fault_epoch: None,
+            fault_counts: FaultCounts::default(),
+            reboots_done: 0,
+            pending: VecDeque::new(),
         }
     }
 
@@ -288,6 +336,7 @@ impl SimDrone {
             auto_lands: self.auto_lands,
             emergencies: self.emergencies,
             collisions: self.collisions,
+            faults: self.fault_counts,
         }
     }
 
@@ -315,6 +364,31 @@ impl SimDrone {
     /// is undone and the drone crashes ([`SimDrone::crash`]).
     pub fn set_collider(&mut self, collider: Option<Collider>) {
         self.collider = collider;
+    }
+
+    /// Time since the drone's first takeoff: the clock of the fault windows.
+    pub fn fault_time(&self, now: Instant) -> Option<Duration> {
+        self.fault_epoch.map(|e| now.saturating_duration_since(e))
+    }
+
+    /// The injected faults.
+    pub fn faults(&self) -> &FaultSpec {
+        &self.cfg.faults
+    }
+
+    /// The client the drone answers (state and video go to its IP).
+    pub fn client(&self) -> Option<SocketAddr> {
+        self.client
+    }
+
+    /// The ports state lines and video go to.
+    pub fn client_ports(&self) -> (u16, u16) {
+        (self.state_port, self.video_port)
+    }
+
+    /// Whether the drone is rebooting (silent on every port) at `now`.
+    pub fn rebooting(&self, now: Instant) -> bool {
+        self.cfg.faults.rebooting(self.fault_time(now))
     }
 
     /// Sets the battery level (fault injection: battery collapse).
@@ -347,6 +421,15 @@ impl SimDrone {
     /// One datagram on the command port.
     pub fn handle(&mut self, now: Instant, from: SocketAddr, bytes: &[u8]) {
         self.step(now);
+        if self.rebooting(now) {
+            self.fault_counts.ignored_rebooting += 1;
+            return;
+        }
+        let loss = self.cfg.faults.cmd_loss;
+        if loss > 0.0 && self.fault_rng.gen_bool(loss) {
+            self.fault_counts.cmd_lost += 1;
+            return;
+        }
         self.commands += 1;
         let Ok(text) = std::str::from_utf8(bytes) else {
             return;
@@ -389,6 +472,14 @@ impl SimDrone {
     fn execute(&mut self, now: Instant, from: SocketAddr, cmd: Command) {
         use Command as C;
         let flying = self.phase == Phase::Flying;
+        let p = self.cfg.faults.error_reply;
+        let answered = !matches!(cmd, C::Rc(_) | C::Command | C::Emergency);
+        if answered && p > 0.0 && self.fault_rng.gen_bool(p) {
+            let i = self.fault_rng.gen_range(0..ERROR_REPLIES.len());
+            self.fault_counts.error_replies += 1;
+            self.reply(from, ERROR_REPLIES[i]);
+            return;
+        }
         match cmd {
             C::Command => self.reply(from, "ok"),
             C::Rc(rc) => {
@@ -405,6 +496,7 @@ impl SimDrone {
                     self.note(now, "takeoff refused: battery low");
                 } else {
                     self.phase = Phase::TakingOff;
+                    self.fault_epoch.get_or_insert(now);
                     self.rc = [0; 4];
                     self.phase_done = Some((now + self.cfg.takeoff_time, Some(from)));
                     self.note(now, "takeoff");
@@ -420,7 +512,9 @@ impl SimDrone {
             C::Emergency => {
                 self.emergencies += 1;
                 self.cut_motors(now, "emergency: motors cut");
-                if self
+                if self.cfg.faults.emergency_silent {
+                    self.fault_counts.emergencies_silent += 1;
+                } else if self
                     .rng
                     .gen_bool(self.cfg.emergency_reply_probability.clamp(0.0, 1.0))
                 {
@@ -647,6 +741,7 @@ impl SimDrone {
 
     /// Advances physics and timed events to `now`.
     pub fn step(&mut self, now: Instant) {
+        self.timed_faults(now);
         let dt = now.saturating_duration_since(self.last_step).as_secs_f32();
         if dt <= 0.0 {
             return;
@@ -725,6 +820,40 @@ impl SimDrone {
         }
     }
 
+    /// Reboots and battery collapses whose time has come.
+    fn timed_faults(&mut self, now: Instant) {
+        let Some(t) = self.fault_time(now) else {
+            return;
+        };
+        if let Some((at, pct)) = self.cfg.faults.battery_collapse {
+            if t >= at && self.fault_counts.battery_collapses == 0 {
+                self.fault_counts.battery_collapses += 1;
+                self.battery = pct;
+                self.note(now, format!("fault: battery collapsed to {pct} %"));
+            }
+        }
+        while let Some(w) = self.cfg.faults.reboots.get(self.reboots_done).copied() {
+            if t < w.at {
+                break;
+            }
+            self.reboots_done += 1;
+            self.fault_counts.reboots += 1;
+            // Whatever was in the air falls; the fresh drone knows nothing of the client.
+            self.cut_motors(
+                now,
+                &format!("fault: reboot, silent for {:.1} s", w.len.as_secs_f64()),
+            );
+            self.sdk_mode = false;
+            self.client = None;
+            self.streaming = false;
+            self.state_port = self.cfg.state_port;
+            self.video_port = self.cfg.video_port;
+            self.out.clear();
+            self.pending.clear();
+            self.out.push_back(Output::VideoOff);
+        }
+    }
+
     fn hits(&self, a: Pose, b: Pose) -> bool {
         self.collider.as_ref().is_some_and(|c| (c.0)(a, b))
     }
@@ -790,13 +919,63 @@ impl SimDrone {
                 if self.next_state <= now {
                     self.next_state = now + self.cfg.state_interval;
                 }
-                return Some(Output::State {
-                    to: SocketAddr::new(c.ip(), self.state_port),
-                    line: self.state_line(),
-                });
+                let t = self.fault_time(now);
+                let loss = self.cfg.faults.state_loss;
+                if self.cfg.faults.state_blacked_out(t) {
+                    self.fault_counts.state_blacked_out += 1;
+                } else if loss > 0.0 && self.fault_rng.gen_bool(loss) {
+                    self.fault_counts.state_lost += 1;
+                } else {
+                    return Some(Output::State {
+                        to: SocketAddr::new(c.ip(), self.state_port),
+                        line: self.state_line(),
+                    });
+                }
             }
         }
-        self.out.pop_front()
+        while let Some(o) = self.out.pop_front() {
+            self.schedule(now, o);
+        }
+        match self.pending.front() {
+            Some((at, _)) if *at <= now => self.pending.pop_front().map(|(_, o)| o),
+            _ => None,
+        }
+    }
+
+    /// Puts an output in the send queue at the time the reply faults give it.
+    fn schedule(&mut self, now: Instant, o: Output) {
+        let f = &self.cfg.faults;
+        let mut at = now;
+        let mut copies = 1;
+        if let Output::Reply { .. } = o {
+            let (loss, dup, late, delay, late_by) = (
+                f.reply_loss,
+                f.reply_dup,
+                f.reply_late,
+                f.reply_delay,
+                f.late_by(),
+            );
+            if loss > 0.0 && self.fault_rng.gen_bool(loss) {
+                self.fault_counts.replies_lost += 1;
+                return;
+            }
+            at += delay;
+            if late > 0.0 && self.fault_rng.gen_bool(late) {
+                self.fault_counts.replies_late += 1;
+                at += late_by;
+            }
+            if dup > 0.0 && self.fault_rng.gen_bool(dup) {
+                self.fault_counts.replies_duplicated += 1;
+                copies = 2;
+            }
+        }
+        for _ in 0..copies {
+            if self.pending.len() >= MAX_PENDING {
+                self.pending.pop_front();
+            }
+            let i = self.pending.partition_point(|(t, _)| *t <= at);
+            self.pending.insert(i, (at, o.clone()));
+        }
     }
 
     /// When [`SimDrone::poll_output`] should be called next.
@@ -810,6 +989,23 @@ impl SimDrone {
         }
         if let Some(m) = self.maneuver {
             t = t.min(m.done_at);
+        }
+        if let Some((at, _)) = self.pending.front() {
+            t = t.min(*at);
+        }
+        if let Some(e) = self.fault_epoch {
+            let f = &self.cfg.faults;
+            let events = f
+                .reboots
+                .iter()
+                .flat_map(|w| [w.at, w.end()])
+                .chain(f.battery_collapse.map(|(at, _)| at));
+            for ev in events {
+                let at = e + ev;
+                if at > now {
+                    t = t.min(at);
+                }
+            }
         }
         t.max(now)
     }

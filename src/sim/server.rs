@@ -95,6 +95,14 @@ async fn serve(
     let mut buf = vec![0u8; 2048];
     let mut streamer: Option<VideoStreamer> = None;
     let mut video = video;
+    let foreign_hz = lock(&drone).faults().foreign_hz;
+    let mut foreign = if foreign_hz > 0.0 {
+        Foreign::bind(sock.local_addr().ok()).await
+    } else {
+        None
+    };
+    let foreign_period = std::time::Duration::from_secs_f64(1.0 / foreign_hz.max(1e-3));
+    let mut next_foreign = tokio::time::Instant::now() + foreign_period;
     loop {
         // Flush everything due.
         loop {
@@ -145,9 +153,75 @@ async fn serve(
                 Err(e) => tracing::debug!(%e, "sim recv error"),
             },
             _ = tokio::time::sleep_until(tokio::time::Instant::from_std(deadline)) => {}
+            _ = tokio::time::sleep_until(next_foreign), if foreign.is_some() => {
+                next_foreign += foreign_period;
+                let (client, ports) = {
+                    let d = lock(&drone);
+                    (d.client(), d.client_ports())
+                };
+                if let (Some(f), Some(c)) = (foreign.as_mut(), client) {
+                    f.send(c, ports).await;
+                }
+            }
         }
     }
     if let Some(s) = streamer {
         s.stop();
+    }
+}
+
+/// Fault `foreign`: a sender at another address that sprays the client's ports with things a
+/// client must ignore: fake replies, a state line claiming 1 % battery on the ground, junk H.264,
+/// oversized and non-UTF-8 datagrams.
+struct Foreign {
+    sock: UdpSocket,
+    n: u64,
+}
+
+impl Foreign {
+    async fn bind(sim: Option<SocketAddr>) -> Option<Foreign> {
+        use std::net::{IpAddr, Ipv4Addr};
+        // On loopback every 127/8 address is ours: use a neighbour of the simulator's.
+        let ip = match sim.map(|a| a.ip()) {
+            Some(IpAddr::V4(v4)) if v4.is_loopback() || v4.is_unspecified() => {
+                if v4.octets() == [127, 0, 0, 2] {
+                    IpAddr::V4(Ipv4Addr::new(127, 0, 0, 3))
+                } else {
+                    IpAddr::V4(Ipv4Addr::new(127, 0, 0, 2))
+                }
+            }
+            Some(ip) => ip,
+            None => IpAddr::V4(Ipv4Addr::new(127, 0, 0, 2)),
+        };
+        match UdpSocket::bind(SocketAddr::new(ip, 0)).await {
+            Ok(sock) => Some(Foreign { sock, n: 0 }),
+            Err(e) => {
+                tracing::warn!(%e, %ip, "fault `foreign`: no socket for the foreign sender");
+                None
+            }
+        }
+    }
+
+    async fn send(&mut self, client: SocketAddr, (state_port, video_port): (u16, u16)) {
+        self.n += 1;
+        let replies: [&[u8]; 4] = [b"ok", b"error", b"100\r\n", &[0xff, 0xfe, 0x00, 0x80]];
+        let reply = replies[(self.n % 4) as usize];
+        let state = b"pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:10;h:0;bat:1;\
+baro:0.00;time:0;agx:0.00;agy:0.00;agz:-1000.00;\r\n";
+        let mut video = vec![0u8, 0, 0, 1, 0x65];
+        video.extend((0..1455u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8));
+        let big = vec![b'A'; if self.n % 5 == 0 { 9000 } else { 10 }];
+        let to_state = SocketAddr::new(client.ip(), state_port);
+        let to_video = SocketAddr::new(client.ip(), video_port);
+        for (data, to) in [
+            (reply, client),
+            (&state[..], to_state),
+            (&video[..], to_video),
+            (&big[..], to_state),
+        ] {
+            if let Err(e) = self.sock.send_to(data, to).await {
+                tracing::trace!(%e, "foreign send failed");
+            }
+        }
     }
 }

@@ -8,6 +8,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use rand::SeedableRng;
+
 use super::drone::{Pose, SimDrone};
 
 /// Produces the datagrams of frame `index` seen from `pose`. Built on the video thread (encoders
@@ -47,6 +49,10 @@ pub struct StreamCounters {
     pub datagrams: AtomicU64,
     /// Frames that missed their slot (the source was too slow).
     pub late_frames: AtomicU64,
+    /// Datagrams not sent because of an injected fault (loss, truncation, stall, reboot).
+    pub fault_dropped: AtomicU64,
+    /// Datagrams sent with an injected bit flip.
+    pub fault_flipped: AtomicU64,
 }
 
 /// A running video thread.
@@ -90,6 +96,14 @@ impl VideoStreamer {
                     }
                 };
                 let period = Duration::from_secs_f64(1.0 / source.fps().clamp(1.0, 120.0));
+                let (faults, seed) = drone
+                    .lock()
+                    .map(|d| (d.faults().clone(), d.config().seed))
+                    .unwrap_or_default();
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                    faults.seed.unwrap_or(seed) ^ 0x71de_0fa1,
+                );
+                let mut fc = super::faults::VideoFaultCounts::default();
                 let mut next = Instant::now();
                 let mut index = 0u64;
                 while !s.load(Ordering::Relaxed) {
@@ -98,10 +112,27 @@ impl VideoStreamer {
                         next = Instant::now();
                         continue;
                     }
-                    let pose = drone.lock().map(|d| d.pose()).unwrap_or_default();
+                    let (pose, ft) = drone
+                        .lock()
+                        .map(|d| (d.pose(), d.fault_time(Instant::now())))
+                        .unwrap_or_default();
                     let to = t.lock().map(|a| *a).unwrap_or(to);
                     match source.frame(index, pose) {
                         Ok(datagrams) => {
+                            let datagrams = if faults.has_video_faults() {
+                                let before = fc;
+                                let d = faults.apply_video(&mut rng, ft, datagrams, &mut fc);
+                                c.fault_dropped.fetch_add(
+                                    (fc.lost + fc.truncated + fc.stalled)
+                                        - (before.lost + before.truncated + before.stalled),
+                                    Ordering::Relaxed,
+                                );
+                                c.fault_flipped
+                                    .fetch_add(fc.flipped - before.flipped, Ordering::Relaxed);
+                                d
+                            } else {
+                                datagrams
+                            };
                             for d in &datagrams {
                                 if sock.send_to(d, to).is_ok() {
                                     c.datagrams.fetch_add(1, Ordering::Relaxed);

@@ -72,6 +72,10 @@ pub struct SessionConfig {
     pub keepalive_after: Duration,
     /// Commands waiting behind the one in flight.
     pub max_queue: usize,
+    /// While in control, a non-zero `rc` not renewed by the caller for this long is replaced by a
+    /// hover `rc 0 0 0 0` (a stalled control loop never leaves stale sticks on the drone, whose
+    /// `rc` values persist).
+    pub rc_watchdog: Duration,
 }
 
 impl Default for SessionConfig {
@@ -81,6 +85,7 @@ impl Default for SessionConfig {
             drain_after_timeout: Duration::from_millis(500),
             keepalive_after: Duration::from_secs(5),
             max_queue: 16,
+            rc_watchdog: Duration::from_millis(500),
         }
     }
 }
@@ -156,6 +161,8 @@ pub struct SessionStats {
     pub keepalives: u64,
     /// `emergency` sent.
     pub emergencies: u64,
+    /// Hovers sent by the `rc` watchdog because the caller stopped renewing a non-zero `rc`.
+    pub watchdog_hovers: u64,
 }
 
 #[derive(Debug)]
@@ -176,6 +183,7 @@ pub struct Session {
     expect_late: u32,
     last_tx: Option<Instant>,
     last_rc: Rc,
+    last_rc_at: Option<Instant>,
     in_control: bool,
     outbox: VecDeque<Vec<u8>>,
     events: VecDeque<Event>,
@@ -194,6 +202,7 @@ impl Session {
             expect_late: 0,
             last_tx: None,
             last_rc: Rc::HOVER,
+            last_rc_at: None,
             in_control: false,
             outbox: VecDeque::new(),
             events: VecDeque::new(),
@@ -231,6 +240,11 @@ impl Session {
 
     /// Sends `rc` now (never replied to; values persist on the drone until the next `rc`).
     pub fn rc(&mut self, now: Instant, rc: Rc) {
+        self.last_rc_at = Some(now);
+        self.send_rc(now, rc);
+    }
+
+    fn send_rc(&mut self, now: Instant, rc: Rc) {
         self.last_rc = rc;
         self.outbox.push_back(Command::Rc(rc).encode().into_bytes());
         self.stats.rc_sent += 1;
@@ -345,6 +359,12 @@ impl Session {
         if self.drain_until.is_some_and(|t| now >= t) {
             self.drain_until = None;
         }
+        if let Some(at) = self.watchdog_deadline() {
+            if now >= at {
+                self.stats.watchdog_hovers += 1;
+                self.send_rc(now, Rc::HOVER);
+            }
+        }
         if self.in_control
             && self.in_flight.is_none()
             && self.queue.is_empty()
@@ -356,7 +376,7 @@ impl Session {
             if due {
                 self.stats.keepalives += 1;
                 let rc = self.last_rc;
-                self.rc(now, rc);
+                self.send_rc(now, rc);
             }
         }
     }
@@ -406,7 +426,17 @@ impl Session {
         if let (true, Some(l)) = (self.in_control, self.last_tx) {
             min(l + self.cfg.keepalive_after);
         }
+        if let Some(w) = self.watchdog_deadline() {
+            min(w);
+        }
         t
+    }
+
+    fn watchdog_deadline(&self) -> Option<Instant> {
+        match (self.in_control, self.last_rc_at) {
+            (true, Some(at)) if self.last_rc != Rc::HOVER => Some(at + self.cfg.rc_watchdog),
+            _ => None,
+        }
     }
 }
 
@@ -567,7 +597,7 @@ mod tests {
     }
 
     #[test]
-    fn keepalive_while_in_control_resends_last_rc() {
+    fn stalled_caller_gets_a_hover_then_keepalives() {
         let t0 = Instant::now();
         let cfg = SessionConfig::default();
         let mut s = Session::new(cfg.clone());
@@ -586,7 +616,13 @@ mod tests {
                 sent.push((t, text(b)));
             }
         }
-        assert!(sent.iter().all(|(_, c)| c == "rc 0 0 0 10"));
+        // The caller went silent: the watchdog zeroes the sticks once, then keepalives hover.
+        assert_eq!(
+            sent.first().map(|(t, c)| (*t, c.as_str())),
+            Some((t0 + cfg.rc_watchdog, "rc 0 0 0 0"))
+        );
+        assert!(sent.iter().all(|(_, c)| c == "rc 0 0 0 0"));
+        assert_eq!(s.stats().watchdog_hovers, 1);
         let mut prev = t0;
         for (at, _) in &sent {
             assert!(

@@ -558,8 +558,8 @@ fn render_panel(buf: &mut Buffer, area: Rect, view: &View) {
         v.drops
     )));
     lines.push(Line::raw(format!(
-        "  frames {}  errors {}",
-        v.frames_decoded, v.decode_errors
+        "  frames {}  err {}  damaged {}",
+        v.frames_decoded, v.decode_errors, v.damaged
     )));
     let l = &view.link;
     lines.push(Line::from(vec![
@@ -802,6 +802,7 @@ mod tests {
             frame_age_ms: Some(35),
             frames_decoded: 1234,
             decode_errors: 1,
+            damaged: 0,
         };
         v.recording = Some("rec/2024-flight.jsonl".into());
         v.log.push(LogLine::new(LogLevel::Info, "auto engaged"));

@@ -133,6 +133,8 @@ pub struct VideoStats {
     pub frames_decoded: u64,
     /// Decoder errors in total.
     pub decode_errors: u64,
+    /// Damaged (concealed) pictures shown and used anyway.
+    pub damaged: u64,
 }
 
 /// A small RGB picture (e.g. 160x120), row-major, 3 bytes per pixel.

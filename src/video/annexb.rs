@@ -46,6 +46,11 @@ pub struct ReassemblerConfig {
     pub datagram_size: Option<usize>,
     /// An access unit larger than this is treated as corruption (dropped, then resync).
     pub max_au_bytes: usize,
+    /// After a damaged access unit (lost first datagram or first slice), drop only that unit
+    /// and stay in sync instead of waiting for the next IDR; the decoder conceals the missing
+    /// picture. For flight on a lossy link (with the decode worker's `publish_damaged`); off by
+    /// default, where a loss costs the frames up to the next IDR and nothing damaged comes out.
+    pub lenient: bool,
 }
 
 impl Default for ReassemblerConfig {
@@ -53,6 +58,7 @@ impl Default for ReassemblerConfig {
         Self {
             datagram_size: Some(TELLO_DATAGRAM_SIZE),
             max_au_bytes: DEFAULT_MAX_AU_BYTES,
+            lenient: false,
         }
     }
 }
@@ -64,6 +70,7 @@ impl ReassemblerConfig {
         Self {
             datagram_size: None,
             max_au_bytes: DEFAULT_MAX_AU_BYTES,
+            lenient: false,
         }
     }
 }
@@ -298,7 +305,9 @@ impl<T: Copy> Reassembler<T> {
     fn corruption(&mut self) {
         if self.synced {
             self.stats.corrupt += 1;
-            self.resync();
+            if !self.cfg.lenient {
+                self.resync();
+            }
         }
     }
 
@@ -910,6 +919,47 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn lenient_mode_drops_only_the_damaged_unit() {
+        // 30 frames, IDR every 10, 3000 bytes each (3 datagrams of 1460).
+        let frames = synthetic_stream(30, 10, 1, &|_| 3000);
+        let dg = tello_datagrams(&frames, 1460);
+        // Lose the first datagram of frame 3 and the second one of frame 5.
+        let first3 = dg.iter().position(|(i, _)| *i == 3).unwrap();
+        let second5 = dg.iter().position(|(i, _)| *i == 5).unwrap() + 1;
+        let input: Vec<(u64, Vec<u8>)> = dg
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| *k != first3 && *k != second5)
+            .map(|(k, (_, d))| (k as u64, d.clone()))
+            .collect();
+        let frame_of = |au: &AccessUnit<u64>| {
+            frames
+                .iter()
+                .position(|f| {
+                    let key = &f[f.len() - 2990..f.len() - 2950];
+                    au.data.windows(key.len()).any(|w| w == key)
+                })
+                .unwrap()
+        };
+        let strict = run(&mut Reassembler::new(ReassemblerConfig::default()), &input);
+        let mut lenient = Reassembler::new(ReassemblerConfig {
+            lenient: true,
+            ..Default::default()
+        });
+        let got = run(&mut lenient, &input);
+        let strict: Vec<usize> = strict.iter().map(|(_, au)| frame_of(au)).collect();
+        let got: Vec<usize> = got.iter().map(|(_, au)| frame_of(au)).collect();
+        // Strict: frames 3..9 are gone (waiting for the IDR at 10).
+        assert_eq!(
+            strict,
+            [0, 1, 2].into_iter().chain(10..30).collect::<Vec<_>>()
+        );
+        // Lenient: only frame 3 is gone; frame 5 comes out short (the decoder conceals it).
+        assert_eq!(got, (0..30).filter(|&i| i != 3).collect::<Vec<_>>());
+        assert_eq!(lenient.stats().corrupt, 1);
+    }
+
+    #[test]
     fn oversized_unit_is_dropped() {
         let mut r = Reassembler::<u64>::new(ReassemblerConfig {
             max_au_bytes: 10_000,
@@ -993,9 +1043,9 @@ pub(crate) mod tests {
             framed in any::<bool>(),
         ) {
             let cfg = if framed {
-                ReassemblerConfig { datagram_size: Some(64), max_au_bytes: 4000 }
+                ReassemblerConfig { datagram_size: Some(64), max_au_bytes: 4000, lenient: false }
             } else {
-                ReassemblerConfig { datagram_size: None, max_au_bytes: 4000 }
+                ReassemblerConfig { datagram_size: None, max_au_bytes: 4000, lenient: false }
             };
             let mut r = Reassembler::<u64>::new(cfg);
             let mut out = Vec::new();

@@ -34,6 +34,12 @@ pub struct PipelineConfig {
     /// Skip the in-loop deblocking filter (see [`H264Decoder::with_options`]).
     #[serde(default)]
     pub fast_decode: bool,
+    /// Publish pictures FFmpeg flags as damaged (concealed macroblocks after lost datagrams,
+    /// missing references) instead of skipping to the next IDR. Off: only clean pictures (replay,
+    /// benchmarks). On (flight): on a lossy Wi-Fi link nearly every GOP loses a datagram, and a
+    /// concealed picture beats none; they are counted in `damaged` and flagged per frame.
+    #[serde(default)]
+    pub publish_damaged: bool,
 }
 
 impl Default for PipelineConfig {
@@ -55,6 +61,7 @@ impl Default for PipelineConfig {
             queue: 8,
             algorithm: ScaleAlgorithm::default(),
             fast_decode: false,
+            publish_damaged: false,
         }
     }
 }
@@ -68,6 +75,8 @@ pub struct DecodedFrame {
     pub index: u64,
     /// Whether it was an IDR.
     pub is_idr: bool,
+    /// FFmpeg flagged the picture as damaged (only published with `publish_damaged`).
+    pub damaged: bool,
     /// The model input.
     pub model: Image,
     /// The preview, if configured.
@@ -182,6 +191,7 @@ pub struct IdrGate {
     started: bool,
     waiting: bool,
     last_index: Option<u64>,
+    tolerate_gaps: bool,
 }
 
 impl IdrGate {
@@ -189,6 +199,16 @@ impl IdrGate {
     #[must_use]
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A gate that waits only for the first IDR and after decode errors, not after gaps (the
+    /// decoder conceals a lost unit; used with `publish_damaged`).
+    #[must_use]
+    pub fn tolerating_gaps() -> Self {
+        IdrGate {
+            tolerate_gaps: true,
+            ..Self::default()
+        }
     }
 
     /// Whether to decode the unit with this `index`.
@@ -200,7 +220,7 @@ impl IdrGate {
             self.waiting = false;
             return true;
         }
-        if !self.started || gap {
+        if !self.started || (gap && !self.tolerate_gaps) {
             self.waiting = true;
         }
         !self.waiting
@@ -229,8 +249,11 @@ pub struct PipelineStats {
     pub skipped_until_idr: u64,
     /// Frames decoded and published.
     pub frames: u64,
-    /// Decode errors (including damaged pictures, which are not published).
+    /// Decode errors (including damaged pictures not published).
     pub decode_errors: u64,
+    /// Damaged pictures published anyway (`publish_damaged`).
+    #[serde(default)]
+    pub damaged: u64,
     /// Published frames replaced before anyone read them.
     pub overwritten: u64,
     /// Published frames per second over the last ~30 frames.
@@ -248,6 +271,7 @@ struct Counters {
     skipped_until_idr: AtomicU64,
     frames: AtomicU64,
     decode_errors: AtomicU64,
+    damaged: AtomicU64,
     overwritten: AtomicU64,
     fps_milli: AtomicU64,
     last_decode_us: AtomicU64,
@@ -263,6 +287,7 @@ impl Counters {
             skipped_until_idr: l(&self.skipped_until_idr),
             frames: l(&self.frames),
             decode_errors: l(&self.decode_errors),
+            damaged: l(&self.damaged),
             overwritten: l(&self.overwritten),
             fps: l(&self.fps_milli) as f64 / 1000.0,
             last_decode_us: l(&self.last_decode_us),
@@ -334,6 +359,24 @@ pub struct DecodeWorker {
     resync: Arc<AtomicBool>,
     snapshot: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+}
+
+/// Reads a [`DecodeWorker`]'s counters; cheap to clone.
+#[derive(Clone)]
+pub struct StatsHandle(Arc<Counters>);
+
+impl std::fmt::Debug for StatsHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("StatsHandle").field(&self.stats()).finish()
+    }
+}
+
+impl StatsHandle {
+    /// Counter snapshot.
+    #[must_use]
+    pub fn stats(&self) -> PipelineStats {
+        self.0.snapshot()
+    }
 }
 
 struct Shared {
@@ -426,6 +469,12 @@ impl DecodeWorker {
         self.counters.snapshot()
     }
 
+    /// A handle that reads the counters from elsewhere (the TUI).
+    #[must_use]
+    pub fn stats_handle(&self) -> StatsHandle {
+        StatsHandle(Arc::clone(&self.counters))
+    }
+
     /// True once after each decode error: the reassembler's owner should call `resync()`.
     pub fn take_resync_request(&self) -> bool {
         self.resync.swap(false, Ordering::Relaxed)
@@ -459,7 +508,11 @@ impl Drop for DecodeWorker {
 
 fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh: &Shared) {
     let c = &sh.counters;
-    let mut gate = IdrGate::new();
+    let mut gate = if cfg.publish_damaged {
+        IdrGate::tolerating_gaps()
+    } else {
+        IdrGate::new()
+    };
     let mut seq = 0u64;
     let mut recent: std::collections::VecDeque<Instant> = std::collections::VecDeque::new();
     while !sh.stop.load(Ordering::Relaxed) {
@@ -472,8 +525,14 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
             bump(&c.skipped_until_idr);
             continue;
         }
+        let mut damaged = false;
         let decode = match dec.decode(&au.data) {
             Ok(d) => d,
+            Err(DecodeError::Damaged) if cfg.publish_damaged => {
+                bump(&c.damaged);
+                damaged = true;
+                Duration::ZERO
+            }
             Err(e) => {
                 tracing::debug!(index = au.index, error = %e, "video decode error; waiting for IDR");
                 bump(&c.decode_errors);
@@ -508,6 +567,7 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
             seq,
             index: au.index,
             is_idr: au.is_idr,
+            damaged,
             model,
             preview,
             snapshot,

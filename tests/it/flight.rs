@@ -19,12 +19,20 @@ fn model() -> PathBuf {
 }
 
 async fn sim() -> SimServer {
-    let cfg = SimConfig {
+    sim_with(SimConfig {
         takeoff_time: Duration::from_millis(300),
         land_time: Duration::from_millis(300),
+        ..SimConfig::default()
+    })
+    .await
+}
+
+/// A simulator on loopback streaming the test pattern, with `port`-settable client ports.
+pub(crate) async fn sim_with(cfg: SimConfig) -> SimServer {
+    let cfg = SimConfig {
         state_port: 1,
         video_port: 1,
-        ..SimConfig::default()
+        ..cfg
     };
     SimServer::spawn(
         "127.0.0.1:0".parse().unwrap(),
