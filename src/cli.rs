@@ -92,6 +92,10 @@ pub enum WorldCmd {
         /// Write a map of the world with its recovery path to this PNG.
         #[arg(long, value_name = "PNG")]
         preview: Option<PathBuf>,
+        /// Centre each frame on the direction to the path point this many cm ahead (what a
+        /// pure-pursuit controller follows) instead of the path's own heading (default).
+        #[arg(long, value_name = "CM")]
+        lookahead: Option<f32>,
     },
     /// One picture of a world: `equirect`, `front` (960x720 camera) or `map`, at the start or at
     /// `--at` cm along the recovery path.

@@ -685,6 +685,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             width,
             split,
             preview,
+            lookahead,
         } => {
             let r = record::record(&record::RecordConfig {
                 seed,
@@ -693,6 +694,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 width,
                 split,
                 preview,
+                lookahead_cm: lookahead,
             })?;
             for s in &r.sources {
                 println!(

@@ -126,6 +126,9 @@ pub struct RecordConfig {
     pub split: Option<String>,
     /// Also write a map of the world with its path here.
     pub preview: Option<PathBuf>,
+    /// Centre frames on the direction to the path point this far ahead, cm (`None`: on the
+    /// path's heading).
+    pub lookahead_cm: Option<f32>,
 }
 
 /// What [`record`] wrote.
@@ -156,6 +159,12 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     let t0 = std::time::Instant::now();
     if cfg.frames == 0 || cfg.frames > 100_000 {
         return Err(RecordError::Bad("frames must be 1..=100000".into()));
+    }
+    if cfg
+        .lookahead_cm
+        .is_some_and(|l| !(l.is_finite() && (0.0..=2000.0).contains(&l)))
+    {
+        return Err(RecordError::Bad("lookahead must be 0..=2000 cm".into()));
     }
     if cfg.width < 16 || cfg.width > 8192 || cfg.width % 2 != 0 {
         return Err(RecordError::Bad("width must be even, 16..=8192".into()));
@@ -200,11 +209,15 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
             if world.clearance(x, y) < 20.0 {
                 (x, y) = (p[0], p[1]);
             }
+            let yaw = match cfg.lookahead_cm {
+                Some(l) => crate::world::bearing([x, y], world.path.point_at((s + l).min(len))),
+                None => heading,
+            };
             let cam = Camera {
                 x,
                 y,
                 z: z.min(world.params.wall_height_cm - 20.0),
-                yaw: heading,
+                yaw,
             };
             let rgb = render::equirect(&world, &cam, w, h);
             let file = format!("frame-{k:05}.png");
@@ -370,6 +383,7 @@ mod tests {
             width: 64,
             split: Some("train".into()),
             preview: Some(dir.join("map.png")),
+            lookahead_cm: None,
         };
         let r = record(&cfg).unwrap();
         assert_eq!(r.sources.len(), 2);
@@ -386,6 +400,48 @@ mod tests {
             serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap())
                 .unwrap();
         assert_eq!(m.sources.len(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn lookahead_centres_frames_on_the_point_ahead() {
+        let dir = std::env::temp_dir().join(format!("tello-yaw-rec-la-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = RecordConfig {
+            seed: 5,
+            out: dir.clone(),
+            frames: 12,
+            width: 32,
+            split: Some("test".into()),
+            preview: None,
+            lookahead_cm: Some(150.0),
+        };
+        record(&cfg).unwrap();
+        let poses: Vec<FramePose> = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("world-5-drone/poses.json")).unwrap(),
+        )
+        .unwrap();
+        let world = World::generate(5).unwrap();
+        let mut differs = 0;
+        for p in &poses {
+            let ahead = world
+                .path
+                .point_at((p.path_s_cm + 150.0).min(world.path.length()));
+            let want = crate::world::bearing([p.camera.x, p.camera.y], ahead);
+            assert!(crate::sim::drone::wrap_deg(p.camera.yaw - want).abs() < 1e-3);
+            if crate::sim::drone::wrap_deg(p.camera.yaw - p.path_heading_deg).abs() > 2.0 {
+                differs += 1;
+            }
+        }
+        assert!(
+            differs > 0,
+            "some frames are in turns, where the two differ"
+        );
+        let bad = RecordConfig {
+            lookahead_cm: Some(f32::NAN),
+            ..cfg
+        };
+        assert!(record(&bad).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
