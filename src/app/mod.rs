@@ -205,7 +205,8 @@ pub async fn fly_report(
     let mut model = YawModel::load(&cfg.model)
         .with_context(|| format!("loading model {}", cfg.model.display()))?;
     let trained = model.contract().contract.trained;
-    for w in &model.contract().warnings {
+    let model_warnings = model.contract().warnings.clone();
+    for w in &model_warnings {
         tracing::warn!("model: {w}");
     }
     let norm = model.contract().contract.input.normalisation;
@@ -404,7 +405,7 @@ pub async fn fly_report(
     let mut latencies = Vec::new();
     let result = match setup_result {
         Ok(()) => {
-            let ctl = ControlLoop::new(
+            let mut ctl = ControlLoop::new(
                 &cfg,
                 link.clone(),
                 shared.clone(),
@@ -413,6 +414,10 @@ pub async fn fly_report(
                 t0,
                 status_tx,
             );
+            // In the log pane (and the flight log), not only in the diagnostics file.
+            for w in &model_warnings {
+                ctl.say(crate::ui::view::LogLevel::Warn, format!("model: {w}"));
+            }
             let handle =
                 tokio::spawn(ctl.run(key_rx, cancel.clone(), cfg.mission, cfg.panic_after));
             match handle.await {
