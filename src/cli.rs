@@ -96,6 +96,11 @@ pub enum WorldCmd {
         /// pure-pursuit controller follows) instead of the path's own heading (default).
         #[arg(long, value_name = "CM")]
         lookahead: Option<f32>,
+        /// Largest sideways offset of the drone recording from the path, cm (uniform in ±CM,
+        /// shrunk to keep 30 cm from walls; the manual recording gets at least ±15). Large
+        /// offsets with `--lookahead` teach recovery towards the path.
+        #[arg(long, value_name = "CM", default_value_t = 8.0)]
+        lateral: f32,
     },
     /// One picture of a world: `equirect`, `front` (960x720 camera) or `map`, at the start or at
     /// `--at` cm along the recovery path.
@@ -211,6 +216,10 @@ pub struct TrainArgs {
     /// β of the 3-class split, degrees.
     #[arg(long, default_value_t = 15.0)]
     pub beta: f64,
+    /// Horizontal FOV of the training views, degrees (the paper's 90; 55.3 is what the
+    /// Tello's centre square spans in flight). Written to the sidecar's `view_fov_deg`.
+    #[arg(long)]
+    pub fov: Option<f64>,
 }
 
 /// `tello-yaw eval`.

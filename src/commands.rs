@@ -686,6 +686,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             split,
             preview,
             lookahead,
+            lateral,
         } => {
             let r = record::record(&record::RecordConfig {
                 seed,
@@ -695,6 +696,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 split,
                 preview,
                 lookahead_cm: lookahead,
+                lateral_cm: lateral,
             })?;
             for s in &r.sources {
                 println!(
@@ -894,6 +896,9 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
             }
             if let Some(f) = a.frame_step {
                 cfg.generator.frame_step = f;
+            }
+            if let Some(f) = a.fov {
+                cfg.generator.fov_deg = f;
             }
             eprintln!(
                 "training {} seed {seed}: {}",

@@ -129,6 +129,9 @@ pub struct RecordConfig {
     /// Centre frames on the direction to the path point this far ahead, cm (`None`: on the
     /// path's heading).
     pub lookahead_cm: Option<f32>,
+    /// Largest sideways offset of the drone recording from the path, cm (the manual one uses
+    /// at least 15).
+    pub lateral_cm: f32,
 }
 
 /// What [`record`] wrote.
@@ -166,6 +169,9 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     {
         return Err(RecordError::Bad("lookahead must be 0..=2000 cm".into()));
     }
+    if !(cfg.lateral_cm.is_finite() && (0.0..=200.0).contains(&cfg.lateral_cm)) {
+        return Err(RecordError::Bad("lateral must be 0..=200 cm".into()));
+    }
     if cfg.width < 16 || cfg.width > 8192 || cfg.width % 2 != 0 {
         return Err(RecordError::Bad("width must be even, 16..=8192".into()));
     }
@@ -199,15 +205,29 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
             let s = (len - 40.0).max(0.0) * k as f32 / n.max(2).saturating_sub(1).max(1) as f32;
             let p = world.path.point_at(s);
             let heading = world.path.heading_at(s);
-            let (lat, z): (f32, f32) = if kind == "drone" {
-                (rng.gen_range(-8.0..8.0), 80.0 + rng.gen_range(-5.0..5.0))
+            let lmax = if kind == "drone" {
+                cfg.lateral_cm
             } else {
-                (rng.gen_range(-15.0..15.0), rng.gen_range(120.0..160.0))
+                cfg.lateral_cm.max(15.0)
             };
+            let u: f32 = rng.gen_range(-1.0..=1.0);
+            let z: f32 = if kind == "drone" {
+                80.0 + rng.gen_range(-5.0..5.0)
+            } else {
+                rng.gen_range(120.0..160.0)
+            };
+            // Perpendicular to the heading (x east, y north; heading clockwise from north),
+            // halved until the camera keeps 30 cm from walls.
             let r = heading.to_radians();
-            let (mut x, mut y) = (p[0] + r.cos() * lat, p[1] - r.sin() * lat);
-            if world.clearance(x, y) < 20.0 {
-                (x, y) = (p[0], p[1]);
+            let mut lat = u * lmax;
+            let (mut x, mut y) = (p[0], p[1]);
+            for _ in 0..8 {
+                let (cx, cy) = (p[0] + r.cos() * lat, p[1] - r.sin() * lat);
+                if world.clearance(cx, cy) >= 30.0 {
+                    (x, y) = (cx, cy);
+                    break;
+                }
+                lat *= 0.5;
             }
             let yaw = match cfg.lookahead_cm {
                 Some(l) => crate::world::bearing([x, y], world.path.point_at((s + l).min(len))),
@@ -384,6 +404,7 @@ mod tests {
             split: Some("train".into()),
             preview: Some(dir.join("map.png")),
             lookahead_cm: None,
+            lateral_cm: 8.0,
         };
         let r = record(&cfg).unwrap();
         assert_eq!(r.sources.len(), 2);
@@ -415,6 +436,7 @@ mod tests {
             split: Some("test".into()),
             preview: None,
             lookahead_cm: Some(150.0),
+            lateral_cm: 8.0,
         };
         record(&cfg).unwrap();
         let poses: Vec<FramePose> = serde_json::from_str(
@@ -439,9 +461,44 @@ mod tests {
         );
         let bad = RecordConfig {
             lookahead_cm: Some(f32::NAN),
-            ..cfg
+            ..cfg.clone()
         };
         assert!(record(&bad).is_err());
+        let bad = RecordConfig {
+            lateral_cm: -1.0,
+            ..cfg.clone()
+        };
+        assert!(record(&bad).is_err());
+        // Wide lateral offsets: the frames spread sideways but keep 30 cm from the walls, and
+        // the point-ahead label turns back towards the path.
+        let wide = RecordConfig {
+            lateral_cm: 60.0,
+            ..cfg
+        };
+        record(&wide).unwrap();
+        let poses: Vec<FramePose> = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("world-5-drone/poses.json")).unwrap(),
+        )
+        .unwrap();
+        let mut far = 0;
+        for p in &poses {
+            assert!(
+                world.clearance(p.camera.x, p.camera.y) >= 30.0 || {
+                    let q = world.path.point_at(p.path_s_cm);
+                    q == [p.camera.x, p.camera.y]
+                }
+            );
+            let q = world.path.point_at(p.path_s_cm);
+            let off = ((p.camera.x - q[0]).powi(2) + (p.camera.y - q[1]).powi(2)).sqrt();
+            if off > 15.0 {
+                far += 1;
+            }
+        }
+        assert!(
+            far >= 3,
+            "only {far} of {} frames off by > 15 cm",
+            poses.len()
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

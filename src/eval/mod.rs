@@ -283,7 +283,10 @@ pub fn evaluate_model(
 ) -> Result<EvalReport, EvalError> {
     let ds = Dataset::open(data)?;
     let mut m = YawModel::load(model)?;
-    let stream = SampleStream::spawn(&ds, Subset::Test, &cfg.generator)?;
+    // Test views at the FOV the model was trained on (its sidecar's `view_fov_deg`).
+    let mut gen = cfg.generator.clone();
+    gen.fov_deg = m.contract().contract.view_fov_deg;
+    let stream = SampleStream::spawn(&ds, Subset::Test, &gen)?;
     let (mut pred, mut target) = (Vec::new(), Vec::new());
     let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
     let mut stream = stream;

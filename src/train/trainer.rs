@@ -670,6 +670,7 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         let path = cfg.out.join("yaw.onnx");
         let mut c = ModelContract::paper_defaults(String::new());
         c.trained = true;
+        c.view_fov_deg = gen.fov_deg;
         c.architecture = Some(format!("trailnet-{}", net.variant.name()));
         c.provenance = Provenance {
             data: Some(format!(
