@@ -67,8 +67,13 @@ pub struct BenchReport {
     pub threads: usize,
 }
 
-/// Timing rounds per figure (the minimum is reported).
+/// Timing rounds per figure (the median is reported).
 pub const ROUNDS: usize = 5;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
@@ -93,35 +98,37 @@ pub fn bench_views(cfg: &BenchConfig) -> Result<BenchReport, DatasetError> {
         let t = Instant::now();
         let table = RayTable::new(&ViewSpec::level(cfg.fov_deg, size))?;
         let table_ms = ms(t);
-        // Other processes share these machines: every figure is the best of `ROUNDS` rounds.
+        // Other processes share these machines: every figure is the median of `ROUNDS` rounds.
         let level = base.level_for(&table);
-        let mut pyramid_ms = f64::INFINITY;
+        let mut pyramid = Vec::new();
         let mut pano = base.clone();
         let mut got = 0;
         for _ in 0..ROUNDS {
             let mut fresh = base.clone();
             let t = Instant::now();
             got = fresh.ensure_level(level);
-            pyramid_ms = pyramid_ms.min(ms(t));
+            pyramid.push(ms(t));
             pano = fresh;
         }
         let per_round = cfg.views.div_ceil(ROUNDS).max(1);
-        let (mut view_ms, mut unfiltered_view_ms) = (f64::INFINITY, f64::INFINITY);
+        let (mut views, mut unfiltered) = (Vec::new(), Vec::new());
         for r in 0..ROUNDS {
             let t = Instant::now();
             for i in 0..per_round {
                 let v = pano.view_at_level(&table, yaw(r * per_round + i), got);
                 sink = sink.wrapping_add(u64::from(v.data()[v.data().len() / 2]));
             }
-            view_ms = view_ms.min(ms(t) / per_round as f64);
+            views.push(ms(t) / per_round as f64);
             let n_raw = per_round.min(20);
             let t = Instant::now();
             for i in 0..n_raw {
                 let v = pano.view_unfiltered(&table, yaw(i));
                 sink = sink.wrapping_add(u64::from(v.data()[0]));
             }
-            unfiltered_view_ms = unfiltered_view_ms.min(ms(t) / n_raw as f64);
+            unfiltered.push(ms(t) / n_raw as f64);
         }
+        let (pyramid_ms, view_ms, unfiltered_view_ms) =
+            (median(pyramid), median(views), median(unfiltered));
         let amortised = view_ms + pyramid_ms / cfg.views_per_frame as f64;
         cases.push(BenchCase {
             size,
@@ -142,7 +149,7 @@ pub fn bench_views(cfg: &BenchConfig) -> Result<BenchReport, DatasetError> {
     let mut pano = base;
     let l = pano.ensure_level(pano.level_for(&table));
     let n = cfg.views.div_ceil(ROUNDS).clamp(1, 20);
-    let mut paper_route_600_to_101_ms = f64::INFINITY;
+    let mut paper = Vec::new();
     for _ in 0..ROUNDS {
         let t = Instant::now();
         for i in 0..n {
@@ -150,8 +157,9 @@ pub fn bench_views(cfg: &BenchConfig) -> Result<BenchReport, DatasetError> {
             let s = area_resize(&v, 101, 101)?;
             sink = sink.wrapping_add(u64::from(s.data()[0]));
         }
-        paper_route_600_to_101_ms = paper_route_600_to_101_ms.min(ms(t) / n as f64);
+        paper.push(ms(t) / n as f64);
     }
+    let paper_route_600_to_101_ms = median(paper);
     std::hint::black_box(sink);
     Ok(BenchReport {
         width: 2 * cfg.height,

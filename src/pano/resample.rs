@@ -12,11 +12,16 @@ pub fn downscale2(src: &RgbImage) -> RgbImage {
         let r0 = &s[3 * (2 * y) * sw..3 * (2 * y + 1) * sw];
         let r1 = &s[3 * (2 * y + 1) * sw..3 * (2 * y + 2) * sw];
         let dst = &mut out[3 * y * w..3 * (y + 1) * w];
-        for x in 0..w {
+        // Exact chunks: no index arithmetic or bounds checks in the loop.
+        for ((a, b), d) in r0
+            .chunks_exact(6)
+            .zip(r1.chunks_exact(6))
+            .zip(dst.chunks_exact_mut(3))
+        {
             for c in 0..3 {
-                let a = u16::from(r0[6 * x + c]) + u16::from(r0[6 * x + 3 + c]);
-                let b = u16::from(r1[6 * x + c]) + u16::from(r1[6 * x + 3 + c]);
-                dst[3 * x + c] = ((a + b + 2) / 4) as u8;
+                let sum =
+                    u16::from(a[c]) + u16::from(a[c + 3]) + u16::from(b[c]) + u16::from(b[c + 3]);
+                d[c] = ((sum + 2) >> 2) as u8;
             }
         }
     }

@@ -2,6 +2,7 @@
 //! equirect frame with its lazily built anti-aliasing pyramid that turns a table and a yaw into a view.
 
 use std::f64::consts::PI;
+use std::sync::{Arc, Mutex};
 
 use super::{downscale2, PanoError, RgbImage, MAX_SIDE};
 
@@ -114,6 +115,65 @@ impl ViewSpec {
 pub struct RayTable {
     spec: ViewSpec,
     uv: Vec<[f32; 2]>,
+    /// Integer sampling plans, one per source size the table has been used with (the pyramid
+    /// levels of one frame size: a handful). Shared by clones.
+    plans: Arc<Mutex<Vec<Arc<GatherPlan>>>>,
+}
+
+/// Fractional bits of a plan's source x (16: the yaw shift of one source column is exact).
+const X_FRAC: u32 = 16;
+/// Fractional bits of the blend weights.
+const W_BITS: u32 = 8;
+
+/// A [`RayTable`] resolved against one source size: per output pixel the source x at yaw 0 in
+/// 16.16 fixed point, wrapped into `[0, W)`, and the source row with its blend weight, so a view
+/// is an integer gather (no float maths, no division) whatever the yaw.
+struct GatherPlan {
+    width: usize,
+    height: usize,
+    /// Source x · 2^16 at yaw 0, in `[0, W·2^16)`.
+    x: Vec<u32>,
+    /// `row0 << 9 | next << 8 | fy`: the upper row, whether the lower one is `row0 + 1` (else
+    /// the same row, clamped at the poles) and its weight in 1/256.
+    row: Vec<u32>,
+}
+
+impl GatherPlan {
+    fn new(uv: &[[f32; 2]], width: usize, height: usize) -> Self {
+        let (wf, hf) = (width as f64, height as f64);
+        let one = f64::from(1u32 << X_FRAC);
+        let wfp = width as u64 * (1u64 << X_FRAC);
+        let hmax = height as i64 - 1;
+        let mut x = Vec::with_capacity(uv.len());
+        let mut row = Vec::with_capacity(uv.len());
+        for &[u, v] in uv {
+            // u = (lon/2π + 0.5)·W - 0.5 at yaw 0, wrapped.
+            let xs = (f64::from(u) + 0.5) * wf - 0.5;
+            let q = (xs * one).round() as i64;
+            x.push(q.rem_euclid(wfp as i64) as u32);
+            let y = f64::from(v) * hf - 0.5;
+            let yi = y.floor() as i64;
+            let packed = if yi < 0 {
+                0
+            } else if yi >= hmax {
+                (hmax as u32) << 9
+            } else {
+                let fy = ((y - yi as f64) * f64::from(1u32 << W_BITS)).round() as u32;
+                if fy >= 1 << W_BITS {
+                    ((yi as u32 + 1) << 9) | u32::from(yi + 1 < hmax) << 8
+                } else {
+                    ((yi as u32) << 9) | 1 << 8 | fy
+                }
+            };
+            row.push(packed);
+        }
+        Self {
+            width,
+            height,
+            x,
+            row,
+        }
+    }
 }
 
 impl std::fmt::Debug for RayTable {
@@ -148,7 +208,29 @@ impl RayTable {
                 uv.push([(lon / (2.0 * PI)) as f32, (0.5 - lat / PI) as f32]);
             }
         }
-        Ok(Self { spec: *spec, uv })
+        Ok(Self {
+            spec: *spec,
+            uv,
+            plans: Arc::default(),
+        })
+    }
+
+    /// The sampling plan for a `width` x `height` source, built on first use.
+    fn plan(&self, width: usize, height: usize) -> Arc<GatherPlan> {
+        let mut plans = self.plans.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = plans
+            .iter()
+            .find(|p| p.width == width && p.height == height)
+        {
+            return p.clone();
+        }
+        let p = Arc::new(GatherPlan::new(&self.uv, width, height));
+        // Bounded: a table meets a few pyramid levels of one or two frame sizes.
+        if plans.len() >= 16 {
+            plans.remove(0);
+        }
+        plans.push(p.clone());
+        p
     }
 
     pub fn spec(&self) -> &ViewSpec {
@@ -171,60 +253,47 @@ impl RayTable {
     }
 }
 
-/// Bilinear gather of one view from one equirect image (columns wrap, rows clamp).
+/// Bilinear gather of one view from one equirect image (columns wrap, rows clamp), in integers
+/// from the table's plan for this source size: positions in 1/65536 px, weights in 1/256.
 fn gather(src: &RgbImage, table: &RayTable, yaw_deg: f64, out: &mut [u8]) {
     let (sw, sh) = (src.width(), src.height());
+    if sw == 0 || sh == 0 {
+        return;
+    }
+    let plan = table.plan(sw, sh);
     let s = src.data();
-    let wf = sw as f32;
-    let hf = sh as f32;
-    let wi = sw as i64;
-    let hmax = sh as i64 - 1;
-    // u = (lon/2π + yaw/360 + 0.5)·W - 0.5; the yaw shift is reduced to [0, 1) in f64 first.
-    let shift = (yaw_deg / 360.0).rem_euclid(1.0) as f32;
-    let off = wf * 0.5 - 0.5;
     let stride = 3 * sw;
-    for (&[u, v], o) in table.uv.iter().zip(out.chunks_exact_mut(3)) {
-        // (u + shift) lies in [-0.5, 1.5), so x lies in [-0.5, 2W - 0.5): one conditional wrap each
-        // way suffices (no integer division in the hot loop).
-        // `floor` is a library call on baseline x86-64 (no SSE4.1): x + 1 and y + 1 are positive, so a
-        // truncating cast of them is the floor (+1).
-        let x = (u + shift) * wf + off;
-        let xt = ((x + 1.0) as i64) - 1;
-        let fx = x - xt as f32;
-        let mut x0 = xt;
-        if x0 < 0 {
-            x0 += wi;
-        } else if x0 >= wi {
-            x0 -= wi;
+    let wfp = sw as u64 * (1u64 << X_FRAC);
+    // The yaw shift in source px · 2^16, reduced to [0, W·2^16) (exact for whole columns).
+    let shift = ((yaw_deg / 360.0).rem_euclid(1.0) * wfp as f64).round() as u64 % wfp.max(1);
+    let last = sw - 1;
+    const ONE: u32 = 1 << W_BITS;
+    const HALF: u32 = 1 << (2 * W_BITS - 1);
+    for ((&x0, &r), o) in plan.x.iter().zip(&plan.row).zip(out.chunks_exact_mut(3)) {
+        let mut x = u64::from(x0) + shift;
+        if x >= wfp {
+            x -= wfp;
         }
-        let x0 = x0.clamp(0, wi - 1);
-        let x1 = if x0 + 1 == wi { 0 } else { x0 + 1 };
-        let y = v * hf - 0.5;
-        let yi = ((y + 1.0) as i64) - 1;
-        let (y0, y1, fy) = if yi < 0 {
-            (0, 0, 0.0)
-        } else if yi >= hmax {
-            (hmax, hmax, 0.0)
-        } else {
-            (yi, yi + 1, y - yi as f32)
+        let xi = (x >> X_FRAC) as usize;
+        let fx = (x >> (X_FRAC - W_BITS)) as u32 & (ONE - 1);
+        let a = 3 * xi;
+        let b = if xi == last { 0 } else { a + 3 };
+        let r0 = (r >> 9) as usize * stride;
+        let r1 = r0 + ((r >> 8) & 1) as usize * stride;
+        let fy = r & (ONE - 1);
+        let (Some(p00), Some(p01), Some(p10), Some(p11)) = (
+            s.get(r0 + a..r0 + a + 3),
+            s.get(r0 + b..r0 + b + 3),
+            s.get(r1 + a..r1 + a + 3),
+            s.get(r1 + b..r1 + b + 3),
+        ) else {
+            continue;
         };
-        let (x0, x1) = (3 * x0 as usize, 3 * x1 as usize);
-        let (r0, r1) = (
-            &s[y0 as usize * stride..][..stride],
-            &s[y1 as usize * stride..][..stride],
-        );
-        let (p00, p01) = (&r0[x0..x0 + 3], &r0[x1..x1 + 3]);
-        let (p10, p11) = (&r1[x0..x0 + 3], &r1[x1..x1 + 3]);
-        let w00 = (1.0 - fx) * (1.0 - fy);
-        let w01 = fx * (1.0 - fy);
-        let w10 = (1.0 - fx) * fy;
-        let w11 = fx * fy;
+        let (gx, gy) = (ONE - fx, ONE - fy);
         for ch in 0..3 {
-            let val = w00 * f32::from(p00[ch])
-                + w01 * f32::from(p01[ch])
-                + w10 * f32::from(p10[ch])
-                + w11 * f32::from(p11[ch]);
-            o[ch] = (val + 0.5) as u8;
+            let top = u32::from(p00[ch]) * gx + u32::from(p01[ch]) * fx;
+            let bot = u32::from(p10[ch]) * gx + u32::from(p11[ch]) * fx;
+            o[ch] = ((top * gy + bot * fy + HALF) >> (2 * W_BITS)) as u8;
         }
     }
 }
