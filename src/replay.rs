@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
-use crate::video::decode::{H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
+use crate::video::decode::{Converter, H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
 
 /// Replay settings.
 #[derive(Debug, Clone)]
@@ -127,9 +127,16 @@ pub struct ReplayReport {
 
 struct Decoded {
     index: u64,
-    rgb: Vec<u8>,
+    picture: Picture,
     decode_us: u64,
-    convert_us: u64,
+}
+
+/// What the decode thread hands on: converted pixels (one-thread decoder: the flight's path,
+/// per-frame timings meaningful), or the decoded YUV picture for the consumer to convert
+/// (frame-threaded decoder: conversion overlaps the next decodes on the other core).
+enum Picture {
+    Rgb { data: Vec<u8>, convert_us: u64 },
+    Yuv(ffmpeg_next::frame::Video),
 }
 
 /// Reads the units of any supported file.
@@ -219,32 +226,45 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                     format: PixelFormat::Rgb24,
                     crop: Some(Rect::centre_square(fw, fh)),
                 });
-                match dec.convert(&target) {
-                    Ok((img, convert)) => {
-                        let d = Decoded {
-                            index: i as u64,
-                            rgb: img.data,
-                            decode_us: decode.as_micros() as u64,
+                let picture = if threads > 1 {
+                    match dec.take_frame() {
+                        Some(f) => Picture::Yuv(f),
+                        None => continue,
+                    }
+                } else {
+                    match dec.convert(&target) {
+                        Ok((img, convert)) => Picture::Rgb {
+                            data: img.data,
                             convert_us: convert.as_micros() as u64,
-                        };
-                        if tx.send(d).is_err() {
-                            break;
+                        },
+                        Err(_) => {
+                            errors += 1;
+                            continue;
                         }
                     }
-                    Err(_) => errors += 1,
+                };
+                let d = Decoded {
+                    index: i as u64,
+                    picture,
+                    decode_us: decode.as_micros() as u64,
+                };
+                if tx.send(d).is_err() {
+                    break;
                 }
             }
-            if let (true, Some(t)) = (threads > 1, target) {
+            if threads > 1 && target.is_some() {
                 let mut i = units.len() as u64;
-                let _ = dec.flush(&t, &mut |img, convert| {
-                    let _ = tx.send(Decoded {
+                for f in dec.drain().unwrap_or_default() {
+                    let d = Decoded {
                         index: i,
-                        rgb: img.data,
+                        picture: Picture::Yuv(f),
                         decode_us: 0,
-                        convert_us: convert.as_micros() as u64,
-                    });
+                    };
+                    if tx.send(d).is_err() {
+                        break;
+                    }
                     i += 1;
-                });
+                }
             }
             Ok((errors, skipped, w, h, 0))
         })
@@ -252,15 +272,39 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
 
     let (mut dec_us, mut conv_us, mut inf_us) = (Vec::new(), Vec::new(), Vec::new());
     let mut heading_sum = 0.0;
+    let mut converter = Converter::new(if fast {
+        ScaleAlgorithm::FastBilinear
+    } else {
+        ScaleAlgorithm::default()
+    });
+    let mut convert_errors = 0u64;
     for d in rx {
+        let (rgb, convert_us) = match d.picture {
+            Picture::Rgb { data, convert_us } => (data, convert_us),
+            Picture::Yuv(f) => {
+                let target = Target {
+                    width: 101,
+                    height: 101,
+                    format: PixelFormat::Rgb24,
+                    crop: Some(Rect::centre_square(f.width(), f.height())),
+                };
+                match converter.convert(&f, &target) {
+                    Ok((img, t)) => (img.data, t.as_micros() as u64),
+                    Err(_) => {
+                        convert_errors += 1;
+                        continue;
+                    }
+                }
+            }
+        };
         report.frames_decoded += 1;
         dec_us.push(d.decode_us);
-        conv_us.push(d.convert_us);
+        conv_us.push(convert_us);
         let mut row =
-            serde_json::json!({"i": d.index, "decode_us": d.decode_us, "convert_us": d.convert_us});
+            serde_json::json!({"i": d.index, "decode_us": d.decode_us, "convert_us": convert_us});
         if let (Some(m), Some(norm)) = (model.as_mut(), norm) {
             let t = Instant::now();
-            if let Ok(p) = resized_to_tensor(&d.rgb, norm).and_then(|x| m.predict(x.as_slice())) {
+            if let Ok(p) = resized_to_tensor(&rgb, norm).and_then(|x| m.predict(x.as_slice())) {
                 inf_us.push(t.elapsed().as_micros() as u64);
                 report.predictions += 1;
                 heading_sum += p.degrees;
@@ -285,7 +329,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             source,
         })?;
     }
-    report.decode_errors = errors;
+    report.decode_errors = errors + convert_errors;
     report.skipped_before_idr = skipped;
     report.width = w;
     report.height = h;

@@ -202,18 +202,33 @@ pub struct H264Decoder {
     frame: frame::Video,
     have_frame: bool,
     key_frame: bool,
+    converter: Converter,
+    stats: DecodeStats,
+}
+
+/// One-pass swscale conversion of decoded pictures, with a cache of scalers. Not `Send`: create
+/// it on the thread that uses it. [`H264Decoder`] has one; a pipeline that converts on another
+/// thread than it decodes makes its own and feeds it [`H264Decoder::take_frame`]'s pictures.
+pub struct Converter {
     /// Scaler cache (linear search: a handful of shapes at most).
     scalers: Vec<(ScalerKey, scaling::Context, frame::Video)>,
     algorithm: ScaleAlgorithm,
-    stats: DecodeStats,
+}
+
+impl std::fmt::Debug for Converter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Converter")
+            .field("scalers", &self.scalers.len())
+            .field("algorithm", &self.algorithm)
+            .finish()
+    }
 }
 
 impl std::fmt::Debug for H264Decoder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("H264Decoder")
             .field("have_frame", &self.have_frame)
-            .field("scalers", &self.scalers.len())
-            .field("algorithm", &self.algorithm)
+            .field("converter", &self.converter)
             .field("stats", &self.stats)
             .finish_non_exhaustive()
     }
@@ -279,8 +294,7 @@ impl H264Decoder {
             frame: frame::Video::empty(),
             have_frame: false,
             key_frame: false,
-            scalers: Vec::new(),
-            algorithm,
+            converter: Converter::new(algorithm),
             stats: DecodeStats::default(),
         })
     }
@@ -387,8 +401,55 @@ impl H264Decoder {
         if !self.have_frame {
             return Err(DecodeError::NothingDecoded);
         }
+        let r = self.converter.convert(&self.frame, target)?;
+        self.stats.converted += 1;
+        Ok(r)
+    }
+
+    /// Moves the last decoded picture out (for conversion on another thread: the picture's
+    /// buffers are reference-counted, nothing is copied). [`H264Decoder::convert`] then has
+    /// nothing to convert until the next picture.
+    pub fn take_frame(&mut self) -> Option<frame::Video> {
+        if !self.have_frame {
+            return None;
+        }
+        self.have_frame = false;
+        Some(std::mem::replace(&mut self.frame, frame::Video::empty()))
+    }
+
+    /// End of stream: the pictures still inside a frame-threaded decoder, unconverted.
+    pub fn drain(&mut self) -> Result<Vec<frame::Video>, DecodeError> {
+        self.dec.send_eof().map_err(DecodeError::Decode)?;
+        let mut out = Vec::new();
+        let mut scratch = frame::Video::empty();
+        while self.dec.receive_frame(&mut scratch).is_ok() {
+            out.push(std::mem::replace(&mut scratch, frame::Video::empty()));
+            self.stats.decoded += 1;
+        }
+        Ok(out)
+    }
+}
+
+impl Converter {
+    /// A converter scaling with `algorithm`.
+    pub fn new(algorithm: ScaleAlgorithm) -> Self {
+        Self {
+            scalers: Vec::new(),
+            algorithm,
+        }
+    }
+
+    /// Convert `src` (a decoded planar YUV picture) to `target` in one swscale pass; returns the
+    /// image and the time taken.
+    pub fn convert(
+        &mut self,
+        src: &frame::Video,
+        target: &Target,
+    ) -> Result<(Image, Duration), DecodeError> {
+        if src.width() == 0 || src.height() == 0 {
+            return Err(DecodeError::NothingDecoded);
+        }
         let t0 = Instant::now();
-        let src = &self.frame;
         let (fw, fh, fmt) = (src.width(), src.height(), src.format());
         if target.width == 0 || target.height == 0 || target.width > 8192 || target.height > 8192 {
             return Err(DecodeError::BadTarget(format!(
@@ -462,7 +523,6 @@ impl H264Decoder {
                 .ok_or_else(|| DecodeError::BadTarget("output plane too small".to_owned()))?;
             data.extend_from_slice(line);
         }
-        self.stats.converted += 1;
         Ok((
             Image {
                 width: target.width,
