@@ -192,6 +192,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                 H264Decoder::with_threads(alg, fast, threads).map_err(|e| e.to_string())?;
             let mut target = None;
             let (mut errors, mut skipped, mut seen_idr) = (0u64, 0u64, false);
+            let mut pending = std::collections::VecDeque::new();
             let (mut w, mut h) = (0, 0);
             let t0 = Instant::now();
             for (i, au) in units.iter().enumerate() {
@@ -207,14 +208,34 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                     continue;
                 }
                 seen_idr = true;
+                use crate::video::decode::DecodeError;
+                // A frame-threaded decoder returns pictures `threads - 1` units late, in decode
+                // order (no B-frames): `pending` maps each picture to its access unit.
                 let decode = match dec.decode(&au.data) {
-                    Ok(d) => d,
-                    // A frame-threaded decoder is still filling up: not an error.
-                    Err(crate::video::decode::DecodeError::NoPicture) if threads > 1 => continue,
+                    Ok(d) => {
+                        pending.push_back(i as u64);
+                        d
+                    }
+                    // Still filling up: not an error.
+                    Err(DecodeError::NoPicture) if threads > 1 => {
+                        pending.push_back(i as u64);
+                        continue;
+                    }
+                    Err(DecodeError::Damaged) if threads > 1 => {
+                        pending.push_back(i as u64);
+                        pending.pop_front();
+                        errors += 1;
+                        continue;
+                    }
                     Err(_) => {
                         errors += 1;
                         continue;
                     }
+                };
+                let index = if threads > 1 {
+                    pending.pop_front().unwrap_or(i as u64)
+                } else {
+                    i as u64
                 };
                 let Some((fw, fh)) = dec.frame_size() else {
                     continue;
@@ -244,7 +265,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                     }
                 };
                 let d = Decoded {
-                    index: i as u64,
+                    index,
                     picture,
                     decode_us: decode.as_micros() as u64,
                 };
@@ -253,17 +274,20 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                 }
             }
             if threads > 1 && target.is_some() {
-                let mut i = units.len() as u64;
+                let mut next = units.len() as u64;
                 for f in dec.drain().unwrap_or_default() {
+                    let index = pending.pop_front().unwrap_or_else(|| {
+                        next += 1;
+                        next - 1
+                    });
                     let d = Decoded {
-                        index: i,
+                        index,
                         picture: Picture::Yuv(f),
                         decode_us: 0,
                     };
                     if tx.send(d).is_err() {
                         break;
                     }
-                    i += 1;
                 }
             }
             Ok((errors, skipped, w, h, 0))

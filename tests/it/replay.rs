@@ -88,3 +88,52 @@ fn garbage_and_empty_files_are_errors() {
     }
     assert!(replay(&cfg("/nonexistent/x.h264".into())).is_err());
 }
+
+/// Per-frame predictions from a replay's rows file, by frame index.
+fn predictions(rows: &std::path::Path) -> std::collections::BTreeMap<u64, f64> {
+    std::fs::read_to_string(rows)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["i"].as_u64().unwrap(), v["y"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn frame_threaded_replay_sees_the_same_pictures() {
+    // Two decode threads hand YUV pictures to the consumer, which converts them: the model must
+    // see exactly what the one-thread (flight) path gives it, frame by frame.
+    let p = write("threads.h264", &stream(45, 0));
+    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/yaw.onnx");
+    let mut got = Vec::new();
+    for threads in [1, 2] {
+        let rows = std::env::temp_dir().join(format!(
+            "tello-yaw-it-{}-rows-{threads}.jsonl",
+            std::process::id()
+        ));
+        let r = replay(&ReplayConfig {
+            model: Some(model.clone()),
+            rows: Some(rows.clone()),
+            decode_threads: threads,
+            ..cfg(p.clone())
+        })
+        .unwrap();
+        assert_eq!(
+            (r.frames_decoded, r.predictions),
+            (45, 45),
+            "{threads}: {r:?}"
+        );
+        got.push(predictions(&rows));
+        let _ = std::fs::remove_file(rows);
+    }
+    assert_eq!(got[0].len(), 45);
+    assert_eq!(got[0], got[1]);
+    let distinct: std::collections::BTreeSet<u64> = got[0].values().map(|y| y.to_bits()).collect();
+    assert!(
+        distinct.len() > 5,
+        "the pictures differ, so must the predictions"
+    );
+    let _ = std::fs::remove_file(p);
+}
