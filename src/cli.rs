@@ -367,10 +367,11 @@ pub struct ReplayArgs {
     /// different pictures; as `fly --fast-decode`).
     #[arg(long)]
     pub fast_decode: bool,
-    /// FFmpeg frame threads for decoding (throughput; per-frame decode times are only meaningful
-    /// with 1, the flight's low-delay decoder).
-    #[arg(long, default_value_t = 1)]
-    pub decode_threads: usize,
+    /// Decoders in parallel, one GOP each (every IDR starts an independent GOP), each the
+    /// flight's one-thread low-delay decoder; default: one per core (up to 4). `--realtime`
+    /// always uses one.
+    #[arg(long)]
+    pub decode_threads: Option<usize>,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,

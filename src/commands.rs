@@ -542,7 +542,10 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
         realtime: a.realtime,
         rows: a.rows,
         fast_decode: a.fast_decode,
-        decode_threads: a.decode_threads.clamp(1, 16),
+        decode_threads: a
+            .decode_threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(4)))
+            .clamp(1, 16),
     };
     let r = crate::replay::replay(&cfg)?;
     if a.json {

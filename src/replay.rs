@@ -1,7 +1,9 @@
 //! `tello-yaw replay FILE`: a recorded stream through the same decode -> preprocess -> model path
-//! as live flight, headless. Decoding runs on its own thread and hands model-size frames to the
-//! inference side through a small bounded queue (both cores in use, no frame dropped). With
-//! `--realtime` access units are released at their recorded arrival times (or 30 fps).
+//! as live flight, headless. Decoding runs on worker threads, each the flight's one-thread
+//! low-delay decoder taking whole GOPs (every IDR, with SPS+PPS in front, starts one that decodes
+//! on its own); they hand model-size frames through a small bounded queue to the inference side,
+//! which puts them back in stream order (all cores in use, no frame dropped). With `--realtime`
+//! one decoder releases access units at their recorded arrival times (or 30 fps).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -13,7 +15,7 @@ use serde::Serialize;
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
-use crate::video::decode::{Converter, H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
+use crate::video::decode::{H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
 
 /// Replay settings.
 #[derive(Debug, Clone)]
@@ -28,8 +30,9 @@ pub struct ReplayConfig {
     pub rows: Option<PathBuf>,
     /// Skip the deblocking filter and convert with fast bilinear (the flight's `--fast-decode`).
     pub fast_decode: bool,
-    /// FFmpeg frame threads (1 = the flight's low-delay decoder; per-frame decode times are only
-    /// meaningful then).
+    /// Decoders working in parallel, one GOP each (every IDR starts an independent GOP); each is
+    /// the flight's one-thread low-delay decoder, so per-frame times stay meaningful. 1 with
+    /// `realtime`.
     pub decode_threads: usize,
 }
 
@@ -127,16 +130,21 @@ pub struct ReplayReport {
 
 struct Decoded {
     index: u64,
-    picture: Picture,
+    /// The model-size RGB picture, `None` when this unit could not be decoded.
+    rgb: Option<Vec<u8>>,
     decode_us: u64,
+    convert_us: u64,
 }
 
-/// What the decode thread hands on: converted pixels (one-thread decoder: the flight's path,
-/// per-frame timings meaningful), or the decoded YUV picture for the consumer to convert
-/// (frame-threaded decoder: conversion overlaps the next decodes on the other core).
-enum Picture {
-    Rgb { data: Vec<u8>, convert_us: u64 },
-    Yuv(ffmpeg_next::frame::Video),
+/// The GOPs of `units` as index ranges: each starts at an IDR (which carries SPS+PPS and resets
+/// every reference), so each decodes on its own. Units before the first IDR belong to none.
+fn gops(units: &[AccessUnit<Duration>]) -> Vec<std::ops::Range<usize>> {
+    let starts: Vec<usize> = (0..units.len()).filter(|&i| units[i].is_idr).collect();
+    starts
+        .iter()
+        .enumerate()
+        .map(|(k, &s)| s..starts.get(k + 1).copied().unwrap_or(units.len()))
+        .collect()
 }
 
 /// Reads the units of any supported file.
@@ -178,149 +186,106 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let realtime = cfg.realtime;
     let fast = cfg.fast_decode;
     let threads = cfg.decode_threads.max(1);
-    let (tx, rx) = sync_channel::<Decoded>(4);
+    // Paced replay keeps the flight's single low-delay decoder (timings per frame meaningful);
+    // otherwise `threads` decoders take whole GOPs from a shared counter and the consumer puts
+    // the pictures back in order.
+    let workers = if realtime { 1 } else { threads.min(16) };
+    let gops = gops(&units);
+    let first = gops.first().map_or(units.len(), |g| g.start);
+    let skipped = first as u64;
+    let (tx, rx) = sync_channel::<Decoded>(8 * workers);
+    let units = std::sync::Arc::new(units);
+    let gops = std::sync::Arc::new(gops);
+    let next_gop = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let start = Instant::now();
-    let decoder = std::thread::Builder::new()
-        .name("replay-decode".into())
-        .spawn(move || -> Result<(u64, u64, u32, u32, u64), String> {
-            let alg = if fast {
-                ScaleAlgorithm::FastBilinear
-            } else {
-                ScaleAlgorithm::default()
-            };
-            let mut dec =
-                H264Decoder::with_threads(alg, fast, threads).map_err(|e| e.to_string())?;
-            let mut target = None;
-            let (mut errors, mut skipped, mut seen_idr) = (0u64, 0u64, false);
-            let mut pending = std::collections::VecDeque::new();
-            let (mut w, mut h) = (0, 0);
-            let t0 = Instant::now();
-            for (i, au) in units.iter().enumerate() {
-                if realtime {
-                    let due = t0 + au.last_arrival;
-                    let now = Instant::now();
-                    if due > now {
-                        std::thread::sleep(due - now);
-                    }
-                }
-                if !seen_idr && !au.is_idr {
-                    skipped += 1;
-                    continue;
-                }
-                seen_idr = true;
-                use crate::video::decode::DecodeError;
-                // A frame-threaded decoder returns pictures `threads - 1` units late, in decode
-                // order (no B-frames): `pending` maps each picture to its access unit.
-                let decode = match dec.decode(&au.data) {
-                    Ok(d) => {
-                        pending.push_back(i as u64);
-                        d
-                    }
-                    // Still filling up: not an error.
-                    Err(DecodeError::NoPicture) if threads > 1 => {
-                        pending.push_back(i as u64);
-                        continue;
-                    }
-                    Err(DecodeError::Damaged) if threads > 1 => {
-                        pending.push_back(i as u64);
-                        pending.pop_front();
-                        errors += 1;
-                        continue;
-                    }
-                    Err(_) => {
-                        errors += 1;
-                        continue;
-                    }
-                };
-                let index = if threads > 1 {
-                    pending.pop_front().unwrap_or(i as u64)
+    let mut handles = Vec::new();
+    for w in 0..workers {
+        let (tx, units, gops, next_gop) =
+            (tx.clone(), units.clone(), gops.clone(), next_gop.clone());
+        let h = std::thread::Builder::new()
+            .name(format!("replay-decode-{w}"))
+            .spawn(move || -> Result<(u64, u32, u32), String> {
+                let alg = if fast {
+                    ScaleAlgorithm::FastBilinear
                 } else {
-                    i as u64
+                    ScaleAlgorithm::default()
                 };
-                let Some((fw, fh)) = dec.frame_size() else {
-                    continue;
-                };
-                (w, h) = (fw, fh);
-                let target = *target.get_or_insert(Target {
-                    width: 101,
-                    height: 101,
-                    format: PixelFormat::Rgb24,
-                    crop: Some(Rect::centre_square(fw, fh)),
-                });
-                let picture = if threads > 1 {
-                    match dec.take_frame() {
-                        Some(f) => Picture::Yuv(f),
-                        None => continue,
-                    }
-                } else {
-                    match dec.convert(&target) {
-                        Ok((img, convert)) => Picture::Rgb {
-                            data: img.data,
-                            convert_us: convert.as_micros() as u64,
-                        },
-                        Err(_) => {
-                            errors += 1;
-                            continue;
+                let mut dec = H264Decoder::with_options(alg, fast).map_err(|e| e.to_string())?;
+                let (mut errors, mut w, mut h) = (0u64, 0, 0);
+                let t0 = Instant::now();
+                loop {
+                    let g = next_gop.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(range) = gops.get(g) else {
+                        break;
+                    };
+                    for i in range.clone() {
+                        let au = &units[i];
+                        if realtime {
+                            let due = t0 + au.last_arrival;
+                            let now = Instant::now();
+                            if due > now {
+                                std::thread::sleep(due - now);
+                            }
+                        }
+                        let mut d = Decoded {
+                            index: i as u64,
+                            rgb: None,
+                            decode_us: 0,
+                            convert_us: 0,
+                        };
+                        match dec.decode(&au.data) {
+                            Ok(t) => {
+                                d.decode_us = t.as_micros() as u64;
+                                if let Some((fw, fh)) = dec.frame_size() {
+                                    (w, h) = (fw, fh);
+                                    let target = Target {
+                                        width: 101,
+                                        height: 101,
+                                        format: PixelFormat::Rgb24,
+                                        crop: Some(Rect::centre_square(fw, fh)),
+                                    };
+                                    match dec.convert(&target) {
+                                        Ok((img, t)) => {
+                                            d.rgb = Some(img.data);
+                                            d.convert_us = t.as_micros() as u64;
+                                        }
+                                        Err(_) => errors += 1,
+                                    }
+                                }
+                            }
+                            Err(_) => errors += 1,
+                        }
+                        if tx.send(d).is_err() {
+                            return Ok((errors, w, h));
                         }
                     }
-                };
-                let d = Decoded {
-                    index,
-                    picture,
-                    decode_us: decode.as_micros() as u64,
-                };
-                if tx.send(d).is_err() {
-                    break;
                 }
-            }
-            if threads > 1 && target.is_some() {
-                let mut next = units.len() as u64;
-                for f in dec.drain().unwrap_or_default() {
-                    let index = pending.pop_front().unwrap_or_else(|| {
-                        next += 1;
-                        next - 1
-                    });
-                    let d = Decoded {
-                        index,
-                        picture: Picture::Yuv(f),
-                        decode_us: 0,
-                    };
-                    if tx.send(d).is_err() {
-                        break;
-                    }
-                }
-            }
-            Ok((errors, skipped, w, h, 0))
-        })
-        .map_err(|e| ReplayError::Decoder(e.to_string()))?;
+                Ok((errors, w, h))
+            })
+            .map_err(|e| ReplayError::Decoder(e.to_string()))?;
+        handles.push(h);
+    }
+    drop(tx);
 
     let (mut dec_us, mut conv_us, mut inf_us) = (Vec::new(), Vec::new(), Vec::new());
     let mut heading_sum = 0.0;
-    let mut converter = Converter::new(if fast {
-        ScaleAlgorithm::FastBilinear
-    } else {
-        ScaleAlgorithm::default()
+    // Every unit from the first IDR on arrives once (decoded or not), possibly out of order.
+    let mut waiting = std::collections::BTreeMap::new();
+    let mut next = first as u64;
+    let ordered = rx.into_iter().flat_map(|d| {
+        waiting.insert(d.index, d);
+        let mut ready = Vec::new();
+        while let Some(d) = waiting.remove(&next) {
+            ready.push(d);
+            next += 1;
+        }
+        ready
     });
-    let mut convert_errors = 0u64;
-    for d in rx {
-        let (rgb, convert_us) = match d.picture {
-            Picture::Rgb { data, convert_us } => (data, convert_us),
-            Picture::Yuv(f) => {
-                let target = Target {
-                    width: 101,
-                    height: 101,
-                    format: PixelFormat::Rgb24,
-                    crop: Some(Rect::centre_square(f.width(), f.height())),
-                };
-                match converter.convert(&f, &target) {
-                    Ok((img, t)) => (img.data, t.as_micros() as u64),
-                    Err(_) => {
-                        convert_errors += 1;
-                        continue;
-                    }
-                }
-            }
+    for d in ordered {
+        let Some(rgb) = d.rgb else {
+            continue;
         };
+        let convert_us = d.convert_us;
         report.frames_decoded += 1;
         dec_us.push(d.decode_us);
         conv_us.push(convert_us);
@@ -343,17 +308,24 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             })?;
         }
     }
-    let (errors, skipped, w, h, _) = decoder
-        .join()
-        .map_err(|_| ReplayError::Decoder("decoder thread panicked".into()))?
-        .map_err(ReplayError::Decoder)?;
+    let (mut errors, mut w, mut h) = (0, 0, 0);
+    for handle in handles {
+        let (e, fw, fh) = handle
+            .join()
+            .map_err(|_| ReplayError::Decoder("decoder thread panicked".into()))?
+            .map_err(ReplayError::Decoder)?;
+        errors += e;
+        if fw > 0 {
+            (w, h) = (fw, fh);
+        }
+    }
     if let (Some(mut w), Some(p)) = (rows, cfg.rows.as_ref()) {
         w.flush().map_err(|source| ReplayError::Rows {
             path: p.clone(),
             source,
         })?;
     }
-    report.decode_errors = errors + convert_errors;
+    report.decode_errors = errors;
     report.skipped_before_idr = skipped;
     report.width = w;
     report.height = h;

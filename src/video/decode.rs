@@ -207,8 +207,8 @@ pub struct H264Decoder {
 }
 
 /// One-pass swscale conversion of decoded pictures, with a cache of scalers. Not `Send`: create
-/// it on the thread that uses it. [`H264Decoder`] has one; a pipeline that converts on another
-/// thread than it decodes makes its own and feeds it [`H264Decoder::take_frame`]'s pictures.
+/// it on the thread that uses it. [`H264Decoder`] has one; any decoded `frame::Video` can be
+/// converted with another.
 pub struct Converter {
     /// Scaler cache (linear search: a handful of shapes at most).
     scalers: Vec<(ScalerKey, scaling::Context, frame::Video)>,
@@ -404,29 +404,6 @@ impl H264Decoder {
         let r = self.converter.convert(&self.frame, target)?;
         self.stats.converted += 1;
         Ok(r)
-    }
-
-    /// Moves the last decoded picture out (for conversion on another thread: the picture's
-    /// buffers are reference-counted, nothing is copied). [`H264Decoder::convert`] then has
-    /// nothing to convert until the next picture.
-    pub fn take_frame(&mut self) -> Option<frame::Video> {
-        if !self.have_frame {
-            return None;
-        }
-        self.have_frame = false;
-        Some(std::mem::replace(&mut self.frame, frame::Video::empty()))
-    }
-
-    /// End of stream: the pictures still inside a frame-threaded decoder, unconverted.
-    pub fn drain(&mut self) -> Result<Vec<frame::Video>, DecodeError> {
-        self.dec.send_eof().map_err(DecodeError::Decode)?;
-        let mut out = Vec::new();
-        let mut scratch = frame::Video::empty();
-        while self.dec.receive_frame(&mut scratch).is_ok() {
-            out.push(std::mem::replace(&mut scratch, frame::Video::empty()));
-            self.stats.decoded += 1;
-        }
-        Ok(out)
     }
 }
 
