@@ -68,6 +68,16 @@ fn recording_that_starts_mid_gop_decodes_from_the_next_idr() {
         "nothing before the first IDR reaches the decoder"
     );
     assert_eq!(r.frames_decoded, 45, "{r:?}");
+    // GOP-parallel decoding starts at the same IDR and loses nothing after it.
+    let r2 = replay(&ReplayConfig {
+        decode_threads: 3,
+        ..cfg(p.clone())
+    })
+    .unwrap();
+    assert_eq!(
+        (r2.frames_decoded, r2.decode_errors, r2.skipped_before_idr),
+        (45, 0, r.skipped_before_idr)
+    );
     let _ = std::fs::remove_file(p);
 }
 
