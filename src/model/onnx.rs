@@ -97,8 +97,23 @@ fn conv_in(i: usize) -> usize {
 }
 
 impl TrailNetWeights {
-    /// Expected lengths of every tensor, in order, with names.
+    /// Outputs of the head: 1 (regression, tanh) or 3 (the three-class sanity check, softmax
+    /// over turn-left / straight / turn-right as the trainer orders them).
+    pub fn outputs(&self) -> usize {
+        if self.fc2_bias.len() == 3 {
+            3
+        } else {
+            1
+        }
+    }
+
+    /// Expected lengths of every tensor, in order, with names, for the regression head.
     fn shapes() -> Vec<(String, Vec<usize>)> {
+        Self::shapes_for(1)
+    }
+
+    /// As [`TrailNetWeights::shapes`] for a head of `outputs` values.
+    fn shapes_for(outputs: usize) -> Vec<(String, Vec<usize>)> {
         let mut v = Vec::new();
         for i in 0..4 {
             v.push((
@@ -109,8 +124,8 @@ impl TrailNetWeights {
         }
         v.push(("fc1.weight".into(), vec![HIDDEN, FLAT]));
         v.push(("fc1.bias".into(), vec![HIDDEN]));
-        v.push(("fc2.weight".into(), vec![1, HIDDEN]));
-        v.push(("fc2.bias".into(), vec![1]));
+        v.push(("fc2.weight".into(), vec![outputs, HIDDEN]));
+        v.push(("fc2.bias".into(), vec![outputs]));
         v
     }
 
@@ -174,7 +189,7 @@ impl TrailNetWeights {
                 )));
             }
         }
-        for ((name, shape), t) in Self::shapes().iter().zip(self.tensors()) {
+        for ((name, shape), t) in Self::shapes_for(self.outputs()).iter().zip(self.tensors()) {
             let want: usize = shape.iter().product();
             if t.len() != want {
                 return Err(ModelError::BadWeights(format!(
@@ -193,6 +208,11 @@ impl TrailNetWeights {
     /// f64-free plain Rust: the reference any exporter or runtime is checked against.
     pub fn forward_reference(&self, input: &[f32]) -> Result<f32, ModelError> {
         self.validate()?;
+        if self.outputs() != 1 {
+            return Err(ModelError::BadWeights(
+                "the reference forward pass is for the regression head".into(),
+            ));
+        }
         if input.len() != INPUT_LEN {
             return Err(ModelError::BadInput(format!(
                 "need {INPUT_LEN} values, got {}",
@@ -415,8 +435,19 @@ pub fn trailnet_model(w: &TrailNetWeights) -> Result<pb::ModelProto, ModelError>
         "fc2",
         vec![attr_int("transB", 1)],
     ));
-    nodes.push(node("Tanh", "head", &["fc2"], OUTPUT_NAME, vec![]));
-    let initializers = TrailNetWeights::shapes()
+    let outputs = w.outputs();
+    if outputs == 3 {
+        nodes.push(node(
+            "Softmax",
+            "head",
+            &["fc2"],
+            OUTPUT_NAME,
+            vec![attr_int("axis", 1)],
+        ));
+    } else {
+        nodes.push(node("Tanh", "head", &["fc2"], OUTPUT_NAME, vec![]));
+    }
+    let initializers = TrailNetWeights::shapes_for(outputs)
         .iter()
         .zip(w.tensors())
         .map(|((name, shape), data)| initializer(name, shape, data))
@@ -434,7 +465,7 @@ pub fn trailnet_model(w: &TrailNetWeights) -> Result<pb::ModelProto, ModelError>
             node: nodes,
             initializer: initializers,
             input: vec![value_info(INPUT_NAME, &[1, 3, 101, 101])],
-            output: vec![value_info(OUTPUT_NAME, &[1, 1])],
+            output: vec![value_info(OUTPUT_NAME, &[1, outputs as i64])],
             ..Default::default()
         }),
         ..Default::default()

@@ -116,6 +116,25 @@ pub struct NodeTiming {
     pub median_us: f64,
 }
 
+/// Runs any TrailNet-shaped ONNX file (1x3x101x101 input) without a contract and returns its
+/// whole output: for analysis exports such as the 3-class head, which `fly` does not accept.
+pub fn run_raw(bytes: &[u8], input: &[f32]) -> Result<Vec<f32>, ModelError> {
+    let plan = decluttered(bytes)?
+        .into_optimized()
+        .map_err(rt)?
+        .into_runnable()
+        .map_err(rt)?;
+    let out = plan
+        .run(tvec!(input_tensor(input)?.into_tvalue()))
+        .map_err(rt)?;
+    let t = out
+        .first()
+        .ok_or_else(|| rt("the model produced no output"))?;
+    t.try_as_plain_ram()
+        .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
+        .map_err(rt)
+}
+
 impl YawModel {
     /// Loads `path` (+ sidecar) in the flight configuration ([`RuntimeMode::Fast`]).
     pub fn load(path: &Path) -> Result<Self, ModelError> {

@@ -81,6 +81,44 @@ fn export_parity(variant: &str) -> f32 {
 }
 
 #[test]
+fn exported_class3_onnx_matches_trainer_softmax() {
+    let net = Net::init(Variant::parse("leaky0.05-class3").unwrap(), 6).unwrap();
+    let w = net.to_weights().unwrap();
+    assert_eq!(w.outputs(), 3);
+    let bytes = crate::model::onnx::trailnet_onnx_bytes(&w).unwrap();
+    let g = crate::model::onnx::inspect(&bytes).unwrap();
+    assert_eq!(g.output_shape, vec![1, 3]);
+    let n = 3;
+    let x = random_inputs(n, 11);
+    let ours = net.predict_nchw(&x, n).unwrap();
+    assert_eq!(ours.len(), 3 * n);
+    for i in 0..n {
+        let t =
+            crate::model::runtime::run_raw(&bytes, &x[i * INPUT_LEN..(i + 1) * INPUT_LEN]).unwrap();
+        assert_eq!(t.len(), 3);
+        assert!(
+            (t.iter().sum::<f32>() - 1.0).abs() < 1e-5,
+            "softmax sums to 1"
+        );
+        for k in 0..3 {
+            let d = (t[k] - ours[3 * i + k]).abs();
+            assert!(
+                d <= 1e-5,
+                "sample {i} class {k}: {} vs {}",
+                t[k],
+                ours[3 * i + k]
+            );
+        }
+    }
+    // Not a flight model: the contract's loader refuses its 1x3 output.
+    let dir = tmpdir("class3");
+    let path = dir.join("class3.onnx");
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(YawModel::load(&path).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn exported_onnx_matches_trainer_forward() {
     for v in ["tanh", "leaky0.05", "relu-bn", "relu-dropout0.5"] {
         let d = export_parity(v);

@@ -705,6 +705,13 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         }
         write_model(&path, &weights, c)?;
         model = Some(path);
+    } else {
+        // The three-class head: ONNX (softmax over left / straight / right) for analysis, with
+        // no flight sidecar; `model check` and `fly` refuse its 1x3 output.
+        let path = cfg.out.join("class3.onnx");
+        let bytes = crate::model::onnx::trailnet_onnx_bytes(&weights)?;
+        std::fs::write(&path, bytes).map_err(|e| TrainError::io(&path, e))?;
+        model = Some(path);
     }
     let summary = RunSummary {
         variant: net.variant.name(),
