@@ -159,6 +159,9 @@ pub struct SimEvalArgs {
     /// Camera horizontal FOV, degrees.
     #[arg(long, default_value_t = 70.0)]
     pub hfov: f32,
+    /// Controller gain, rc units per degree of heading error (as `fly --gain`).
+    #[arg(long, default_value_t = 1.0)]
+    pub gain: f32,
     /// Print JSON (with per-flight rows).
     #[arg(long)]
     pub json: bool,

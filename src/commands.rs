@@ -790,6 +790,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         ..EvalConfig::default()
     };
     cfg.controller.forward = a.speed;
+    cfg.controller.gain = a.gain;
     let r = run(&cfg)?;
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
