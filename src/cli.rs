@@ -370,6 +370,10 @@ pub struct ReplayArgs {
     /// different pictures; as `fly --fast-decode`).
     #[arg(long)]
     pub fast_decode: bool,
+    /// Conversion to the model input (default: `area`, or `fast-bilinear` with
+    /// `--fast-decode`); `sws-area` is swscale's area filter, for comparison.
+    #[arg(long, value_enum)]
+    pub scaler: Option<crate::video::decode::ScaleAlgorithm>,
     /// Decoders in parallel, one GOP each (every IDR starts an independent GOP), each the
     /// flight's one-thread low-delay decoder; default: one per core (up to 4). `--realtime`
     /// always uses one.

@@ -475,6 +475,7 @@ pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
         realtime: false,
         rows: None,
         fast_decode: false,
+        scaler: None,
         decode_threads: 1,
     });
     if let Some(t) = temp {
@@ -542,6 +543,7 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
         realtime: a.realtime,
         rows: a.rows,
         fast_decode: a.fast_decode,
+        scaler: a.scaler,
         decode_threads: a
             .decode_threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(4)))

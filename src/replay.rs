@@ -30,6 +30,8 @@ pub struct ReplayConfig {
     pub rows: Option<PathBuf>,
     /// Skip the deblocking filter and convert with fast bilinear (the flight's `--fast-decode`).
     pub fast_decode: bool,
+    /// Conversion to the model input; `None`: area (fast bilinear with `fast_decode`).
+    pub scaler: Option<ScaleAlgorithm>,
     /// Decoders working in parallel, one GOP each (every IDR starts an independent GOP); each is
     /// the flight's one-thread low-delay decoder, so per-frame times stay meaningful. 1 with
     /// `realtime`.
@@ -185,6 +187,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     };
     let realtime = cfg.realtime;
     let fast = cfg.fast_decode;
+    let scaler = cfg.scaler;
     let threads = cfg.decode_threads.max(1);
     // Paced replay keeps the flight's single low-delay decoder (timings per frame meaningful);
     // otherwise `threads` decoders take whole GOPs from a shared counter and the consumer puts
@@ -205,11 +208,11 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
         let h = std::thread::Builder::new()
             .name(format!("replay-decode-{w}"))
             .spawn(move || -> Result<(u64, u32, u32), String> {
-                let alg = if fast {
+                let alg = scaler.unwrap_or(if fast {
                     ScaleAlgorithm::FastBilinear
                 } else {
                     ScaleAlgorithm::default()
-                };
+                });
                 let mut dec = H264Decoder::with_options(alg, fast).map_err(|e| e.to_string())?;
                 let (mut errors, mut w, mut h) = (0u64, 0, 0);
                 let t0 = Instant::now();

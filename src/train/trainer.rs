@@ -665,8 +665,7 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
     let weights = net.to_weights()?;
     let weights_path = cfg.out.join("weights.json");
     write_json(&weights_path, &weights)?;
-    let mut model = None;
-    if net.variant.head == Head::Regression {
+    let model = if net.variant.head == Head::Regression {
         let path = cfg.out.join("yaw.onnx");
         let mut c = ModelContract::paper_defaults(String::new());
         c.trained = true;
@@ -704,15 +703,15 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             c.metrics.insert("test_class3_accuracy".into(), m.accuracy);
         }
         write_model(&path, &weights, c)?;
-        model = Some(path);
+        Some(path)
     } else {
         // The three-class head: ONNX (softmax over left / straight / right) for analysis, with
         // no flight sidecar; `model check` and `fly` refuse its 1x3 output.
         let path = cfg.out.join("class3.onnx");
         let bytes = crate::model::onnx::trailnet_onnx_bytes(&weights)?;
         std::fs::write(&path, bytes).map_err(|e| TrainError::io(&path, e))?;
-        model = Some(path);
-    }
+        Some(path)
+    };
     let summary = RunSummary {
         variant: net.variant.name(),
         seed: cfg.seed,

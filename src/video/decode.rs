@@ -3,15 +3,19 @@
 //! [`H264Decoder`] feeds every access unit as one packet (no parser, so no frame of added
 //! delay), with one decoding thread and low-delay flags, and keeps the last decoded YUV picture.
 //! [`H264Decoder::convert`] turns that picture into a packed [`Image`] of any size, pixel format
-//! and crop ([`Target`]) in a single swscale pass straight from the decoder's YUV (scalers are
-//! cached per source/target shape), so the model-size input and an occasional full-size preview
-//! both come from the same decoded frame. Errors are per access unit and never fatal; they are
+//! and crop ([`Target`]) in a single pass straight from the decoder's YUV, so the model-size
+//! input and an occasional full-size preview both come from the same decoded frame: reductions
+//! of 4:2:0 pictures to RGB/BGR with [`ScaleAlgorithm::Area`] (the model input) use this crate's
+//! exact area filter (`video::area`), everything else one swscale pass (scalers cached per
+//! source/target shape). Errors are per access unit and never fatal; they are
 //! counted in [`DecodeStats`]. Decode and convert times are measured separately.
 
 use std::time::{Duration, Instant};
 
 use ffmpeg_next as ffmpeg;
 use ffmpeg_next::{codec, decoder, format::Pixel, frame, software::scaling, Packet};
+
+use super::area::{AreaPlan, Range};
 
 /// A rectangle in source-frame pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -72,16 +76,29 @@ impl PixelFormat {
 
 /// swscale algorithm used by a decoder's conversions.
 #[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
 )]
 pub enum ScaleAlgorithm {
     /// Fastest (about 60 us for 960x720 → 101x101) but aliases when shrinking a lot.
     FastBilinear,
     /// Bilinear.
     Bilinear,
-    /// Area averaging: the right filter for large reductions (default).
+    /// Area averaging: the right filter for large reductions (default). Reductions of 4:2:0
+    /// pictures to RGB/BGR use this crate's exact area filter (`video::area`, about a third of
+    /// swscale's time); anything else uses swscale's `SWS_AREA`.
     #[default]
     Area,
+    /// swscale's `SWS_AREA` always (for comparison).
+    SwsArea,
     /// Nearest neighbour.
     Point,
 }
@@ -91,7 +108,7 @@ impl ScaleAlgorithm {
         match self {
             ScaleAlgorithm::FastBilinear => scaling::Flags::FAST_BILINEAR,
             ScaleAlgorithm::Bilinear => scaling::Flags::BILINEAR,
-            ScaleAlgorithm::Area => scaling::Flags::AREA,
+            ScaleAlgorithm::Area | ScaleAlgorithm::SwsArea => scaling::Flags::AREA,
             ScaleAlgorithm::Point => scaling::Flags::POINT,
         }
     }
@@ -212,6 +229,8 @@ pub struct H264Decoder {
 pub struct Converter {
     /// Scaler cache (linear search: a handful of shapes at most).
     scalers: Vec<(ScalerKey, scaling::Context, frame::Video)>,
+    /// Plans of the native area filter (a handful of shapes at most).
+    area: Vec<AreaPlan>,
     algorithm: ScaleAlgorithm,
 }
 
@@ -412,6 +431,7 @@ impl Converter {
     pub fn new(algorithm: ScaleAlgorithm) -> Self {
         Self {
             scalers: Vec::new(),
+            area: Vec::new(),
             algorithm,
         }
     }
@@ -455,7 +475,37 @@ impl Converter {
                 Some(Rect { x, y, ..r })
             }
         };
-        let (cw, ch) = crop.map_or((fw, fh), |r| (r.width, r.height));
+        let whole = Rect {
+            x: 0,
+            y: 0,
+            width: fw,
+            height: fh,
+        };
+        let data = match self.native_area(src, crop.unwrap_or(whole), target) {
+            Some(data) => data,
+            None => self.swscale(src, crop, (sx, sy), target)?,
+        };
+        Ok((
+            Image {
+                width: target.width,
+                height: target.height,
+                format: target.format,
+                data,
+            },
+            t0.elapsed(),
+        ))
+    }
+
+    /// One swscale pass of `src` (cropped to `crop`, already on the chroma grid) to `target`.
+    fn swscale(
+        &mut self,
+        src: &frame::Video,
+        crop: Option<Rect>,
+        (sx, sy): (u32, u32),
+        target: &Target,
+    ) -> Result<Vec<u8>, DecodeError> {
+        let fmt = src.format();
+        let (cw, ch) = crop.map_or((src.width(), src.height()), |r| (r.width, r.height));
         let dst_fmt = target.format.ffmpeg();
         let key = ScalerKey {
             src: (cw, ch, fmt),
@@ -500,15 +550,51 @@ impl Converter {
                 .ok_or_else(|| DecodeError::BadTarget("output plane too small".to_owned()))?;
             data.extend_from_slice(line);
         }
-        Ok((
-            Image {
-                width: target.width,
-                height: target.height,
-                format: target.format,
-                data,
-            },
-            t0.elapsed(),
-        ))
+        Ok(data)
+    }
+
+    /// The native area filter's result, if it applies to this conversion (4:2:0 source, RGB or
+    /// BGR output, every plane reduced) and the planes are as large as the frame says.
+    fn native_area(&mut self, src: &frame::Video, r: Rect, target: &Target) -> Option<Vec<u8>> {
+        if self.algorithm != ScaleAlgorithm::Area {
+            return None;
+        }
+        let range = match src.format() {
+            Pixel::YUV420P => Range::Limited,
+            Pixel::YUVJ420P => Range::Full,
+            _ => return None,
+        };
+        let bgr = match target.format {
+            PixelFormat::Rgb24 => false,
+            PixelFormat::Bgr24 => true,
+            PixelFormat::Gray8 => return None,
+        };
+        let frame_size = (src.width(), src.height());
+        let region = (r.x, r.y, r.width, r.height);
+        let out_size = (target.width, target.height);
+        let slot = match self
+            .area
+            .iter()
+            .position(|p| p.matches(frame_size, region, out_size))
+        {
+            Some(i) => i,
+            None => {
+                let plan = AreaPlan::new(frame_size, region, out_size)?;
+                if self.area.len() >= MAX_SCALERS {
+                    self.area.clear();
+                }
+                self.area.push(plan);
+                self.area.len() - 1
+            }
+        };
+        let planes = [
+            (src.data(0), src.stride(0)),
+            (src.data(1), src.stride(1)),
+            (src.data(2), src.stride(2)),
+        ];
+        let mut out = Vec::new();
+        let plan = self.area.get_mut(slot)?;
+        plan.convert(planes, range, bgr, &mut out).then_some(out)
     }
 }
 
@@ -614,6 +700,81 @@ mod tests {
         (0..n)
             .map(|i| enc.encode_rgb(&test_pattern(i, w, h), w, h).unwrap())
             .collect()
+    }
+
+    #[test]
+    fn native_area_agrees_with_averaging_the_full_rgb_picture() {
+        // The model input (centre square -> 101x101) from the native area filter, against an
+        // exact area average of swscale's full-size RGB picture, and against swscale's AREA.
+        let aus = stream(3, 960, 720);
+        let mut dec = H264Decoder::new().unwrap();
+        let mut sws = Converter::new(ScaleAlgorithm::SwsArea);
+        let crop = Rect::centre_square(960, 720);
+        let target = Target {
+            width: 101,
+            height: 101,
+            format: PixelFormat::Rgb24,
+            crop: Some(crop),
+        };
+        for au in &aus {
+            dec.decode(au).unwrap();
+            let (native, _) = dec.convert(&target).unwrap();
+            let (full, _) = dec.convert(&Target::full_rgb(960, 720)).unwrap();
+            let frame = dec.last_frame().unwrap();
+            let (swsimg, _) = sws.convert(frame, &target).unwrap();
+            let bgr = dec
+                .convert(&Target {
+                    format: PixelFormat::Bgr24,
+                    ..target
+                })
+                .unwrap()
+                .0;
+            let s = 720.0 / 101.0;
+            let (mut diff_ref, mut diff_sws, mut worst) = (0.0f64, 0.0f64, 0.0f64);
+            for i in 0..101 {
+                for j in 0..101 {
+                    for c in 0..3 {
+                        let (ya, yb, xa, xb) = (
+                            i as f64 * s,
+                            (i + 1) as f64 * s,
+                            j as f64 * s,
+                            (j + 1) as f64 * s,
+                        );
+                        let (mut sum, mut area) = (0.0, 0.0);
+                        for y in ya.floor() as usize..(yb.ceil() as usize).min(720) {
+                            let oy = yb.min(y as f64 + 1.0) - ya.max(y as f64);
+                            for x in xa.floor() as usize..(xb.ceil() as usize).min(720) {
+                                let ox = xb.min(x as f64 + 1.0) - xa.max(x as f64);
+                                let p = full.data[(y * 960 + x + 120) * 3 + c];
+                                sum += f64::from(p) * ox * oy;
+                                area += ox * oy;
+                            }
+                        }
+                        let want = sum / area;
+                        let k = (i * 101 + j) * 3 + c;
+                        let d = (f64::from(native.data[k]) - want).abs();
+                        diff_ref += d;
+                        worst = worst.max(d);
+                        diff_sws += f64::from(native.data[k].abs_diff(swsimg.data[k]));
+                        assert_eq!(bgr.data[(i * 101 + j) * 3 + 2 - c], native.data[k]);
+                    }
+                }
+            }
+            let n = 101.0 * 101.0 * 3.0;
+            // swscale's full-size RGB path rounds a little differently (+0.3-0.45 on average):
+            // within 1.5 of the exact average of that picture, and the same as swscale's AREA.
+            assert!(
+                diff_ref / n < 1.5,
+                "mean diff to the exact average {}",
+                diff_ref / n
+            );
+            assert!(worst < 12.0, "worst diff to the exact average {worst}");
+            assert!(
+                diff_sws / n < 0.25,
+                "mean diff to swscale AREA {}",
+                diff_sws / n
+            );
+        }
     }
 
     #[test]

@@ -29,6 +29,7 @@
 //!   FFmpeg-readable file (e.g. `.mp4`) into Annex-B access units.
 
 pub mod annexb;
+mod area;
 pub mod decode;
 pub mod encode;
 pub mod pipeline;

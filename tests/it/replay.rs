@@ -35,6 +35,7 @@ fn cfg(file: PathBuf) -> ReplayConfig {
         realtime: false,
         rows: None,
         fast_decode: false,
+        scaler: None,
         decode_threads: 1,
     }
 }
