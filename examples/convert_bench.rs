@@ -1,7 +1,13 @@
 //! Conversion cost per 960x720 frame to the model input (centre square -> 101x101 RGB) for each
 //! scaler, on frames of a recording, medians over all frames (`docs/PERFORMANCE.md`, Video).
 //!
-//! `cargo run --release --example convert_bench -- STREAM.h264 [FRAMES]`
+//! `cargo run --release --example convert_bench -- STREAM.h264 [FRAMES] [WARM_REPEATS]`
+//!
+//! With `latency` as the third argument: what the flight's decode thread does per frame, on one
+//! thread and nothing else (decode, then the default conversion), as JSON: decode, conversion
+//! and their per-frame sum, p50 in ms, the figure to compare with the Python pipeline's
+//! `total_p50_ms` (`scripts/bench-video-python.py`). `latency-fast`: the same with
+//! `--fast-decode` (no deblocking, fast bilinear).
 
 use std::time::Instant;
 
@@ -13,7 +19,12 @@ fn main() -> anyhow::Result<()> {
         .get(1)
         .ok_or_else(|| anyhow::anyhow!("usage: convert_bench STREAM.h264 [FRAMES]"))?;
     let frames: usize = args.get(2).map_or(Ok(300), |s| s.parse())?;
-    let warm: usize = args.get(3).map_or(Ok(200), |s| s.parse())?;
+    let mode_latency = args.get(3).is_some_and(|a| a.starts_with("latency"));
+    let fast = args.get(3).is_some_and(|a| a == "latency-fast");
+    let warm: usize = match args.get(3) {
+        Some(s) if !mode_latency => s.parse()?,
+        _ => 200,
+    };
     let units = tello_yaw::video::record::read_recording(path)?.units;
     let target = Target {
         width: 101,
@@ -21,6 +32,9 @@ fn main() -> anyhow::Result<()> {
         format: PixelFormat::Rgb24,
         crop: Some(Rect::centre_square(960, 720)),
     };
+    if mode_latency {
+        return latency(&units, frames, &target, fast);
+    }
     let algs = [
         ScaleAlgorithm::Area,
         ScaleAlgorithm::SwsArea,
@@ -70,5 +84,43 @@ fn main() -> anyhow::Result<()> {
             t.len()
         );
     }
+    Ok(())
+}
+
+fn latency(
+    units: &[tello_yaw::video::annexb::AccessUnit<std::time::Duration>],
+    frames: usize,
+    target: &Target,
+    fast: bool,
+) -> anyhow::Result<()> {
+    let mut dec = if fast {
+        H264Decoder::with_options(ScaleAlgorithm::FastBilinear, true)?
+    } else {
+        H264Decoder::new()?
+    };
+    let (mut d, mut c, mut t) = (Vec::new(), Vec::new(), Vec::new());
+    for au in units.iter().take(frames) {
+        let t0 = Instant::now();
+        if dec.decode(&au.data).is_err() {
+            continue;
+        }
+        let t1 = Instant::now();
+        dec.convert(target)?;
+        let t2 = Instant::now();
+        d.push((t1 - t0).as_secs_f64() * 1e3);
+        c.push((t2 - t1).as_secs_f64() * 1e3);
+        t.push((t2 - t0).as_secs_f64() * 1e3);
+    }
+    let p50 = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    println!(
+        "{{\"frames\": {}, \"decode_p50_ms\": {:.4}, \"convert_p50_ms\": {:.4}, \"total_p50_ms\": {:.4}}}",
+        t.len(),
+        p50(d),
+        p50(c),
+        p50(t)
+    );
     Ok(())
 }

@@ -49,10 +49,12 @@ for name in ["ours-t1", "ours-t1-fast", "ours-t2", "ours-t2-fast", "ours-t3", "o
     rows = load(name)
     fps = med(rows, "fps")
     dec = med(rows, "decode", "p50_ms"); conv = med(rows, "convert", "p50_ms")
+    tin = med(rows, "to_input", "p50_ms")
     ref = base if not name.startswith("ours1core") else med(py1, "fps")
     print(f"{name:15s} {fps:6.0f} fps ({fps / ref:.2f}x python)  decode p50 {dec:.3f} ms  "
-          f"convert p50 {conv:.3f} ms")
-    res[name] = {"fps": fps, "ratio": fps / ref, "decode_p50_ms": dec, "convert_p50_ms": conv}
+          f"convert p50 {conv:.3f} ms  to input p50 {tin:.3f} ms")
+    res[name] = {"fps": fps, "ratio": fps / ref, "decode_p50_ms": dec, "convert_p50_ms": conv,
+                 "to_input_p50_ms": tin}
 print(json.dumps(res))
 PY
 rm -rf "$out"

@@ -558,8 +558,15 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
             r.file, r.frames_read, r.frames_decoded, r.decode_errors, r.skipped_before_idr
         );
         println!(
-            "  {}x{}, decode p50 {:.2} ms p99 {:.2} ms, convert p50 {:.3} ms, {:.0} frames/s",
-            r.width, r.height, r.decode.p50_ms, r.decode.p99_ms, r.convert.p50_ms, r.fps
+            "  {}x{}, decode p50 {:.2} ms p99 {:.2} ms, convert p50 {:.3} ms, to model input p50 \
+             {:.2} ms, {:.0} frames/s",
+            r.width,
+            r.height,
+            r.decode.p50_ms,
+            r.decode.p99_ms,
+            r.convert.p50_ms,
+            r.to_input.p50_ms,
+            r.fps
         );
         if let Some(i) = r.inference {
             println!(

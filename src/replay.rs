@@ -116,6 +116,8 @@ pub struct ReplayReport {
     pub decode: Timing,
     /// YUV -> 101x101 RGB conversion per frame.
     pub convert: Timing,
+    /// Decode + conversion of the same frame: the latency from access unit to model input.
+    pub to_input: Timing,
     /// Inference per frame (with a model).
     pub inference: Option<Timing>,
     /// Frames with a prediction.
@@ -271,6 +273,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     drop(tx);
 
     let (mut dec_us, mut conv_us, mut inf_us) = (Vec::new(), Vec::new(), Vec::new());
+    let mut input_us = Vec::new();
     let mut heading_sum = 0.0;
     // Every unit from the first IDR on arrives once (decoded or not), possibly out of order.
     let mut waiting = std::collections::BTreeMap::new();
@@ -292,6 +295,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
         report.frames_decoded += 1;
         dec_us.push(d.decode_us);
         conv_us.push(convert_us);
+        input_us.push(d.decode_us + convert_us);
         let mut row =
             serde_json::json!({"i": d.index, "decode_us": d.decode_us, "convert_us": convert_us});
         if let (Some(m), Some(norm)) = (model.as_mut(), norm) {
@@ -339,6 +343,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     report.fps = report.frames_decoded as f64 / report.wall_s.max(1e-9);
     report.decode = Timing::of(&mut dec_us);
     report.convert = Timing::of(&mut conv_us);
+    report.to_input = Timing::of(&mut input_us);
     if model.is_some() {
         report.inference = Some(Timing::of(&mut inf_us));
         report.mean_heading_deg =
