@@ -98,17 +98,18 @@ fn im2col(x: &[f32], [n, h, w, c]: [usize; 4], k: usize, ones: bool) -> Vec<f32>
     let (oh, ow) = (h + 1 - k, w + 1 - k);
     let kc = k * c;
     let width = k * kc + usize::from(ones);
-    let mut out = vec![0f32; n * oh * ow * width];
-    for (r, row) in out.chunks_exact_mut(width).enumerate() {
+    // Filled row by row (no zero-fill first: every element is written once).
+    let mut out = Vec::with_capacity(n * oh * ow * width);
+    for r in 0..n * oh * ow {
         let b = r / (oh * ow);
         let oy = (r / ow) % oh;
         let ox = r % ow;
         for ky in 0..k {
             let src = ((b * h + oy + ky) * w + ox) * c;
-            row[ky * kc..(ky + 1) * kc].copy_from_slice(&x[src..src + kc]);
+            out.extend_from_slice(&x[src..src + kc]);
         }
         if ones {
-            row[k * kc] = 1.0;
+            out.push(1.0);
         }
     }
     out
@@ -169,35 +170,148 @@ impl CustomOp1 for Col2Im {
             return Err(candle_core::Error::Msg("col2im: bad shape".into()));
         }
         let n = m / (oh * ow);
-        let mut out = vec![0f32; n * h * w * c];
-        for (r, row) in g.chunks_exact(kkc).enumerate() {
-            let b = r / (oh * ow);
-            let oy = (r / ow) % oh;
-            let ox = r % ow;
-            for ky in 0..k {
-                let dst = ((b * h + oy + ky) * w + ox) * c;
-                for (o, v) in out[dst..dst + kc]
-                    .iter_mut()
-                    .zip(&row[ky * kc..(ky + 1) * kc])
-                {
-                    *o += v;
-                }
-            }
-        }
+        let out = col2im(g, kkc, *self);
         Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
     }
+}
+
+/// Sum the rows of a patch-matrix gradient (`row_len` floats per row, the first `k·k·c` used)
+/// back into an NHWC image.
+fn col2im(g: &[f32], row_len: usize, Col2Im { k, h, w, c }: Col2Im) -> Vec<f32> {
+    let (oh, ow, kc) = (h + 1 - k, w + 1 - k, k * c);
+    let n = g.len() / row_len / (oh * ow);
+    let mut out = vec![0f32; n * h * w * c];
+    for (r, row) in g.chunks_exact(row_len).enumerate() {
+        let b = r / (oh * ow);
+        let oy = (r / ow) % oh;
+        let ox = r % ow;
+        for ky in 0..k {
+            let dst = ((b * h + oy + ky) * w + ox) * c;
+            for (o, v) in out[dst..dst + kc]
+                .iter_mut()
+                .zip(&row[ky * kc..(ky + 1) * kc])
+            {
+                *o += v;
+            }
+        }
+    }
+    out
+}
+
+/// A dense matrix view: element `(i, j)` at `data[i·rs + j·cs]`.
+#[derive(Clone, Copy)]
+struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> Mat<'a> {
+    /// Row-major `rows` x `cols`.
+    fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    /// The transpose (a view, no copy).
+    fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+            ..self
+        }
+    }
+
+    fn fits(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `a · b` as a new row-major matrix, by the `gemm` crate (what candle's CPU matmul calls) on
+/// this thread, straight into an uninitialised buffer: no zero-fill and no copy of the result.
+fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if b.rows != k || !a.fits() || !b.fits() {
+        return Err(candle_core::Error::Msg("matmul: bad shapes".into()));
+    }
+    let mut out: Vec<f32> = Vec::with_capacity(m * n);
+    let signed =
+        |v: usize| isize::try_from(v).map_err(|_| candle_core::Error::Msg("matmul: stride".into()));
+    let (a_rs, a_cs, b_rs, b_cs, o_rs) = (
+        signed(a.rs)?,
+        signed(a.cs)?,
+        signed(b.rs)?,
+        signed(b.cs)?,
+        signed(n)?,
+    );
+    if m > 0 && n > 0 {
+        // SAFETY: `a` and `b` address only elements inside their slices (`fits`, checked above,
+        // is the largest index used); `out` has capacity for the m x n row-major result, which
+        // gemm writes completely without reading it (`read_dst = false`) before `set_len`. The
+        // buffers are distinct and live across the call; single-threaded (`Parallelism::None`).
+        #[allow(unsafe_code)]
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                out.as_mut_ptr(),
+                1,
+                o_rs,
+                false,
+                a.data.as_ptr(),
+                a_cs,
+                a_rs,
+                b.data.as_ptr(),
+                b_cs,
+                b_rs,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+            out.set_len(m * n);
+        }
+    }
+    Ok(out)
 }
 
 /// A whole valid convolution as one op: `(x NHWC, w [k·k·c_in, c_out], b [c_out]) -> y NHWC`,
 /// computed as im2col (with a ones column for the bias) + one matmul. The backward computes
 /// `dW, db = colsᵀ·dY` and, only when `input_grad`, `dX = col2im(dY·Wᵀ)`: nothing is spent on
 /// the image gradient of conv1 (candle's own matmul backward would always build it).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Default)]
 pub struct ConvOp {
     /// Kernel side.
     pub k: usize,
     /// Compute the input gradient.
     pub input_grad: bool,
+    /// The forward pass's patch matrix, kept for the backward pass (taken by it).
+    cols: std::sync::Mutex<Option<Vec<f32>>>,
+}
+
+impl ConvOp {
+    /// A convolution with kernel side `k`.
+    pub fn new(k: usize, input_grad: bool) -> Self {
+        Self {
+            k,
+            input_grad,
+            cols: std::sync::Mutex::new(None),
+        }
+    }
 }
 
 impl CustomOp3 for ConvOp {
@@ -221,17 +335,15 @@ impl CustomOp3 for ConvOp {
             return Err(candle_core::Error::Msg("conv: bad shapes".into()));
         }
         let (oh, ow) = (h + 1 - k, w + 1 - k);
+        let m = n * oh * ow;
         let cols = im2col(f32_slice(s1, l1)?, [n, h, w, c], k, true);
         let mut wa = Vec::with_capacity((kkc + 1) * co);
         wa.extend_from_slice(f32_slice(s2, l2)?);
         wa.extend_from_slice(f32_slice(s3, l3)?);
-        let dev = Device::Cpu;
-        let y = Tensor::from_vec(cols, (n * oh * ow, kkc + 1), &dev)?.matmul(&Tensor::from_vec(
-            wa,
-            (kkc + 1, co),
-            &dev,
-        )?)?;
-        let out = y.flatten_all()?.to_vec1::<f32>()?;
+        let out = matmul(Mat::rows(&cols, m, kkc + 1), Mat::rows(&wa, kkc + 1, co))?;
+        if let Ok(mut slot) = self.cols.lock() {
+            *slot = Some(cols);
+        }
         Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, co))))
     }
 
@@ -247,19 +359,42 @@ impl CustomOp3 for ConvOp {
         let (kkc, co) = w.dims2()?;
         let k = self.k;
         let m = n * (h + 1 - k) * (wd + 1 - k);
-        let g = grad.reshape((m, co))?.contiguous()?;
-        let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let cols = Tensor::from_vec(
-            im2col(&xv, [n, h, wd, c], k, true),
-            (m, kkc + 1),
-            &Device::Cpu,
-        )?;
-        let gwa = cols.t()?.matmul(&g)?;
+        let grad = grad.contiguous()?;
+        let (g_store, g_layout) = grad.storage_and_layout();
+        let g = match &*g_store {
+            candle_core::Storage::Cpu(s) => f32_slice(s, g_layout)?,
+            _ => {
+                return Err(candle_core::Error::Msg(
+                    "conv backward: CPU tensors only".into(),
+                ))
+            }
+        };
+        if g.len() != m * co {
+            return Err(candle_core::Error::Msg(
+                "conv backward: bad grad shape".into(),
+            ));
+        }
+        let cached = self.cols.lock().ok().and_then(|mut c| c.take());
+        let cols = match cached {
+            Some(c) if c.len() == m * (kkc + 1) => c,
+            _ => {
+                let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+                im2col(&xv, [n, h, wd, c], k, true)
+            }
+        };
+        let dev = Device::Cpu;
+        // [dW; db] = colsᵀ · dY.
+        let gwa = matmul(Mat::rows(&cols, m, kkc + 1).t(), Mat::rows(g, m, co))?;
+        drop(cols);
+        let gwa = Tensor::from_vec(gwa, (kkc + 1, co), &dev)?;
         let gw = gwa.narrow(0, 0, kkc)?;
         let gb = gwa.narrow(0, kkc, 1)?.reshape(co)?;
         let gx = if self.input_grad {
-            let gc = g.matmul(&w.t()?)?;
-            Some(gc.apply_op1_no_bwd(&Col2Im { k, h, w: wd, c })?)
+            // dX = col2im(dY · Wᵀ).
+            let wv = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+            let gc = matmul(Mat::rows(g, m, co), Mat::rows(&wv, kkc, co).t())?;
+            let img = col2im(&gc, kkc, Col2Im { k, h, w: wd, c });
+            Some(Tensor::from_vec(img, (n, h, wd, c), &dev)?)
         } else {
             None
         };
@@ -339,25 +474,73 @@ impl CustomOp2 for PoolActBwd {
             ));
         }
         let mut out = vec![0f32; x.len()];
-        for b in 0..n {
-            for py in 0..ph {
-                for px in 0..pw {
-                    let o = ((b * ph + py) * pw + px) * c;
-                    let i00 = ((b * h + 2 * py) * w + 2 * px) * c;
-                    for ch in 0..c {
-                        let base = i00 + ch;
-                        let mut best = base;
-                        for i in [base + c, base + w * c, base + w * c + c] {
-                            if x[i] > x[best] {
-                                best = i;
-                            }
-                        }
-                        out[best] = g[o + ch] * self.act.df(x[best]);
-                    }
+        // One loop per activation, so that its derivative is inlined and the loop vectorises.
+        match self.act {
+            Act::Leaky(al) => pool_bwd(x, g, &mut out, [n, h, w, c], |m| {
+                if m >= 0.0 {
+                    1.0
+                } else {
+                    al
+                }
+            }),
+            Act::Relu => pool_bwd(x, g, &mut out, [n, h, w, c], |m| {
+                if m > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }),
+            Act::Tanh => pool_bwd(x, g, &mut out, [n, h, w, c], |m| Act::Tanh.df(m)),
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// The backward of a 2x2/2 max-pool + activation with derivative `df` (at the pre-activation
+/// maximum): the gradient goes to the first maximum of each window in the order top-left,
+/// top-right, bottom-left, bottom-right; the rest of `out` (zeroed by the caller) stays zero.
+#[inline(always)]
+fn pool_bwd(
+    x: &[f32],
+    g: &[f32],
+    out: &mut [f32],
+    [n, h, w, c]: [usize; 4],
+    df: impl Fn(f32) -> f32,
+) {
+    let (ph, pw) = (h / 2, w / 2);
+    for b in 0..n {
+        for py in 0..ph {
+            let row0 = (b * h + 2 * py) * w * c;
+            let row1 = row0 + w * c;
+            // The window's two rows of the output, disjoint.
+            let (lo, hi) = out.split_at_mut(row1);
+            let (o0, o1) = (&mut lo[row0..row0 + 2 * pw * c], &mut hi[..2 * pw * c]);
+            let (x0, x1) = (&x[row0..row0 + 2 * pw * c], &x[row1..row1 + 2 * pw * c]);
+            let gy = &g[(b * ph + py) * pw * c..(b * ph + py + 1) * pw * c];
+            for px in 0..pw {
+                let (a, bb) = x0[2 * px * c..][..2 * c].split_at(c);
+                let (cc, d) = x1[2 * px * c..][..2 * c].split_at(c);
+                let gv = &gy[px * c..][..c];
+                let (oa, ob) = o0[2 * px * c..][..2 * c].split_at_mut(c);
+                let (oc, od) = o1[2 * px * c..][..2 * c].split_at_mut(c);
+                // Selects and 0/1 masks only (no NaN-aware max, no branches): vectorises.
+                for ch in 0..c {
+                    let (va, vb, vc, vd) = (a[ch], bb[ch], cc[ch], d[ch]);
+                    let mab = if vb > va { vb } else { va };
+                    let mcd = if vd > vc { vd } else { vc };
+                    let m = if mcd > mab { mcd } else { mab };
+                    let gm = gv[ch] * df(m);
+                    let sa = u8::from(va == m);
+                    let sb = u8::from(vb == m) & (1 - sa);
+                    let sc = u8::from(vc == m) & (1 - sa) & (1 - sb);
+                    let sd = (1 - sa) & (1 - sb) & (1 - sc);
+                    oa[ch] = gm * f32::from(sa);
+                    ob[ch] = gm * f32::from(sb);
+                    oc[ch] = gm * f32::from(sc);
+                    od[ch] = gm * f32::from(sd);
                 }
             }
         }
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
@@ -373,7 +556,9 @@ pub fn conv_rows(
 ) -> Result<(Tensor, [usize; 3])> {
     let (n, h, wd, _) = x.dims4()?;
     let co = w.dim(1)?;
-    let y = x.contiguous()?.apply_op3(w, b, ConvOp { k, input_grad })?;
+    let y = x
+        .contiguous()?
+        .apply_op3(w, b, ConvOp::new(k, input_grad))?;
     let (oh, ow) = (h + 1 - k, wd + 1 - k);
     Ok((y.reshape((n * oh * ow, co))?, [n, oh, ow]))
 }
