@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::ops::{conv_rows, pool_act, Act};
+use super::ops::{conv_pool_act, conv_rows, pool_act, Act};
 use super::TrainError;
 use crate::model::onnx::{Activation, TrailNetWeights, CONV_K, CONV_MAPS, FLAT, HIDDEN};
 use crate::model::INPUT_SIDE;
@@ -302,6 +302,18 @@ impl Net {
         let mut h = x.clone();
         let mut stats = Vec::new();
         for i in 0..4 {
+            if self.bn.get(i).is_none() {
+                // Convolution, pool and activation in one op (no batch norm in between).
+                h = conv_pool_act(
+                    &h,
+                    self.conv_w[i].as_tensor(),
+                    self.conv_b[i].as_tensor(),
+                    CONV_K,
+                    i > 0,
+                    act,
+                )?;
+                continue;
+            }
             let (mut rows, [n, oh, ow]) = conv_rows(
                 &h,
                 self.conv_w[i].as_tensor(),

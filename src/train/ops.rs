@@ -328,22 +328,15 @@ impl CustomOp3 for ConvOp {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (n, h, w, c) = l1.shape().dims4()?;
+        let ([n, h, w, c], co) = conv_dims(self.k, l1, l2, l3)?;
         let k = self.k;
-        let (kkc, co) = l2.shape().dims2()?;
-        if kkc != k * k * c || l3.shape().elem_count() != co || h < k || w < k {
-            return Err(candle_core::Error::Msg("conv: bad shapes".into()));
-        }
         let (oh, ow) = (h + 1 - k, w + 1 - k);
-        let m = n * oh * ow;
-        let cols = im2col(f32_slice(s1, l1)?, [n, h, w, c], k, true);
-        let mut wa = Vec::with_capacity((kkc + 1) * co);
-        wa.extend_from_slice(f32_slice(s2, l2)?);
-        wa.extend_from_slice(f32_slice(s3, l3)?);
-        let out = matmul(Mat::rows(&cols, m, kkc + 1), Mat::rows(&wa, kkc + 1, co))?;
-        if let Ok(mut slot) = self.cols.lock() {
-            *slot = Some(cols);
-        }
+        let out = self.forward(
+            f32_slice(s1, l1)?,
+            [n, h, w, c],
+            f32_slice(s2, l2)?,
+            f32_slice(s3, l3)?,
+        )?;
         Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, co))))
     }
 
@@ -355,20 +348,48 @@ impl CustomOp3 for ConvOp {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let (g_store, g_layout) = grad.storage_and_layout();
+        let g = cpu_f32(&g_store, g_layout)?;
+        self.backward(x, w, g)
+    }
+}
+
+impl ConvOp {
+    /// Forward on raw NHWC data: the `[n·oh·ow, c_out]` output; keeps the patch matrix.
+    fn forward(
+        &self,
+        x: &[f32],
+        [n, h, w, c]: [usize; 4],
+        wt: &[f32],
+        b: &[f32],
+    ) -> Result<Vec<f32>> {
+        let k = self.k;
+        let co = b.len();
+        let kkc = k * k * c;
+        let m = n * (h + 1 - k) * (w + 1 - k);
+        let cols = im2col(x, [n, h, w, c], k, true);
+        let mut wa = Vec::with_capacity((kkc + 1) * co);
+        wa.extend_from_slice(wt);
+        wa.extend_from_slice(b);
+        let out = matmul(Mat::rows(&cols, m, kkc + 1), Mat::rows(&wa, kkc + 1, co))?;
+        if let Ok(mut slot) = self.cols.lock() {
+            *slot = Some(cols);
+        }
+        Ok(out)
+    }
+
+    /// Backward from the output gradient `g` (`[n·oh·ow, c_out]`): `(dX if wanted, dW, db)`.
+    fn backward(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        g: &[f32],
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, h, wd, c) = x.dims4()?;
         let (kkc, co) = w.dims2()?;
         let k = self.k;
         let m = n * (h + 1 - k) * (wd + 1 - k);
-        let grad = grad.contiguous()?;
-        let (g_store, g_layout) = grad.storage_and_layout();
-        let g = match &*g_store {
-            candle_core::Storage::Cpu(s) => f32_slice(s, g_layout)?,
-            _ => {
-                return Err(candle_core::Error::Msg(
-                    "conv backward: CPU tensors only".into(),
-                ))
-            }
-        };
         if g.len() != m * co {
             return Err(candle_core::Error::Msg(
                 "conv backward: bad grad shape".into(),
@@ -402,6 +423,158 @@ impl CustomOp3 for ConvOp {
     }
 }
 
+/// `(NHWC input dims, output channels)` of a convolution's three operands, checked.
+fn conv_dims(k: usize, x: &Layout, w: &Layout, b: &Layout) -> Result<([usize; 4], usize)> {
+    let (n, h, wd, c) = x.shape().dims4()?;
+    let (kkc, co) = w.shape().dims2()?;
+    if kkc != k * k * c || b.shape().elem_count() != co || h < k || wd < k {
+        return Err(candle_core::Error::Msg("conv: bad shapes".into()));
+    }
+    Ok(([n, h, wd, c], co))
+}
+
+/// The f32 data of a CPU tensor's storage (contiguous layouts only).
+fn cpu_f32<'a>(s: &'a candle_core::Storage, l: &Layout) -> Result<&'a [f32]> {
+    match s {
+        candle_core::Storage::Cpu(s) => f32_slice(s, l),
+        _ => Err(candle_core::Error::Msg(
+            "custom op: CPU tensors only".into(),
+        )),
+    }
+}
+
+/// Convolution, 2x2/2 max-pool and activation as one op: `(x, w, b) -> act(maxpool(conv(x)))`,
+/// NHWC. Same arithmetic as [`ConvOp`] then [`PoolAct`], but the full-size convolution output
+/// and its gradient never become candle tensors (no graph node, no zero-filled gradient
+/// accumulator of the biggest activation). Not used with batch norm, which sits in between.
+#[derive(Debug, Default)]
+pub struct ConvPoolAct {
+    conv: ConvOp,
+    act: Option<Act>,
+    /// The convolution output, kept for the backward pass.
+    y: std::sync::Mutex<Option<Vec<f32>>>,
+}
+
+impl CustomOp3 for ConvPoolAct {
+    fn name(&self) -> &'static str {
+        "conv-maxpool2-act-nhwc"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let ([n, h, w, c], co) = conv_dims(self.conv.k, l1, l2, l3)?;
+        let k = self.conv.k;
+        let act = self
+            .act
+            .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
+        let (oh, ow) = (h + 1 - k, w + 1 - k);
+        let y = self.conv.forward(
+            f32_slice(s1, l1)?,
+            [n, h, w, c],
+            f32_slice(s2, l2)?,
+            f32_slice(s3, l3)?,
+        )?;
+        let out = pool_fwd(&y, [n, oh, ow, co], act);
+        if let Ok(mut slot) = self.y.lock() {
+            *slot = Some(y);
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n, oh / 2, ow / 2, co))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (n, h, wd, _) = x.dims4()?;
+        let co = w.dim(1)?;
+        let k = self.conv.k;
+        let act = self
+            .act
+            .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
+        let (oh, ow) = (h + 1 - k, wd + 1 - k);
+        let y = self
+            .y
+            .lock()
+            .ok()
+            .and_then(|mut y| y.take())
+            .ok_or_else(|| candle_core::Error::Msg("conv-pool backward before forward".into()))?;
+        let grad = grad.contiguous()?;
+        let (g_store, g_layout) = grad.storage_and_layout();
+        let g = cpu_f32(&g_store, g_layout)?;
+        if y.len() != n * oh * ow * co || g.len() != n * (oh / 2) * (ow / 2) * co {
+            return Err(candle_core::Error::Msg(
+                "conv-pool backward: bad shapes".into(),
+            ));
+        }
+        let gy = pool_bwd_act(&y, g, [n, oh, ow, co], act);
+        drop(y);
+        self.conv.backward(x, w, &gy)
+    }
+}
+
+/// [`ConvPoolAct`] as a tensor op: `act(maxpool2(conv(x)))`, NHWC.
+pub fn conv_pool_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    k: usize,
+    input_grad: bool,
+    act: Act,
+) -> Result<Tensor> {
+    let op = ConvPoolAct {
+        conv: ConvOp::new(k, input_grad),
+        act: Some(act),
+        y: std::sync::Mutex::new(None),
+    };
+    x.contiguous()?.apply_op3(w, b, op)
+}
+
+/// 2x2/2 max-pool (floor) then `act` on NHWC data.
+fn pool_fwd(x: &[f32], [n, h, w, c]: [usize; 4], act: Act) -> Vec<f32> {
+    let (ph, pw) = (h / 2, w / 2);
+    let mut out = vec![0f32; n * ph * pw * c];
+    for b in 0..n {
+        for py in 0..ph {
+            for px in 0..pw {
+                let i00 = ((b * h + 2 * py) * w + 2 * px) * c;
+                let rows = [&x[i00..i00 + 2 * c], &x[i00 + w * c..i00 + w * c + 2 * c]];
+                let o = ((b * ph + py) * pw + px) * c;
+                for (ch, dst) in out[o..o + c].iter_mut().enumerate() {
+                    let m = rows[0][ch]
+                        .max(rows[0][c + ch])
+                        .max(rows[1][ch])
+                        .max(rows[1][c + ch]);
+                    *dst = act.f(m);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Gradient w.r.t. the pool's input for [`pool_fwd`]: one loop per activation, so that its
+/// derivative is inlined and the loop vectorises.
+fn pool_bwd_act(x: &[f32], g: &[f32], dims: [usize; 4], act: Act) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    match act {
+        Act::Leaky(al) => pool_bwd(x, g, &mut out, dims, |m| if m >= 0.0 { 1.0 } else { al }),
+        Act::Relu => pool_bwd(x, g, &mut out, dims, |m| if m > 0.0 { 1.0 } else { 0.0 }),
+        Act::Tanh => pool_bwd(x, g, &mut out, dims, |m| Act::Tanh.df(m)),
+    }
+    out
+}
+
 /// Fused 2x2/2 max-pool (floor: an odd last row/column is dropped) + activation on NHWC.
 #[derive(Debug, Clone, Copy)]
 pub struct PoolAct {
@@ -418,23 +591,7 @@ impl CustomOp1 for PoolAct {
         let (n, h, w, c) = l.shape().dims4()?;
         let x = f32_slice(s, l)?;
         let (ph, pw) = (h / 2, w / 2);
-        let mut out = vec![0f32; n * ph * pw * c];
-        for b in 0..n {
-            for py in 0..ph {
-                for px in 0..pw {
-                    let i00 = ((b * h + 2 * py) * w + 2 * px) * c;
-                    let rows = [&x[i00..i00 + 2 * c], &x[i00 + w * c..i00 + w * c + 2 * c]];
-                    let o = ((b * ph + py) * pw + px) * c;
-                    for (ch, dst) in out[o..o + c].iter_mut().enumerate() {
-                        let m = rows[0][ch]
-                            .max(rows[0][c + ch])
-                            .max(rows[1][ch])
-                            .max(rows[1][c + ch]);
-                        *dst = self.act.f(m);
-                    }
-                }
-            }
-        }
+        let out = pool_fwd(x, [n, h, w, c], self.act);
         Ok((CpuStorage::F32(out), Shape::from((n, ph, pw, c))))
     }
 
@@ -473,25 +630,7 @@ impl CustomOp2 for PoolActBwd {
                 "pool backward: bad grad shape".into(),
             ));
         }
-        let mut out = vec![0f32; x.len()];
-        // One loop per activation, so that its derivative is inlined and the loop vectorises.
-        match self.act {
-            Act::Leaky(al) => pool_bwd(x, g, &mut out, [n, h, w, c], |m| {
-                if m >= 0.0 {
-                    1.0
-                } else {
-                    al
-                }
-            }),
-            Act::Relu => pool_bwd(x, g, &mut out, [n, h, w, c], |m| {
-                if m > 0.0 {
-                    1.0
-                } else {
-                    0.0
-                }
-            }),
-            Act::Tanh => pool_bwd(x, g, &mut out, [n, h, w, c], |m| Act::Tanh.df(m)),
-        }
+        let out = pool_bwd_act(x, g, [n, h, w, c], self.act);
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
@@ -657,6 +796,26 @@ mod tests {
             assert!(
                 ex < 1e-5 && ew < 1e-5 && eb < 1e-5,
                 "{act:?}: {ex} {ew} {eb}"
+            );
+
+            // The fused op (convolution + pool + activation in one).
+            let z3 = conv_pool_act(&xn, &wmat, bias.as_tensor(), k, true, act)
+                .unwrap()
+                .permute((0, 3, 1, 2))
+                .unwrap();
+            assert!(max_rel(&z3, &y) < 1e-5, "{act:?} fused forward");
+            let g3 = (&z3 * &proj)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let ex = max_rel(g3.get(x.as_tensor()).unwrap(), &gx);
+            let ew = max_rel(g3.get(wt.as_tensor()).unwrap(), &gw);
+            let eb = max_rel(g3.get(bias.as_tensor()).unwrap(), &gb);
+            assert!(
+                ex < 1e-5 && ew < 1e-5 && eb < 1e-5,
+                "{act:?} fused: {ex} {ew} {eb}"
             );
         }
     }
