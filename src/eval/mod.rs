@@ -235,7 +235,8 @@ pub struct EvalConfig {
     pub generator: GeneratorConfig,
     /// Also count manual test sources (the paper's test set is drone-only).
     pub include_manual: bool,
-    /// Write `<plots>/<model stem>-scatter.png`.
+    /// Write `<plots>/<model's directory>-<model stem>-scatter.png` (the directory keeps the
+    /// plots of several `yaw.onnx` apart).
     pub plots: Option<PathBuf>,
 }
 
@@ -273,6 +274,21 @@ pub struct EvalReport {
     pub scatter: Option<PathBuf>,
     /// Sources or frames the generator skipped.
     pub skipped: Vec<Skipped>,
+}
+
+/// `<parent directory>-<stem>` of a model path (just the stem without a parent), for plot names.
+fn plot_name(model: &std::path::Path) -> String {
+    let stem = model
+        .file_stem()
+        .map_or("model".into(), |s| s.to_string_lossy().into_owned());
+    match model
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|p| p.to_string_lossy())
+    {
+        Some(dir) if !dir.is_empty() => format!("{dir}-{stem}"),
+        _ => stem,
+    }
 }
 
 /// Runs `model` over the test split of `data`.
@@ -316,10 +332,7 @@ pub fn evaluate_model(
                 path: dir.clone(),
                 reason: e.to_string(),
             })?;
-            let stem = model
-                .file_stem()
-                .map_or("model".into(), |s| s.to_string_lossy());
-            let p = dir.join(format!("{stem}-scatter.png"));
+            let p = dir.join(format!("{}-scatter.png", plot_name(model)));
             scatter_png(&p, &pred, &target, cfg.beta_deg)?;
             Some(p)
         }
