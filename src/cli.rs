@@ -77,6 +77,23 @@ pub enum WorldCmd {
         /// World seed.
         #[arg(long)]
         seed: u64,
+        /// World family: tunnel, rooms, hall, maze (the original generator) or mixed.
+        #[arg(long, default_value = "maze")]
+        family: crate::world::Family,
+        /// World condition: nominal, dark, glare, soot, texture-poor, fog or mixed (default: the
+        /// family's own; nominal for tunnel, rooms and hall).
+        #[arg(long)]
+        condition: Option<crate::world::Condition>,
+        /// `paper`: equirect frames + manifest.json for the 360° pipeline (the paper's view
+        /// geometry); `flight`: a view set of 101x101 pictures at the flight camera's geometry
+        /// (poses across the corridor and yawed off the route, visible-target labels) in
+        /// `OUT/views-FAMILY-SEED/`, for `train` and `eval`. Default: `paper` for the maze,
+        /// `flight` for the other families.
+        #[arg(long)]
+        geometry: Option<String>,
+        /// `--geometry flight`: poses per 25 cm station along the route.
+        #[arg(long, default_value_t = 2)]
+        per_station: usize,
         /// Dataset directory (manifest.json is created or updated).
         #[arg(long)]
         out: PathBuf,
@@ -108,6 +125,13 @@ pub enum WorldCmd {
         /// World seed.
         #[arg(long)]
         seed: u64,
+        /// World family: tunnel, rooms, hall, maze (the original generator) or mixed.
+        #[arg(long, default_value = "maze")]
+        family: crate::world::Family,
+        /// World condition: nominal, dark, glare, soot, texture-poor, fog or mixed (default: the
+        /// family's own; nominal for tunnel, rooms and hall).
+        #[arg(long)]
+        condition: Option<crate::world::Condition>,
         /// What to render.
         #[arg(long, default_value = "equirect")]
         kind: String,
@@ -168,14 +192,39 @@ pub struct SimEvalArgs {
     /// Write a top-down trajectory plot per world into DIR.
     #[arg(long, value_name = "DIR")]
     pub plots: Option<PathBuf>,
+    /// World family: tunnel, rooms, hall, maze (the original generator) or mixed.
+    #[arg(long, default_value = "maze")]
+    pub family: crate::world::Family,
+    /// World condition: nominal, dark, glare, soot, texture-poor, fog or mixed (default: the
+    /// family's own; nominal for tunnel, rooms and hall).
+    #[arg(long)]
+    pub condition: Option<crate::world::Condition>,
+    /// Camera latency from the picture to the command, ms (a real Tello: ~120).
+    #[arg(long, value_name = "MS", default_value_t = 120.0)]
+    pub latency: f64,
+    /// Sideways drift, cm/s, in a random direction per flight (a real Tello: a few cm/s).
+    #[arg(long, value_name = "CM_PER_S", default_value_t = 3.0)]
+    pub drift: f32,
+    /// Flights in parallel (results do not depend on it).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// After a collision, put the drone back on the route and fly on (reports the distance
+    /// between collisions; success still needs a flight without one).
+    #[arg(long)]
+    pub continue_after_bump: bool,
+    /// Write the policy's inputs, labelled with the oracle's target, as a view set into DIR
+    /// (DAgger: `train --data` reads it beside the recordings).
+    #[arg(long, value_name = "DIR")]
+    pub collect: Option<PathBuf>,
 }
 
 /// `tello-yaw train`.
 #[derive(Debug, Clone, Args)]
 pub struct TrainArgs {
-    /// Dataset directory with manifest.json (docs/DATASET.md).
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Dataset directory with manifest.json (docs/DATASET.md), or view sets (`world record
+    /// --geometry flight`, `sim-eval --collect`); repeat for several view-set directories.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
     /// Variant: tanh, relu, relu-dropout0.2/0.3/0.5, relu-bn, leaky0.01/0.05/0.1; append
     /// -class3 for the 3-class head.
     #[arg(long, default_value = "leaky0.05")]
@@ -467,6 +516,13 @@ pub struct DemoArgs {
     /// Seed of the built-in world the simulated drone flies in (walls stop it).
     #[arg(long, default_value_t = 1)]
     pub world: u64,
+    /// World family: tunnel, rooms, hall, maze (the original generator) or mixed.
+    #[arg(long, default_value = "maze")]
+    pub family: crate::world::Family,
+    /// World condition: nominal, dark, glare, soot, texture-poor, fog or mixed (default: the
+    /// family's own; nominal for tunnel, rooms and hall).
+    #[arg(long)]
+    pub condition: Option<crate::world::Condition>,
     /// Faults the built-in simulator injects (as `sim --faults`, docs/SAFETY.md).
     #[arg(long, value_name = "SPEC", default_value = "")]
     pub faults: String,
@@ -524,6 +580,13 @@ pub struct SimArgs {
     /// Fly in the procedural world of this seed: start pose, walls, rendered front camera as video.
     #[arg(long, value_name = "SEED")]
     pub world: Option<u64>,
+    /// World family: tunnel, rooms, hall, maze (the original generator) or mixed.
+    #[arg(long, default_value = "maze")]
+    pub family: crate::world::Family,
+    /// World condition: nominal, dark, glare, soot, texture-poor, fog or mixed (default: the
+    /// family's own; nominal for tunnel, rooms and hall).
+    #[arg(long)]
+    pub condition: Option<crate::world::Condition>,
     /// Faults to inject, e.g. `loss=20%,state-blackout=10s+3s,video-stall=20s+2s` (times from
     /// the first `takeoff`; every key in docs/SAFETY.md).
     #[arg(long, value_name = "SPEC", default_value = "")]

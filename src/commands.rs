@@ -87,7 +87,7 @@ fn faults(spec: &str) -> anyhow::Result<crate::sim::FaultSpec> {
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let cfg = sim_config(&a)?;
     let cfg_faults = cfg.faults.clone();
-    let world = world_for(a.world)?;
+    let world = world_for(a.world, a.family, a.condition)?;
     let video = match &world {
         Some(w) => Some(crate::closedloop::source::world_source(
             w.clone(),
@@ -228,9 +228,13 @@ pub fn resolve_model(flag: &Option<std::path::PathBuf>) -> std::path::PathBuf {
 }
 
 /// The world of `--world SEED`, if given.
-fn world_for(seed: Option<u64>) -> anyhow::Result<Option<std::sync::Arc<crate::world::World>>> {
+fn world_for(
+    seed: Option<u64>,
+    family: crate::world::Family,
+    condition: Option<crate::world::Condition>,
+) -> anyhow::Result<Option<std::sync::Arc<crate::world::World>>> {
     seed.map(|s| {
-        crate::world::World::generate(s)
+        crate::world::World::generate_in(family, condition, s)
             .map(std::sync::Arc::new)
             .with_context(|| format!("generating world {s}"))
     })
@@ -383,7 +387,7 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
             ..SimConfig::default()
         };
         let lo = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
-        let world = world_for(Some(a.world))?;
+        let world = world_for(Some(a.world), a.family, a.condition)?;
         let video = match (&world, a.video.as_str()) {
             (Some(w), "world") => Some(crate::closedloop::source::world_source(
                 w.clone(),
@@ -537,8 +541,21 @@ pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
         }
         return Ok(());
     }
+    let model = (!a.no_model).then(|| resolve_model(&a.model.model));
+    if let Some(m) = &model {
+        // A recording is the Tello's camera: say when the model's views do not match it.
+        if let Ok((_, c)) = crate::model::contract::load(m) {
+            for w in c
+                .warnings
+                .iter()
+                .filter(|w| w.starts_with("camera mismatch"))
+            {
+                eprintln!("warning: {w}");
+            }
+        }
+    }
     let cfg = crate::replay::ReplayConfig {
-        model: (!a.no_model).then(|| resolve_model(&a.model.model)),
+        model,
         file: a.file,
         realtime: a.realtime,
         rows: a.rows,
@@ -692,6 +709,10 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
     match c {
         WorldCmd::Record {
             seed,
+            family,
+            condition,
+            geometry,
+            per_station,
             out,
             frames,
             width,
@@ -700,6 +721,49 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             lookahead,
             lateral,
         } => {
+            let geometry = geometry.unwrap_or_else(|| {
+                if family == crate::world::Family::Maze {
+                    "paper".into()
+                } else {
+                    "flight".into()
+                }
+            });
+            if geometry == "flight" {
+                use crate::closedloop::views;
+                let t0 = std::time::Instant::now();
+                let set = views::record_views(&views::ViewRecordConfig {
+                    seed,
+                    family,
+                    condition,
+                    out: out.clone(),
+                    split,
+                    per_station,
+                    ..views::ViewRecordConfig::default()
+                })?;
+                let dir = out.join(views::set_dir_name(family.resolve(seed), seed));
+                set.save(&dir)?;
+                println!(
+                    "{}: {} views at {:.1}° ({} / {}, {} {}), {:.1} s",
+                    dir.display(),
+                    set.len(),
+                    set.meta.view_fov_deg,
+                    set.meta.origin,
+                    set.meta.split,
+                    set.meta.family,
+                    set.meta.condition,
+                    t0.elapsed().as_secs_f64()
+                );
+                return Ok(());
+            }
+            if geometry != "paper" {
+                bail!("--geometry must be paper or flight, got {geometry}");
+            }
+            if family != crate::world::Family::Maze || condition.is_some() {
+                bail!(
+                    "--geometry paper records the maze family only (its recovery paths and \
+                     manifest layout); use --geometry flight for tunnel, rooms and hall"
+                );
+            }
             let r = record::record(&record::RecordConfig {
                 seed,
                 out,
@@ -725,12 +789,15 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
         }
         WorldCmd::Render {
             seed,
+            family,
+            condition,
             kind,
             out,
             at,
             width,
         } => {
-            let w = World::generate(seed).with_context(|| format!("generating world {seed}"))?;
+            let w = World::generate_in(family, condition, seed)
+                .with_context(|| format!("generating world {seed}"))?;
             let p = w.path.point_at(at);
             let cam = Camera {
                 x: p[0],
@@ -796,10 +863,24 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         policy,
         hfov_deg: a.hfov,
         keep_trajectories: a.plots.is_some(),
+        family: a.family,
+        condition: a.condition,
+        latency_ms: a.latency,
+        drift_cm_s: a.drift,
+        threads: a.threads,
+        collect: a.collect.clone(),
+        continue_after_bump: a.continue_after_bump,
         ..EvalConfig::default()
     };
     cfg.controller.forward = a.speed;
     cfg.controller.gain = a.gain;
+    if let Policy::Model(p) = &cfg.policy {
+        let (_, c) = crate::model::contract::load(p)
+            .with_context(|| format!("loading model {}", p.display()))?;
+        if let Some(w) = crate::model::contract::camera_mismatch(&c.contract, f64::from(a.hfov)) {
+            eprintln!("warning: {w}");
+        }
+    }
     let r = run(&cfg)?;
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -811,7 +892,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
                 .filter(|row| row.world == seed)
                 .map(|row| (row.trajectory.clone(), row.outcome == Outcome::Collision))
                 .collect();
-            let w = crate::world::World::generate(seed)?;
+            let w = crate::world::World::generate_in(a.family, a.condition, seed)?;
             let path = dir.join(format!("world-{seed}-{}.png", r.policy));
             crate::closedloop::record::trajectory_plot(&w, &flights, 3)
                 .save(&path)
@@ -836,12 +917,17 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
             );
         }
         println!(
-            "policy {}: {} flights in {} worlds, success {:.1} %, collisions {}, timeouts {}, \
-             mean distance before failure {}, heading MAE {:.1}°, yaw-vs-path MAE {:.1}°",
+            "policy {} ({} / {}): {} flights in {} worlds, success {:.1} % (95 % CI {:.1}-{:.1}), \
+             collisions {}, timeouts {}, mean distance before failure {}, heading MAE {:.1}°, \
+             yaw-vs-path MAE {:.1}°",
             r.policy,
+            r.family,
+            r.condition,
             r.flights,
             r.worlds,
             100.0 * r.success_rate,
+            100.0 * r.success_ci95[0],
+            100.0 * r.success_ci95[1],
             r.collisions,
             r.timeouts,
             r.mean_distance_before_failure_cm
@@ -899,7 +985,9 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
             } else {
                 a.out.clone()
             };
-            let mut cfg = TrainConfig::new(a.data.clone(), variant, recipe.clone(), seed, out);
+            let first = a.data.first().cloned().context("--data is required")?;
+            let mut cfg = TrainConfig::new(first, variant, recipe.clone(), seed, out);
+            cfg.extra_data = a.data.iter().skip(1).cloned().collect();
             cfg.resume = a.resume;
             cfg.threads = a.threads.max(1);
             cfg.beta_deg = a.beta;

@@ -1,13 +1,15 @@
 //! `sim-eval`: complete flights in generated worlds, headless and faster than real time. A pure
 //! in-process loop, no UDP: [`SimDrone`] is stepped at `hz` in virtual time (with the world's
-//! collider), the front camera's centre square is rendered straight at 101x101 (what the flight
-//! pipeline's crop + area resize gives), the policy gives a heading, and the same [`Controller`]
-//! and [`Arbiter`] as `fly` turn it into the `rc` sent to the drone. Flights start at random
-//! points of the world's recovery path, yawed up to ±20° off it.
+//! collider and a slow sideways drift), the front camera's centre square is rendered straight at
+//! 101x101 (what the flight pipeline's crop + area resize gives), the policy gives a heading that
+//! reaches the controller `latency_ms` later, and the same [`Controller`] and [`Arbiter`] as
+//! `fly` turn it into the `rc` sent to the drone. Flights start at random points of the world's
+//! recovery path, yawed up to ±20° off it, each with its own seed, spread over threads.
 //!
-//! Policies: `model` (the network, preprocessed as in flight), `oracle` (the true heading of the
-//! recovery path 1 m ahead, relative to the drone, clipped to 30..150), `straight` (90), `random`
-//! (uniform 30..150 each frame).
+//! Policies: `model` (the network, preprocessed as in flight), `oracle` (`90 - bearing` of the
+//! visible target, the same target the training labels use, clipped to the label range),
+//! `straight` (90), `random` (uniform 30..150 each frame). `collect` keeps the policy's inputs
+//! labelled with the oracle's target (DAgger).
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -17,13 +19,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use super::views::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
 use crate::control::{
     Action, Arbiter, ArbiterConfig, Controller, ControllerConfig, Inputs, Request,
 };
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::{ModelError, YawModel};
 use crate::sim::{Phase, SimConfig, SimDrone};
-use crate::world::{render, wrap_deg, World, WorldError};
+use crate::world::{render, wrap_deg, Condition, Family, World, WorldError};
 
 /// Who steers.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,6 +76,23 @@ pub struct EvalConfig {
     pub radius_cm: f32,
     /// Keep trajectories (for plots).
     pub keep_trajectories: bool,
+    /// World family.
+    pub family: Family,
+    /// World condition (`None`: the family's default).
+    pub condition: Option<Condition>,
+    /// Camera latency from the picture to the command, ms (a real Tello's is ~120).
+    pub latency_ms: f64,
+    /// Sideways drift, cm/s, in a random direction per flight.
+    pub drift_cm_s: f32,
+    /// Worker threads (flights run in parallel; results do not depend on it).
+    pub threads: usize,
+    /// Save every `collect_every`-th policy input with the oracle's label (DAgger), when set.
+    pub collect: Option<std::path::PathBuf>,
+    /// See `collect`.
+    pub collect_every: usize,
+    /// After a collision, put the drone back on the route (30 cm past the nearest point, facing
+    /// along it) and fly on until the exit or the time limit; counts bumps.
+    pub continue_after_bump: bool,
 }
 
 impl Default for EvalConfig {
@@ -91,6 +111,14 @@ impl Default for EvalConfig {
             lookahead_cm: 100.0,
             radius_cm: super::DRONE_RADIUS_CM,
             keep_trajectories: false,
+            family: Family::Maze,
+            condition: None,
+            latency_ms: 120.0,
+            drift_cm_s: 3.0,
+            threads: 2,
+            collect: None,
+            collect_every: 10,
+            continue_after_bump: false,
         }
     }
 }
@@ -107,6 +135,9 @@ pub enum EvalError {
     /// Unusable settings.
     #[error("{0}")]
     Bad(String),
+    /// The collected views could not be written.
+    #[error(transparent)]
+    Record(#[from] super::record::RecordError),
 }
 
 /// How a flight ended.
@@ -134,6 +165,9 @@ pub struct FlightRow {
     pub path_cm: f32,
     /// How it ended.
     pub outcome: Outcome,
+    /// Where a collision happened: `doorway`, `pillar`, `bend`, `junction`, `dead-end` or
+    /// `wall` (a straight stretch).
+    pub crash_place: Option<&'static str>,
     /// Virtual seconds of flight (after takeoff).
     pub seconds: f64,
     /// Distance flown, cm.
@@ -142,6 +176,13 @@ pub struct FlightRow {
     pub heading_mae_deg: f64,
     /// Mean |drone yaw - recovery path direction| over the flight, degrees.
     pub yaw_vs_path_mae_deg: f64,
+    /// Collisions (more than one only with `continue_after_bump`).
+    pub bumps: usize,
+    /// Distance flown before the first collision (all of it without one), cm.
+    pub collision_free_cm: f64,
+    /// Where each collision happened, cm (for plots).
+    #[serde(skip)]
+    pub bump_points: Vec<[f32; 2]>,
     /// Trajectory (x, y) cm, every 5th step, when kept.
     #[serde(skip)]
     pub trajectory: Vec<[f32; 2]>,
@@ -152,22 +193,42 @@ pub struct FlightRow {
 pub struct EvalReport {
     /// Policy name.
     pub policy: String,
+    /// World family.
+    pub family: String,
+    /// World condition (`default`: the family's own).
+    pub condition: String,
     /// Worlds flown.
     pub worlds: usize,
     /// Flights.
     pub flights: usize,
-    /// Fraction that reached an exit.
+    /// Fraction that reached the exit without a collision.
     pub success_rate: f64,
-    /// Flights that ended on a wall.
+    /// 95 % Wilson interval of `success_rate`.
+    pub success_ci95: [f64; 2],
+    /// Flights that touched a wall.
     pub collisions: usize,
+    /// First collisions by place (see [`FlightRow::crash_place`]).
+    pub crash_places: std::collections::BTreeMap<String, usize>,
     /// Flights that timed out.
     pub timeouts: usize,
     /// Mean distance flown by the failed flights, cm.
     pub mean_distance_before_failure_cm: Option<f64>,
+    /// Mean distance flown before the first collision over all flights (the successful ones
+    /// count their whole distance), cm.
+    pub mean_collision_free_distance_cm: f64,
+    /// With `continue_after_bump`: distance flown per collision over all flights, cm (total
+    /// distance / collisions; `None` without collisions).
+    pub distance_between_collisions_cm: Option<f64>,
     /// Mean over flights of the heading MAE, degrees.
     pub heading_mae_deg: f64,
     /// Mean over flights of the yaw-vs-path MAE, degrees.
     pub yaw_vs_path_mae_deg: f64,
+    /// Camera latency simulated, ms.
+    pub latency_ms: f64,
+    /// Drift simulated, cm/s.
+    pub drift_cm_s: f32,
+    /// Views written by `--collect`.
+    pub collected: usize,
     /// Virtual seconds flown.
     pub virtual_seconds: f64,
     /// Wall-clock seconds.
@@ -178,10 +239,83 @@ pub struct EvalReport {
     pub rows: Vec<FlightRow>,
 }
 
-/// The oracle's heading label at (x, y, yaw): 90 - (path bearing - yaw), clipped to 30..150.
-pub fn oracle_heading(w: &World, x: f32, y: f32, yaw: f32, lookahead: f32) -> Option<f32> {
-    let b = w.oracle_bearing(x, y, lookahead)?;
-    Some((90.0 - wrap_deg(b - yaw)).clamp(30.0, 150.0))
+/// The 95 % Wilson score interval of `k` successes in `n` trials.
+pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let (n, p, z) = (n as f64, k as f64 / n as f64, 1.96f64);
+    let d = 1.0 + z * z / n;
+    let c = (p + z * z / (2.0 * n)) / d;
+    let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
+    [(c - h).max(0.0), (c + h).min(1.0)]
+}
+
+/// The oracle's heading at (x, y, yaw): `90 - bearing` of the visible target (the same target
+/// the training labels use), clipped to the label range `90 ± scale`.
+pub fn oracle_heading(w: &World, x: f32, y: f32, yaw: f32, scale_deg: f32) -> Option<f32> {
+    let b = w.target_bearing(x, y, yaw, TARGET_RANGE_CM, TARGET_RADIUS_CM)?;
+    Some((90.0 - b).clamp(90.0 - scale_deg, 90.0 + scale_deg))
+}
+
+/// What kind of place a collision at (x, y) happened in.
+pub fn crash_place(w: &World, x: f32, y: f32) -> &'static str {
+    use crate::world::{Cell, Grid};
+    let (ci, cj) = Grid::cell_of(x, y);
+    let door = (w.appearance.walls.len().saturating_sub(1)) as u8;
+    let mut walls = 0usize;
+    let mut door_cells = 0usize;
+    for j in cj - 3..=cj + 3 {
+        for i in ci - 3..=ci + 3 {
+            match w.grid.get(i, j) {
+                Some(Cell::Wall(m)) => {
+                    walls += 1;
+                    if m == door && w.family != Family::Maze {
+                        door_cells += 1;
+                    }
+                }
+                None => walls += 1,
+                _ => {}
+            }
+        }
+    }
+    if door_cells > 0 {
+        return "doorway";
+    }
+    // A pillar or box: a small wall blob with free cells all around it.
+    let blob = (cj - 2..=cj + 2).any(|j| {
+        (ci - 2..=ci + 2).any(|i| {
+            w.grid.get(i, j).is_some_and(Cell::is_wall)
+                && [(-2i64, 0i64), (2, 0), (0, -2), (0, 2)]
+                    .iter()
+                    .all(|(di, dj)| w.grid.get(i + di, j + dj).is_some_and(|c| !c.is_wall()))
+        })
+    });
+    if blob {
+        return "pillar";
+    }
+    let Some(p) = w.path_from(x, y) else {
+        return "dead-end";
+    };
+    let _ = walls;
+    // Turning of the route within 1.5 m ahead.
+    let h0 = p.heading_at(0.0);
+    let h1 = p.heading_at(150.0f32.min(p.length()));
+    if wrap_deg(h1 - h0).abs() > 25.0 {
+        return "bend";
+    }
+    // Open directions around: more than two ways = a junction.
+    let ways = (0..16)
+        .filter(|k| {
+            let a = (*k as f32 * 22.5).to_radians();
+            let q = [x + 150.0 * a.sin(), y + 150.0 * a.cos()];
+            !w.sweep_collides([x, y], q, 5.0)
+        })
+        .count();
+    if ways >= 9 && w.family == Family::Maze {
+        return "junction";
+    }
+    "wall"
 }
 
 fn send(d: &mut SimDrone, now: Instant, text: &str) {
@@ -189,25 +323,38 @@ fn send(d: &mut SimDrone, now: Instant, text: &str) {
     d.handle(now, from, text.as_bytes());
 }
 
-/// One flight in `world` from arc length `s0` with yaw offset `dyaw`.
+/// One flight's start.
+#[derive(Debug, Clone, Copy)]
+struct Start {
+    world: usize,
+    s0: f32,
+    dyaw: f32,
+    drift_dir: f32,
+    seed: u64,
+}
+
+/// One flight in `world` from `st`; collected views go to `collect`.
 fn fly_one(
     world: &Arc<World>,
     cfg: &EvalConfig,
     model: &mut Option<YawModel>,
-    rng: &mut ChaCha8Rng,
-    s0: f32,
-    dyaw: f32,
+    st: Start,
+    collect: &mut Option<ViewSet>,
 ) -> Result<FlightRow, EvalError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(st.seed);
+    let s0 = st.s0;
     let p = world.path.point_at(s0);
-    let yaw = wrap_deg(world.path.heading_at(s0) + dyaw);
+    let yaw = wrap_deg(world.path.heading_at(s0) + st.dyaw);
     let path_cm = world.path.length() - s0;
     let t0 = Instant::now();
+    let drift = st.drift_dir.to_radians();
     let sim_cfg = SimConfig {
         takeoff_time: Duration::from_millis(500),
         seed: rng.gen(),
+        drift_cm_s: [cfg.drift_cm_s * drift.sin(), cfg.drift_cm_s * drift.cos()],
         ..SimConfig::default()
     };
-    let mut drone = SimDrone::new(sim_cfg, t0);
+    let mut drone = SimDrone::new(sim_cfg.clone(), t0);
     drone.set_pose(crate::sim::Pose {
         x: p[0],
         y: p[1],
@@ -218,6 +365,7 @@ fn fly_one(
     let mut controller = Controller::new(cfg.controller);
     let mut arbiter = Arbiter::new(ArbiterConfig::default());
     let dt = Duration::from_secs_f64(1.0 / cfg.hz);
+    let latency = Duration::from_secs_f64(cfg.latency_ms.max(0.0) / 1000.0);
     // Time limit: 2.5x the path at the commanded speed, plus 20 s.
     let speed = f64::from(cfg.controller.forward.max(5));
     let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
@@ -230,9 +378,19 @@ fn fly_one(
     let mut traj = Vec::new();
     let mut last = [p[0], p[1]];
     let mut step = 0u64;
-    let norm = model
-        .as_ref()
-        .map(|m| m.contract().contract.input.normalisation);
+    let (norm, scale) = match model.as_ref() {
+        Some(m) => {
+            let c = &m.contract().contract;
+            (Some(c.input.normalisation), c.output.degrees_scale as f32)
+        }
+        None => (None, 60.0),
+    };
+    // Headings on their way from the camera to the controller: (when they arrive, heading).
+    let mut pipe: std::collections::VecDeque<(Instant, f32)> = std::collections::VecDeque::new();
+    let mut policy_steps = 0usize;
+    let mut need_takeoff = true;
+    let mut bump_points = Vec::new();
+    let mut first_bump_cm: Option<f64> = None;
     let outcome = loop {
         t += dt;
         step += 1;
@@ -246,7 +404,33 @@ fn fly_one(
             traj.push(last);
         }
         if snap.collisions > 0 {
-            break Outcome::Collision;
+            bump_points.push(last);
+            first_bump_cm.get_or_insert(dist);
+            let out_of_time = auto_since.is_some_and(|a| t.saturating_duration_since(a) > limit);
+            if !cfg.continue_after_bump || out_of_time {
+                break Outcome::Collision;
+            }
+            // Put back on the route, a little past the nearest point, and start again.
+            let (s, _) = world.path.nearest(last[0], last[1]);
+            let s = (s + 30.0).min(world.path.length());
+            let q = world.path.point_at(s);
+            drone = SimDrone::new(sim_cfg.clone(), t);
+            drone.set_pose(crate::sim::Pose {
+                x: q[0],
+                y: q[1],
+                z: 0.0,
+                yaw: world.path.heading_at(s),
+            });
+            drone.set_collider(Some(super::world_collider(world.clone(), cfg.radius_cm)));
+            send(&mut drone, t, "command");
+            controller = Controller::new(cfg.controller);
+            arbiter = Arbiter::new(ArbiterConfig::default());
+            pipe.clear();
+            auto_rc = None;
+            airborne_since = None;
+            need_takeoff = true;
+            last = q;
+            continue;
         }
         if world.is_out(pose.x, pose.y) {
             break Outcome::Exit;
@@ -263,19 +447,19 @@ fn fly_one(
             auto_rc,
             airborne_since,
         };
-        if airborne_since.is_none() && snap.phase == Phase::Ground && step == 1 {
+        if need_takeoff && airborne_since.is_none() && snap.phase == Phase::Ground {
+            need_takeoff = false;
             if let Ok(Some(Action::Takeoff)) = arbiter.request(t, Request::Takeoff, &inputs(None)) {
                 send(&mut drone, t, "takeoff");
             }
         }
         if flying
             && !arbiter.auto_engaged()
-            && auto_since.is_none()
             && arbiter
                 .request(t, Request::ToggleAuto, &inputs(None))
                 .is_ok()
         {
-            auto_since = Some(t);
+            auto_since.get_or_insert(t);
         }
         if let Some(a) = auto_since {
             if t.saturating_duration_since(a) > limit {
@@ -286,28 +470,44 @@ fn fly_one(
             break Outcome::Landed;
         }
         if arbiter.auto_engaged() && flying {
-            let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, cfg.lookahead_cm);
+            let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
+            let needs_picture = matches!(cfg.policy, Policy::Model(_)) || collect.is_some();
+            let rgb = needs_picture.then(|| {
+                render::model_view(
+                    world,
+                    &super::camera(pose),
+                    cfg.hfov_deg,
+                    crate::model::INPUT_SIDE,
+                    2,
+                )
+            });
             let heading = match &cfg.policy {
                 Policy::Oracle => oracle.unwrap_or(90.0),
                 Policy::Straight => 90.0,
                 Policy::Random => rng.gen_range(30.0..150.0),
-                Policy::Model(_) => {
-                    let rgb = render::model_view(
-                        world,
-                        &super::camera(pose),
-                        cfg.hfov_deg,
-                        crate::model::INPUT_SIDE,
-                        2,
-                    );
-                    match (model.as_mut(), norm) {
-                        (Some(m), Some(norm)) => {
-                            let x = resized_to_tensor(&rgb, norm)?;
-                            m.predict(x.as_slice())?.degrees as f32
-                        }
-                        _ => 90.0,
+                Policy::Model(_) => match (model.as_mut(), norm, rgb.as_ref()) {
+                    (Some(m), Some(norm), Some(rgb)) => {
+                        let x = resized_to_tensor(rgb, norm)?;
+                        m.predict(x.as_slice())?.degrees as f32
                     }
-                }
+                    _ => 90.0,
+                },
             };
+            if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
+                if policy_steps % cfg.collect_every.max(1) == 0 {
+                    set.push(
+                        ViewRecord {
+                            world: world.seed,
+                            x: pose.x,
+                            y: pose.y,
+                            yaw: pose.yaw,
+                            bearing_deg: 90.0 - o,
+                        },
+                        rgb,
+                    )?;
+                }
+            }
+            policy_steps += 1;
             if let Some(o) = oracle {
                 herr += f64::from((heading - o).abs());
                 if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
@@ -315,8 +515,15 @@ fn fly_one(
                 }
                 n += 1;
             }
-            let (rc, _) = controller.update(heading, t);
-            auto_rc = Some((rc, t));
+            pipe.push_back((t + latency, heading));
+            let mut arrived = None;
+            while pipe.front().is_some_and(|(at, _)| *at <= t) {
+                arrived = pipe.pop_front().map(|(_, h)| h);
+            }
+            if let Some(h) = arrived {
+                let (rc, _) = controller.update(h, t);
+                auto_rc = Some((rc, t));
+            }
         }
         let d = arbiter.tick(t, &inputs(auto_rc));
         if let Some(Action::Land) = d.action {
@@ -335,6 +542,10 @@ fn fly_one(
         start_s_cm: s0,
         path_cm,
         outcome,
+        crash_place: bump_points.first().map(|b| crash_place(world, b[0], b[1])),
+        bumps: bump_points.len(),
+        collision_free_cm: first_bump_cm.unwrap_or(dist),
+        bump_points,
         seconds: secs,
         distance_cm: dist,
         heading_mae_deg: if n > 0 { herr / n as f64 } else { 0.0 },
@@ -343,7 +554,9 @@ fn fly_one(
     })
 }
 
-/// Flies `cfg.starts` flights in each of `cfg.worlds` worlds.
+type WorkerOut = (Vec<(usize, FlightRow)>, Option<ViewSet>);
+
+/// Flies `cfg.starts` flights in each of `cfg.worlds` worlds, on `cfg.threads` threads.
 pub fn run(cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
     if cfg.worlds == 0 || cfg.worlds > 10_000 || cfg.starts == 0 {
         return Err(EvalError::Bad(
@@ -353,47 +566,138 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
     if !(cfg.hz.is_finite() && (5.0..=240.0).contains(&cfg.hz)) {
         return Err(EvalError::Bad("hz must be within 5..=240".into()));
     }
+    if !(cfg.latency_ms.is_finite() && (0.0..=2000.0).contains(&cfg.latency_ms)) {
+        return Err(EvalError::Bad("latency must be 0..=2000 ms".into()));
+    }
+    if !(cfg.drift_cm_s.is_finite() && (0.0..=100.0).contains(&cfg.drift_cm_s)) {
+        return Err(EvalError::Bad("drift must be 0..=100 cm/s".into()));
+    }
     cfg.controller.validate().map_err(EvalError::Bad)?;
     let wall = Instant::now();
-    let mut model = match &cfg.policy {
-        Policy::Model(p) => Some(YawModel::load(p)?),
-        _ => None,
-    };
+    if let Policy::Model(p) = &cfg.policy {
+        // Fail early, once, on a bad model.
+        YawModel::load(p)?;
+    }
+    let mut worlds = Vec::new();
+    let mut starts = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xE7A1);
-    let mut rows = Vec::new();
     for k in 0..cfg.worlds {
-        let world = Arc::new(World::generate(cfg.seed + k as u64)?);
+        let world = Arc::new(World::generate_in(
+            cfg.family,
+            cfg.condition,
+            cfg.seed + k as u64,
+        )?);
         for _ in 0..cfg.starts {
             let len = world.path.length();
-            let s0 = rng.gen_range(0.0..(0.6 * len).max(1.0));
-            let dyaw = rng.gen_range(-20.0..20.0);
-            rows.push(fly_one(&world, cfg, &mut model, &mut rng, s0, dyaw)?);
+            starts.push(Start {
+                world: k,
+                s0: rng.gen_range(0.0..(0.6 * len).max(1.0)),
+                dyaw: rng.gen_range(-20.0..20.0),
+                drift_dir: rng.gen_range(0.0..360.0),
+                seed: rng.gen(),
+            });
+        }
+        worlds.push(world);
+    }
+    let threads = cfg.threads.clamp(1, 16).min(starts.len());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let work = || -> Result<WorkerOut, EvalError> {
+        let mut model = match &cfg.policy {
+            Policy::Model(p) => Some(YawModel::load(p)?),
+            _ => None,
+        };
+        let mut collect = cfg.collect.as_ref().map(|_| {
+            ViewSet::new(
+                "train",
+                "collect",
+                cfg.family.name(),
+                cfg.condition.map_or("default", |c| c.name()),
+            )
+        });
+        let mut out = Vec::new();
+        loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(st) = starts.get(i) else { break };
+            let w = &worlds[st.world];
+            out.push((i, fly_one(w, cfg, &mut model, *st, &mut collect)?));
+        }
+        Ok((out, collect))
+    };
+    let results: Vec<Result<WorkerOut, EvalError>> = std::thread::scope(|sc| {
+        let hs: Vec<_> = (0..threads).map(|_| sc.spawn(work)).collect();
+        hs.into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(EvalError::Bad("a flight worker panicked".into())))
+            })
+            .collect()
+    });
+    let mut indexed = Vec::new();
+    let mut collected: Option<ViewSet> = None;
+    for r in results {
+        let (rows, set) = r?;
+        indexed.extend(rows);
+        if let Some(set) = set {
+            match collected.as_mut() {
+                None => collected = Some(set),
+                Some(c) => {
+                    for k in 0..set.len() {
+                        if let (Some(rec), Some(px)) = (set.meta.records.get(k), set.picture(k)) {
+                            c.push(*rec, px)?;
+                        }
+                    }
+                }
+            }
         }
     }
+    indexed.sort_by_key(|(i, _)| *i);
+    let rows: Vec<FlightRow> = indexed.into_iter().map(|(_, r)| r).collect();
+    let n_collected = collected.as_ref().map_or(0, ViewSet::len);
+    if let (Some(dir), Some(set)) = (&cfg.collect, &collected) {
+        set.save(dir)?;
+    }
     let flights = rows.len();
-    let ok = rows.iter().filter(|r| r.outcome == Outcome::Exit).count();
-    let failed: Vec<&FlightRow> = rows.iter().filter(|r| r.outcome != Outcome::Exit).collect();
+    let success = |r: &FlightRow| r.outcome == Outcome::Exit && r.bumps == 0;
+    let ok = rows.iter().filter(|r| success(r)).count();
+    let failed: Vec<&FlightRow> = rows.iter().filter(|r| !success(r)).collect();
     let virt: f64 = rows.iter().map(|r| r.seconds).sum();
     let wall_s = wall.elapsed().as_secs_f64();
     let mean =
         |f: &dyn Fn(&FlightRow) -> f64| rows.iter().map(f).sum::<f64>() / flights.max(1) as f64;
+    let mut places = std::collections::BTreeMap::new();
+    for r in &rows {
+        if let Some(p) = r.crash_place {
+            *places.entry(p.to_owned()).or_insert(0) += 1;
+        }
+    }
     Ok(EvalReport {
         policy: cfg.policy.name().to_owned(),
+        family: cfg.family.name().to_owned(),
+        condition: cfg
+            .condition
+            .map_or("default".to_owned(), |c| c.name().to_owned()),
         worlds: cfg.worlds,
         flights,
         success_rate: ok as f64 / flights.max(1) as f64,
-        collisions: rows
-            .iter()
-            .filter(|r| r.outcome == Outcome::Collision)
-            .count(),
+        success_ci95: wilson95(ok, flights),
+        collisions: rows.iter().filter(|r| r.bumps > 0).count(),
+        crash_places: places,
         timeouts: rows
             .iter()
             .filter(|r| r.outcome == Outcome::Timeout)
             .count(),
         mean_distance_before_failure_cm: (!failed.is_empty())
             .then(|| failed.iter().map(|r| r.distance_cm).sum::<f64>() / failed.len() as f64),
+        mean_collision_free_distance_cm: mean(&|r| r.collision_free_cm),
+        distance_between_collisions_cm: {
+            let bumps: usize = rows.iter().map(|r| r.bumps).sum();
+            (bumps > 0).then(|| rows.iter().map(|r| r.distance_cm).sum::<f64>() / bumps as f64)
+        },
         heading_mae_deg: mean(&|r| r.heading_mae_deg),
         yaw_vs_path_mae_deg: mean(&|r| r.yaw_vs_path_mae_deg),
+        latency_ms: cfg.latency_ms,
+        drift_cm_s: cfg.drift_cm_s,
+        collected: n_collected,
         virtual_seconds: virt,
         wall_seconds: wall_s,
         speedup: virt / wall_s.max(1e-9),
@@ -423,6 +727,91 @@ mod tests {
             s.success_rate
         );
         assert!(s.collisions > 0);
+    }
+
+    #[test]
+    fn wilson_interval_matches_the_formula() {
+        let [lo, hi] = wilson95(90, 100);
+        assert!(
+            (lo - 0.8164).abs() < 1e-3 && (hi - 0.9355).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let [lo, hi] = wilson95(2, 20);
+        assert!(
+            (lo - 0.0279).abs() < 1e-3 && (hi - 0.3010).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        assert_eq!(wilson95(0, 0), [0.0, 1.0]);
+        let [lo, hi] = wilson95(100, 100);
+        assert!(lo > 0.96 && hi == 1.0);
+    }
+
+    #[test]
+    fn results_do_not_depend_on_threads_and_latency_is_felt() {
+        let mut cfg = EvalConfig {
+            worlds: 3,
+            seed: 21,
+            family: Family::Tunnel,
+            policy: Policy::Oracle,
+            threads: 1,
+            ..EvalConfig::default()
+        };
+        let a = run(&cfg).unwrap();
+        cfg.threads = 2;
+        let b = run(&cfg).unwrap();
+        for (x, y) in a.rows.iter().zip(&b.rows) {
+            assert_eq!(x.distance_cm, y.distance_cm);
+            assert_eq!(x.outcome, y.outcome);
+        }
+        assert_eq!(a.success_rate, 1.0, "{:?}", a.rows);
+        assert!(a.success_ci95[0] < 1.0 && a.success_ci95[1] == 1.0);
+        // Without latency and drift the same flights go differently.
+        cfg.latency_ms = 0.0;
+        cfg.drift_cm_s = 0.0;
+        let c = run(&cfg).unwrap();
+        assert!(a
+            .rows
+            .iter()
+            .zip(&c.rows)
+            .any(|(x, y)| x.distance_cm != y.distance_cm));
+    }
+
+    #[test]
+    fn straight_flight_crashes_in_tunnels_at_named_places() {
+        let cfg = EvalConfig {
+            worlds: 4,
+            seed: 31,
+            family: Family::Tunnel,
+            policy: Policy::Straight,
+            ..EvalConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        assert_eq!(r.success_rate, 0.0);
+        assert_eq!(r.crash_places.values().sum::<usize>(), r.collisions);
+        assert!(r
+            .rows
+            .iter()
+            .all(|x| x.crash_place.is_some() == (x.outcome == Outcome::Collision)));
+    }
+
+    #[test]
+    fn continue_after_bump_counts_collisions_along_the_way() {
+        let cfg = EvalConfig {
+            worlds: 2,
+            seed: 41,
+            family: Family::Tunnel,
+            policy: Policy::Straight,
+            continue_after_bump: true,
+            ..EvalConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        assert_eq!(r.success_rate, 0.0);
+        assert!(r.rows.iter().any(|x| x.bumps > 1), "{:?}", r.rows);
+        let d = r.distance_between_collisions_cm.unwrap();
+        assert!(d > 50.0 && d < 2000.0, "{d}");
+        for x in &r.rows {
+            assert!(x.collision_free_cm <= x.distance_cm);
+        }
     }
 
     #[test]

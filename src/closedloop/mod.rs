@@ -3,11 +3,14 @@
 //! [`eval`] flies complete headless flights faster than real time (pure in-process loop:
 //! `SimDrone` kinematics in virtual time, render, preprocess, policy, the same `Controller` and
 //! `Arbiter` as `fly`); [`record`] writes equirect recordings along recovery paths with a dataset
-//! manifest, and top-down map and trajectory plots.
+//! manifest, and top-down map and trajectory plots; [`views`] writes and reads view sets at the
+//! flight camera's geometry with visible-target labels (recorded along routes or collected in
+//! closed loop).
 
 pub mod eval;
 pub mod record;
 pub mod source;
+pub mod views;
 
 use std::sync::Arc;
 

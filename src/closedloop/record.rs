@@ -157,6 +157,17 @@ pub fn default_split(seed: u64) -> &'static str {
     }
 }
 
+/// The split asked for, or the seed's default; an error names anything but train/val/test.
+pub fn split_of(asked: Option<&str>, seed: u64) -> Result<String, RecordError> {
+    let split = asked.unwrap_or_else(|| default_split(seed)).to_owned();
+    if !["train", "val", "test"].contains(&split.as_str()) {
+        return Err(RecordError::Bad(format!(
+            "split {split} is not train/val/test"
+        )));
+    }
+    Ok(split)
+}
+
 /// Writes the drone and manual recordings of a world and updates the manifest.
 pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     let t0 = std::time::Instant::now();
@@ -175,15 +186,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     if cfg.width < 16 || cfg.width > 8192 || cfg.width % 2 != 0 {
         return Err(RecordError::Bad("width must be even, 16..=8192".into()));
     }
-    let split = cfg
-        .split
-        .clone()
-        .unwrap_or_else(|| default_split(cfg.seed).to_owned());
-    if !["train", "val", "test"].contains(&split.as_str()) {
-        return Err(RecordError::Bad(format!(
-            "split {split} is not train/val/test"
-        )));
-    }
+    let split = split_of(cfg.split.as_deref(), cfg.seed)?;
     let world = World::generate(cfg.seed)?;
     std::fs::create_dir_all(&cfg.out).map_err(io(&cfg.out))?;
     let scenario = format!("world-{}", cfg.seed);

@@ -291,12 +291,105 @@ fn plot_name(model: &std::path::Path) -> String {
     }
 }
 
+/// The scatter plot of `cfg.plots`, if asked for.
+fn write_scatter(
+    cfg: &EvalConfig,
+    model: &Path,
+    pred: &[f32],
+    target: &[f32],
+) -> Result<Option<PathBuf>, EvalError> {
+    let Some(dir) = &cfg.plots else {
+        return Ok(None);
+    };
+    std::fs::create_dir_all(dir).map_err(|e| EvalError::Write {
+        path: dir.clone(),
+        reason: e.to_string(),
+    })?;
+    let p = dir.join(format!("{}-scatter.png", plot_name(model)));
+    scatter_png(&p, pred, target, cfg.beta_deg)?;
+    Ok(Some(p))
+}
+
+/// Runs `model` over the test-split view sets in `data` (all sets when none is marked test):
+/// pictures at the flight geometry, labels from the visible target through the model's own
+/// contract (`y = -bearing / degrees_scale`, clipped to the output range).
+fn evaluate_views(model: &Path, data: &Path, cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
+    use crate::closedloop::views::{find_view_sets, ViewSet};
+    let mut m = YawModel::load(model)?;
+    let c = m.contract().contract.clone();
+    let scale = c.output.degrees_scale as f32;
+    let [lo, hi] = c.output.range;
+    let mut sets = Vec::new();
+    for p in find_view_sets(data) {
+        let s = ViewSet::load(&p).map_err(|e| EvalError::Empty(e.to_string()))?;
+        sets.push((p, s));
+    }
+    if sets.iter().any(|(_, s)| s.meta.split == "test") {
+        sets.retain(|(_, s)| s.meta.split == "test");
+    }
+    let (mut pred, mut target) = (Vec::new(), Vec::new());
+    let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
+    let mut skipped = Vec::new();
+    for (path, s) in &sets {
+        if (s.meta.view_fov_deg as f64 - c.view_fov_deg).abs() > 1.0 {
+            skipped.push(Skipped {
+                path: path.clone(),
+                frame: None,
+                reason: format!(
+                    "pictures at {:.1}° but the model was trained at {:.1}°",
+                    s.meta.view_fov_deg, c.view_fov_deg
+                ),
+            });
+            continue;
+        }
+        let scn = format!(
+            "{}-{}",
+            s.meta.family,
+            s.meta.records.first().map_or(0, |r| r.world)
+        );
+        for (k, rec) in s.meta.records.iter().enumerate() {
+            let Some(px) = s.picture(k) else { continue };
+            let x = crate::model::preprocess::resized_to_tensor(px, c.input.normalisation)?;
+            let p = m.predict(x.as_slice())?.y_raw;
+            let t = (-rec.bearing_deg / scale).clamp(lo, hi);
+            pred.push(p);
+            target.push(t);
+            let e = by_scn.entry(scn.clone()).or_default();
+            e.0.push(p);
+            e.1.push(t);
+        }
+    }
+    if pred.is_empty() {
+        return Err(EvalError::Empty(format!(
+            "{}: no usable view sets at the model's geometry",
+            data.display()
+        )));
+    }
+    let scatter = write_scatter(cfg, model, &pred, &target)?;
+    Ok(EvalReport {
+        model: model.to_path_buf(),
+        architecture: c.architecture.clone(),
+        data: data.to_path_buf(),
+        overall: regression_metrics(&pred, &target),
+        class3: class_metrics(&pred, &target, cfg.beta_deg),
+        per_scenario: by_scn
+            .into_iter()
+            .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
+            .collect(),
+        scatter,
+        skipped,
+    })
+}
+
 /// Runs `model` over the test split of `data`.
 pub fn evaluate_model(
     model: &Path,
     data: &Path,
     cfg: &EvalConfig,
 ) -> Result<EvalReport, EvalError> {
+    if crate::closedloop::views::has_view_sets(data) {
+        return evaluate_views(model, data, cfg);
+    }
     let ds = Dataset::open(data)?;
     let mut m = YawModel::load(model)?;
     // Test views at the FOV the model was trained on (its sidecar's `view_fov_deg`).
@@ -326,18 +419,7 @@ pub fn evaluate_model(
             if cfg.include_manual { "" } else { "drone " }
         )));
     }
-    let scatter = match &cfg.plots {
-        Some(dir) => {
-            std::fs::create_dir_all(dir).map_err(|e| EvalError::Write {
-                path: dir.clone(),
-                reason: e.to_string(),
-            })?;
-            let p = dir.join(format!("{}-scatter.png", plot_name(model)));
-            scatter_png(&p, &pred, &target, cfg.beta_deg)?;
-            Some(p)
-        }
-        None => None,
-    };
+    let scatter = write_scatter(cfg, model, &pred, &target)?;
     Ok(EvalReport {
         model: model.into(),
         architecture: m.contract().contract.architecture.clone(),

@@ -311,6 +311,9 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
                 .into(),
         );
     }
+    if let Some(w) = camera_mismatch(&contract, super::preprocess::TELLO_HFOV_DEG) {
+        warnings.push(w);
+    }
     if let Some(w) = &contract.warning {
         warnings.push(w.clone());
     }
@@ -323,6 +326,33 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
         warnings,
     };
     Ok((bytes, loaded))
+}
+
+/// The horizontal FOV of the flight input: the centre 720x720 square of a 960x720 camera frame
+/// whose full width spans `camera_hfov_deg`.
+pub fn flight_view_fov_deg(camera_hfov_deg: f64) -> f64 {
+    2.0 * ((camera_hfov_deg.to_radians() / 2.0).tan() * 720.0 / 960.0)
+        .atan()
+        .to_degrees()
+}
+
+/// A warning when the model's training views do not have the flight input's geometry: a
+/// feature at bearing `a` lands at `f tan(a)` from the centre, so a different FOV scales every
+/// angle the network sees.
+pub fn camera_mismatch(c: &ModelContract, camera_hfov_deg: f64) -> Option<String> {
+    let fly = flight_view_fov_deg(camera_hfov_deg);
+    if (c.view_fov_deg - fly).abs() <= 2.0 {
+        return None;
+    }
+    let k = (fly.to_radians() / 2.0).tan() / (c.view_fov_deg.to_radians() / 2.0).tan();
+    Some(format!(
+        "camera mismatch: the model was trained on {:.1}° views but the flight input (centre \
+         square of a {camera_hfov_deg:.0}° camera) spans {fly:.1}°: every angle looks {:.2}x \
+         {} to it",
+        c.view_fov_deg,
+        1.0 / k,
+        if k < 1.0 { "larger" } else { "smaller" }
+    ))
 }
 
 /// A graph dimension matches when equal, or when symbolic (-1) in the graph and 1 (the batch)

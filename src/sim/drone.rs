@@ -61,6 +61,9 @@ pub struct SimConfig {
     pub rotate_rate: f32,
     /// What to get wrong on purpose (`--faults`; default: nothing).
     pub faults: FaultSpec,
+    /// Slow sideways drift while flying, world frame (east, north), cm/s (a real Tello's
+    /// optical-flow hold drifts a few cm/s).
+    pub drift_cm_s: [f32; 2],
 }
 
 impl Default for SimConfig {
@@ -85,6 +88,7 @@ impl Default for SimConfig {
             tau: 0.3,
             rotate_rate: 90.0,
             faults: FaultSpec::default(),
+            drift_cm_s: [0.0, 0.0],
         }
     }
 }
@@ -877,6 +881,8 @@ impl SimDrone {
         let (fwd, right, up) = (self.vel[0], self.vel[1], self.vel[2]);
         self.pose.x += (yaw.sin() * fwd + yaw.cos() * right) * dt;
         self.pose.y += (yaw.cos() * fwd - yaw.sin() * right) * dt;
+        self.pose.x += self.cfg.drift_cm_s[0] * dt;
+        self.pose.y += self.cfg.drift_cm_s[1] * dt;
         self.pose.z = (self.pose.z + up * dt).clamp(20.0, 1000.0);
     }
 

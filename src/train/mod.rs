@@ -11,6 +11,7 @@ pub mod net;
 pub mod ops;
 pub mod synth;
 pub mod trainer;
+pub mod views;
 
 use std::path::PathBuf;
 

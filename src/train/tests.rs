@@ -259,3 +259,86 @@ fn bad_dataset_dirs_are_clear_errors() {
     assert!(e.contains("manifest.json"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn collected_views_round_trip_into_train_and_eval() {
+    use crate::closedloop::eval::{run, EvalConfig, Policy};
+    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig, ViewSet};
+    use crate::world::Family;
+    let dir = tmpdir("collect");
+    // A recorded set (train) and a test set, then the oracle's flights collected (DAgger).
+    for (seed, split) in [(7u64, "train"), (8, "test")] {
+        let set = record_views(&ViewRecordConfig {
+            seed,
+            family: Family::Tunnel,
+            split: Some(split.into()),
+            spacing_cm: 200.0,
+            per_station: 1,
+            ..ViewRecordConfig::default()
+        })
+        .unwrap();
+        set.save(&dir.join("rec").join(set_dir_name(Family::Tunnel, seed)))
+            .unwrap();
+    }
+    let col = dir.join("collect");
+    let r = run(&EvalConfig {
+        worlds: 1,
+        seed: 9,
+        family: Family::Tunnel,
+        policy: Policy::Oracle,
+        collect: Some(col.clone()),
+        collect_every: 30,
+        ..EvalConfig::default()
+    })
+    .unwrap();
+    assert!(r.collected > 5, "{}", r.collected);
+    let set = ViewSet::load(&col).unwrap();
+    assert_eq!(set.len(), r.collected);
+    assert_eq!(set.meta.origin, "collect");
+    // The oracle's labels agree with the visible target at the recorded pose.
+    let w = crate::world::World::generate_in(Family::Tunnel, None, 9).unwrap();
+    for rec in set.meta.records.iter().take(5) {
+        let b = w
+            .target_bearing(
+                rec.x,
+                rec.y,
+                rec.yaw,
+                crate::closedloop::views::TARGET_RANGE_CM,
+                crate::closedloop::views::TARGET_RADIUS_CM,
+            )
+            .unwrap();
+        assert!(
+            (b.clamp(-60.0, 60.0) - rec.bearing_deg).abs() < 1e-3,
+            "{b} vs {}",
+            rec.bearing_deg
+        );
+    }
+    let mut recipe = Recipe::fast();
+    recipe.epochs = 1;
+    recipe.batch = 8;
+    let v = Variant::parse("leaky0.05").unwrap();
+    let mut cfg = TrainConfig::new(dir.join("rec"), v, recipe, 1, dir.join("out"));
+    cfg.extra_data = vec![col];
+    cfg.max_steps_per_epoch = Some(3);
+    let s = train(&cfg, &mut |_| {}).unwrap();
+    let model = s.model.unwrap();
+    let m = YawModel::load(&model).unwrap();
+    let c = &m.contract().contract;
+    assert!((c.view_fov_deg - 55.4).abs() < 0.2, "{}", c.view_fov_deg);
+    assert!(c.provenance.data.as_deref().unwrap().contains("collect"));
+    assert!(c.metrics.contains_key("test_rmse_deg"), "{:?}", c.metrics);
+    assert!(!m
+        .contract()
+        .warnings
+        .iter()
+        .any(|w| w.contains("camera mismatch")));
+    // eval reads the same sets at the model's geometry.
+    let e = crate::eval::evaluate_model(
+        &model,
+        &dir.join("rec"),
+        &crate::eval::EvalConfig::default(),
+    )
+    .unwrap();
+    assert!(e.overall.n > 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

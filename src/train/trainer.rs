@@ -46,6 +46,10 @@ pub struct TrainConfig {
     pub beta_deg: f64,
     /// Compute test metrics after training.
     pub test: bool,
+    /// More data directories (view sets, e.g. collected in closed loop), read beside `data`.
+    pub extra_data: Vec<PathBuf>,
+    /// Label-true augmentation of view-set pictures (`recipe.augment` must be on too).
+    pub flight_augment: crate::closedloop::views::FlightAugment,
 }
 
 impl TrainConfig {
@@ -64,6 +68,8 @@ impl TrainConfig {
             max_steps_per_epoch: None,
             beta_deg: 15.0,
             test: true,
+            extra_data: Vec::new(),
+            flight_augment: crate::closedloop::views::FlightAugment::ON,
         }
     }
 }
@@ -304,6 +310,20 @@ pub fn grad_step(
     })
 }
 
+/// Predictions and targets of `net` over batches (inference mode).
+fn evaluate_batches(
+    net: &Net,
+    batches: impl Iterator<Item = Batch>,
+) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+    let mut preds = Vec::new();
+    let mut targets = Vec::new();
+    for b in batches {
+        preds.extend(net.predict_nchw(&b.data, b.n)?);
+        targets.extend(b.labels);
+    }
+    Ok((preds, targets))
+}
+
 /// Predictions, targets and skipped files of one evaluation stream.
 type Evaluated = (Vec<f32>, Vec<f32>, Vec<Skipped>);
 
@@ -434,18 +454,38 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             cfg.data.display()
         )));
     }
-    let manifest = if cfg.data.is_dir() {
-        cfg.data.join("manifest.json")
+    let contract0 = ModelContract::paper_defaults(String::new());
+    let views = if crate::closedloop::views::has_view_sets(&cfg.data) {
+        let mut dirs = vec![cfg.data.clone()];
+        dirs.extend(cfg.extra_data.iter().cloned());
+        Some(super::views::ViewData::load(
+            &dirs,
+            contract0.output.degrees_scale as f32,
+            contract0.input.normalisation,
+        )?)
     } else {
-        cfg.data.clone()
+        let manifest = if cfg.data.is_dir() {
+            cfg.data.join("manifest.json")
+        } else {
+            cfg.data.clone()
+        };
+        if !manifest.exists() {
+            return Err(TrainError::Config(format!(
+                "{} has neither manifest.json nor view sets (see docs/DATASET.md for the layout)",
+                cfg.data.display()
+            )));
+        }
+        if !cfg.extra_data.is_empty() {
+            return Err(TrainError::Config(
+                "more than one --data needs view sets (world record --geometry flight, sim-eval --collect)".into(),
+            ));
+        }
+        None
     };
-    if !manifest.exists() {
-        return Err(TrainError::Config(format!(
-            "{} has no manifest.json (see docs/DATASET.md for the layout)",
-            cfg.data.display()
-        )));
-    }
-    let ds = Dataset::open(&cfg.data)?;
+    let ds = match &views {
+        Some(_) => None,
+        None => Some(Dataset::open(&cfg.data)?),
+    };
     std::fs::create_dir_all(&cfg.out).map_err(|e| TrainError::io(&cfg.out, e))?;
     let ckpt_path = cfg.out.join("checkpoint.json");
 
@@ -511,8 +551,29 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         } else {
             Augment::off()
         };
-        let stream = SampleStream::spawn(&ds, Subset::Train, &g)?;
-        let mut batches = stream.batches(r.batch, false);
+        let mut stream_batches = None;
+        let mut view_batches = None;
+        match (&ds, &views) {
+            (Some(ds), _) => {
+                stream_batches =
+                    Some(SampleStream::spawn(ds, Subset::Train, &g)?.batches(r.batch, false));
+            }
+            (None, Some(v)) => {
+                let aug = if r.augment {
+                    cfg.flight_augment
+                } else {
+                    crate::closedloop::views::FlightAugment::OFF
+                };
+                view_batches = Some(v.epoch(cfg.seed, epoch as u64, r.batch, aug));
+            }
+            (None, None) => return Err(TrainError::Config("no data".into())),
+        }
+        let mut batches: Box<dyn Iterator<Item = Batch> + '_> =
+            match (stream_batches.as_mut(), view_batches) {
+                (Some(b), _) => Box::new(b.by_ref()),
+                (None, Some(v)) => Box::new(v),
+                (None, None) => return Err(TrainError::Config("no data".into())),
+            };
         let t0 = Instant::now();
         let (mut loss_sum, mut seen, mut steps) = (0.0f64, 0u64, 0usize);
         let mut last_print = Instant::now();
@@ -555,9 +616,11 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
                 ));
             }
         }
-        let report = batches.report();
-        note_skipped(&mut ck.skipped, &report.skipped, progress);
         drop(batches);
+        if let Some(b) = &stream_batches {
+            note_skipped(&mut ck.skipped, &b.report().skipped, progress);
+        }
+        drop(stream_batches);
         if seen == 0 {
             return Err(TrainError::Config(format!(
                 "{} yielded no training samples (no usable train sources?)",
@@ -571,12 +634,19 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         vg.augment = Augment::off();
         vg.epoch = 0;
         vg.shuffle_buffer = 0;
-        let (vp, vt, vskip) = evaluate_stream(
-            &net,
-            SampleStream::spawn(&ds, Subset::Val, &vg)?,
-            cfg.max_val_samples,
-            false,
-        )?;
+        let (vp, vt, vskip) = match (&ds, &views) {
+            (Some(ds), _) => evaluate_stream(
+                &net,
+                SampleStream::spawn(ds, Subset::Val, &vg)?,
+                cfg.max_val_samples,
+                false,
+            )?,
+            (None, Some(v)) => {
+                let (p, t) = evaluate_batches(&net, v.fixed(&v.val, cfg.max_val_samples))?;
+                (p, t, Vec::new())
+            }
+            (None, None) => return Err(TrainError::Config("no data".into())),
+        };
         note_skipped(&mut ck.skipped, &vskip, progress);
         let val_loss = loss_of(net.variant.head, &vp, &vt, cfg.beta_deg);
         let train_loss = loss_sum / seen as f64;
@@ -620,24 +690,34 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
 
     // Test metrics with the trainer's own forward (drone-only test sources, no augmentation).
     let (mut test, mut test_class3) = (None, None);
-    if cfg.test
-        && ds
+    let has_test = match (&ds, &views) {
+        (Some(ds), _) => ds
             .sources()
             .iter()
-            .any(|s| s.split == crate::dataset::Split::Test)
-    {
+            .any(|s| s.split == crate::dataset::Split::Test),
+        (None, Some(v)) => !v.test.is_empty(),
+        (None, None) => false,
+    };
+    if cfg.test && has_test {
         let mut tg = gen.clone();
         tg.augment = Augment::off();
         tg.epoch = 0;
         // The same test samples as `tello-yaw eval` (seed 0), whatever the training seed.
         tg.seed = crate::eval::EvalConfig::default().generator.seed;
         tg.shuffle_buffer = 0;
-        let (p, t, tskip) = evaluate_stream(
-            &net,
-            SampleStream::spawn(&ds, Subset::Test, &tg)?,
-            usize::MAX,
-            true,
-        )?;
+        let (p, t, tskip) = match (&ds, &views) {
+            (Some(ds), _) => evaluate_stream(
+                &net,
+                SampleStream::spawn(ds, Subset::Test, &tg)?,
+                usize::MAX,
+                true,
+            )?,
+            (None, Some(v)) => {
+                let (p, t) = evaluate_batches(&net, v.fixed(&v.test, usize::MAX))?;
+                (p, t, Vec::new())
+            }
+            (None, None) => return Err(TrainError::Config("no data".into())),
+        };
         note_skipped(&mut ck.skipped, &tskip, progress);
         if !t.is_empty() {
             match net.variant.head {
@@ -669,10 +749,12 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         let path = cfg.out.join("yaw.onnx");
         let mut c = ModelContract::paper_defaults(String::new());
         c.trained = true;
-        c.view_fov_deg = gen.fov_deg;
+        c.view_fov_deg = views
+            .as_ref()
+            .map_or(gen.fov_deg, |v| f64::from(v.view_fov_deg));
         c.architecture = Some(format!("trailnet-{}", net.variant.name()));
-        c.provenance = Provenance {
-            data: Some(format!(
+        let data = match (&ds, &views) {
+            (Some(ds), _) => format!(
                 "{} ({} sources; generator: {} views/frame, back views {}, back mapping {}, \
                  frame step {})",
                 cfg.data.display(),
@@ -681,10 +763,38 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
                 gen.back_views,
                 gen.back_mapping.as_str(),
                 gen.frame_step
-            )),
+            ),
+            (None, Some(v)) => format!(
+                "view sets at the flight geometry ({:.1}° centre square of the 70° camera, \
+                 visible-target labels): {}{} ({} sets, {} train / {} val / {} test pictures; \
+                 augmentation {:?})",
+                v.view_fov_deg,
+                cfg.data.display(),
+                cfg.extra_data
+                    .iter()
+                    .map(|d| format!(" + {}", d.display()))
+                    .collect::<String>(),
+                v.sets(),
+                v.train.len(),
+                v.val.len(),
+                v.test.len(),
+                cfg.flight_augment
+            ),
+            (None, None) => String::new(),
+        };
+        c.provenance = Provenance {
+            data: Some(data),
             recipe: Some(format!(
                 "{}; variant {}; {} epochs run{}",
-                r.describe(),
+                if views.is_some() {
+                    r.describe().replace(
+                        "paper (±10% shift, ±15° rotation, ±10% scale)",
+                        "label-true (mirror with the bearing negated; brightness, contrast, \
+                         gamma, tint, glare blob, noise, blur)",
+                    )
+                } else {
+                    r.describe()
+                },
                 net.variant.name(),
                 ck.epochs_done,
                 if early_stopped { " (early stop)" } else { "" }

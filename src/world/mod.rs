@@ -9,6 +9,7 @@
 //! Conventions are the simulator's: x east, y north (cm), z up, yaw in degrees clockwise from
 //! north; a panorama's centre column looks along the yaw.
 
+pub mod family;
 pub mod map;
 pub mod render;
 pub mod texture;
@@ -17,6 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+pub use family::{Condition, Family};
 pub use map::{Cell, Grid, PlanParams, CELL_CM};
 pub use render::{Camera, TELLO_HFOV_DEG};
 use texture::{Material, Style, Tile};
@@ -52,6 +54,9 @@ pub struct WorldParams {
     pub ambiguous: bool,
     /// Soot on walls, 0..1.
     pub soot: f32,
+    /// Smoke or fog: the fraction of a colour kept over 1 m is `exp(-fog_per_m)` (0 = clear).
+    #[serde(default)]
+    pub fog_per_m: f32,
 }
 
 impl WorldParams {
@@ -89,6 +94,7 @@ impl WorldParams {
             } else {
                 0.0
             },
+            fog_per_m: 0.0,
         }
     }
 
@@ -107,6 +113,11 @@ impl WorldParams {
         if !(100.0..=320.0).contains(&self.wall_height_cm) {
             return Err(WorldError::BadParams(
                 "wall height must be 100..=320 cm".into(),
+            ));
+        }
+        if !(self.fog_per_m.is_finite() && (0.0..=5.0).contains(&self.fog_per_m)) {
+            return Err(WorldError::BadParams(
+                "fog must be in 0..=5 per metre".into(),
             ));
         }
         if !(self.brightness.is_finite() && self.brightness > 0.0 && self.brightness < 10.0) {
@@ -254,6 +265,8 @@ impl Path {
 pub struct World {
     /// The seed (0 for hand-made worlds).
     pub seed: u64,
+    /// The family of its floor plan.
+    pub family: Family,
     /// The settings it was made with.
     pub params: WorldParams,
     /// The cells.
@@ -418,6 +431,7 @@ impl World {
             texture_poor: !textured,
             ambiguous: false,
             soot: 0.0,
+            fog_per_m: 0.0,
         };
         let mut r = ChaCha8Rng::seed_from_u64(0);
         let (mut walls, flats) = appearance(&params, &mut r);
@@ -486,6 +500,7 @@ impl World {
         };
         let mut w = World {
             seed,
+            family: Family::Maze,
             params,
             grid,
             appearance,
@@ -613,6 +628,34 @@ impl World {
             return Some(p.heading_at(0.0));
         }
         Some(bearing([x, y], t))
+    }
+
+    /// The visible target from (x, y): the farthest point of the recovery path from there, at
+    /// most `range` cm along it, that a disc of `radius` cm reaches in a straight line without
+    /// touching a wall (the radius shrinks to the pose's own clearance when that is smaller).
+    /// `None` where there is no path.
+    pub fn visible_target(&self, x: f32, y: f32, range: f32, radius: f32) -> Option<[f32; 2]> {
+        let p = self.path_from(x, y)?;
+        let r = radius.min(self.grid.clearance_at(x, y, 4) - 1.0).max(0.5);
+        let mut s = range.min(p.length());
+        while s > Path::STEP {
+            let t = p.point_at(s);
+            if !self.sweep_collides([x, y], t, r) {
+                return Some(t);
+            }
+            s -= Path::STEP;
+        }
+        Some(p.point_at(Path::STEP.min(p.length())))
+    }
+
+    /// Bearing of the visible target relative to a camera at (x, y) looking along `yaw`,
+    /// degrees, positive = to the right (clockwise), in -180..180.
+    pub fn target_bearing(&self, x: f32, y: f32, yaw: f32, range: f32, radius: f32) -> Option<f32> {
+        let t = self.visible_target(x, y, range, radius)?;
+        if (t[0] - x).abs() + (t[1] - y).abs() < 1e-3 {
+            return Some(0.0);
+        }
+        Some(wrap_deg(bearing([x, y], t) - yaw))
     }
 
     /// Floor light level of the cell at (x, y).

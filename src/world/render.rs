@@ -159,15 +159,38 @@ fn shade_column(
     let wall_light =
         0.5 * (w.floor_light(hit.free.0, hit.free.1) + w.ceil_light(hit.free.0, hit.free.1));
     let glare = w.params.glare;
+    let fog = w.params.fog_per_m / 100.0;
+    let fog_colour = [
+        150.0 * w.params.brightness.min(1.0),
+        150.0 * w.params.brightness.min(1.0),
+        145.0 * w.params.brightness.min(1.0),
+    ];
+    let put = |out: &mut [u8], at: usize, c: [f32; 3], dist: f32| {
+        if fog > 0.0 {
+            let k = (-fog * dist).exp();
+            put(
+                out,
+                at,
+                [
+                    c[0] * k + fog_colour[0] * (1.0 - k),
+                    c[1] * k + fog_colour[1] * (1.0 - k),
+                    c[2] * k + fog_colour[2] * (1.0 - k),
+                ],
+            );
+        } else {
+            put(out, at, c);
+        }
+    };
     for (r, &te) in tans.iter().enumerate() {
         let at = offset + r * stride;
+        let slant = (1.0 + te * te).sqrt();
         let zh = z + hit.dist * te;
         if (0.0..=h).contains(&zh) {
             match hit.wall {
                 Some((m, u)) => {
                     let tile = ap.walls.get(m as usize).or_else(|| ap.walls.first());
                     let t = tile.map_or([128; 3], |t| t.wall(u, zh));
-                    put(out, at, lit(t, wall_light));
+                    put(out, at, lit(t, wall_light), hit.dist * slant);
                 }
                 None => {
                     // Daylight through the exit.
@@ -177,7 +200,7 @@ fn shade_column(
                     } else {
                         [150.0, 155.0, 140.0]
                     };
-                    put(out, at, c);
+                    put(out, at, c, hit.dist * slant);
                 }
             }
         } else if te > 0.0 {
@@ -186,9 +209,14 @@ fn shade_column(
             let (i, j) = Grid::cell_of(x, y);
             if w.is_lamp(i, j) {
                 let k = (0.4 + w.params.brightness).min(1.0);
-                put(out, at, [255.0 * k, 250.0 * k, 235.0 * k]);
+                put(out, at, [255.0 * k, 250.0 * k, 235.0 * k], d * slant);
             } else {
-                put(out, at, lit(ap.ceiling.wrap(x, y), w.ceil_light(i, j)));
+                put(
+                    out,
+                    at,
+                    lit(ap.ceiling.wrap(x, y), w.ceil_light(i, j)),
+                    d * slant,
+                );
             }
         } else {
             let d = z / -te;
@@ -208,7 +236,7 @@ fn shade_column(
                     }
                 }
             }
-            put(out, at, c);
+            put(out, at, c, d * slant);
         }
     }
 }

@@ -1,0 +1,188 @@
+//! Training data from view sets (`crate::closedloop::views`): flight-geometry pictures with
+//! visible-target labels, held in memory, shuffled per epoch, with label-true augmentation.
+//! Sets are split by their `split` field (recordings: by world seed hash; collected: train).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::TrainError;
+use crate::closedloop::views::{find_view_sets, FlightAugment, ViewSet};
+use crate::dataset::Batch;
+use crate::model::contract::Normalisation;
+
+/// All view sets of a run.
+#[derive(Debug)]
+pub struct ViewData {
+    sets: Vec<ViewSet>,
+    names: Vec<Arc<str>>,
+    /// (set, picture) of each subset.
+    pub train: Vec<(usize, usize)>,
+    /// See `train`.
+    pub val: Vec<(usize, usize)>,
+    /// See `train`.
+    pub test: Vec<(usize, usize)>,
+    /// Degrees per output unit (the contract's `degrees_scale`).
+    pub scale_deg: f32,
+    /// FOV of the pictures.
+    pub view_fov_deg: f32,
+    /// Input normalisation.
+    pub norm: Normalisation,
+}
+
+impl ViewData {
+    /// Loads every view set found in `dirs` (each a set or a directory of sets).
+    pub fn load(
+        dirs: &[PathBuf],
+        scale_deg: f32,
+        norm: Normalisation,
+    ) -> Result<ViewData, TrainError> {
+        let mut sets = Vec::new();
+        let mut names = Vec::new();
+        for d in dirs {
+            let found = find_view_sets(d);
+            if found.is_empty() {
+                return Err(TrainError::Config(format!(
+                    "{} holds no view set",
+                    d.display()
+                )));
+            }
+            for p in found {
+                let s = ViewSet::load(&p).map_err(|e| TrainError::Config(e.to_string()))?;
+                names.push(Arc::from(p.display().to_string().as_str()));
+                sets.push(s);
+            }
+        }
+        let mut out = ViewData {
+            sets,
+            names,
+            train: Vec::new(),
+            val: Vec::new(),
+            test: Vec::new(),
+            scale_deg,
+            view_fov_deg: 0.0,
+            norm,
+        };
+        for (i, s) in out.sets.iter().enumerate() {
+            let list = match s.meta.split.as_str() {
+                "test" => &mut out.test,
+                "val" => &mut out.val,
+                _ => &mut out.train,
+            };
+            list.extend((0..s.len()).map(|k| (i, k)));
+            out.view_fov_deg = s.meta.view_fov_deg;
+        }
+        if out.val.is_empty() {
+            // No val sets: hold out every tenth train set.
+            let held: Vec<usize> = (0..out.sets.len())
+                .filter(|i| i % 10 == 9 && out.sets[*i].meta.split == "train")
+                .collect();
+            out.train.retain(|(i, _)| !held.contains(i));
+            for i in held {
+                out.val.extend((0..out.sets[i].len()).map(|k| (i, k)));
+            }
+        }
+        // A fixed order that mixes sets, so that a capped validation pass sees many worlds.
+        let mut r = ChaCha8Rng::seed_from_u64(0x7A1);
+        out.val.shuffle(&mut r);
+        if out.train.is_empty() {
+            return Err(TrainError::Config(
+                "the view sets hold no train pictures".into(),
+            ));
+        }
+        Ok(out)
+    }
+
+    /// Number of sets.
+    pub fn sets(&self) -> usize {
+        self.sets.len()
+    }
+
+    /// The normalised label of a bearing: `y = -bearing / scale`, clipped to [-1, 1].
+    pub fn label(&self, bearing_deg: f32) -> f32 {
+        (-bearing_deg / self.scale_deg).clamp(-1.0, 1.0)
+    }
+
+    /// One batch of the given pictures, augmented with `aug` and `rng`.
+    pub fn batch(
+        &self,
+        items: &[(usize, usize)],
+        aug: FlightAugment,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Batch> {
+        let mut data = Vec::new();
+        let mut labels = Vec::new();
+        let mut theta = Vec::new();
+        let mut ids = Vec::new();
+        let mut side = 0;
+        for &(si, k) in items {
+            let set = self.sets.get(si)?;
+            let (Some(px), Some(rec)) = (set.picture(k), set.meta.records.get(k)) else {
+                continue;
+            };
+            side = set.meta.side;
+            let mut img = px.to_vec();
+            let b = aug.apply(&mut img, side, rec.bearing_deg, rng);
+            for c in 0..3 {
+                data.extend(
+                    img.iter()
+                        .skip(c)
+                        .step_by(3)
+                        .map(|&v| self.norm.apply(f32::from(v))),
+                );
+            }
+            let y = self.label(b);
+            labels.push(y);
+            theta.push(90.0 + self.scale_deg * y);
+            ids.push(self.names[si].clone());
+        }
+        if labels.is_empty() {
+            return None;
+        }
+        Some(Batch {
+            n: labels.len(),
+            c: 3,
+            h: side,
+            w: side,
+            data,
+            labels,
+            theta_deg: theta,
+            scenarios: ids.clone(),
+            source_ids: ids,
+        })
+    }
+
+    /// The training batches of one epoch, shuffled by `(seed, epoch)`.
+    pub fn epoch<'a>(
+        &'a self,
+        seed: u64,
+        epoch: u64,
+        batch: usize,
+        aug: FlightAugment,
+    ) -> impl Iterator<Item = Batch> + 'a {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut order = self.train.clone();
+        order.shuffle(&mut rng);
+        let chunks: Vec<Vec<(usize, usize)>> =
+            order.chunks(batch.max(1)).map(<[_]>::to_vec).collect();
+        chunks
+            .into_iter()
+            .filter_map(move |c| self.batch(&c, aug, &mut rng))
+    }
+
+    /// Batches of 32 over `items`, not augmented, in order.
+    pub fn fixed<'a>(
+        &'a self,
+        items: &'a [(usize, usize)],
+        max: usize,
+    ) -> impl Iterator<Item = Batch> + 'a {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let n = items.len().min(max);
+        items[..n]
+            .chunks(32)
+            .filter_map(move |c| self.batch(c, FlightAugment::OFF, &mut rng))
+    }
+}
