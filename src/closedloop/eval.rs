@@ -248,7 +248,9 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
     let d = 1.0 + z * z / n;
     let c = (p + z * z / (2.0 * n)) / d;
     let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
-    [(c - h).max(0.0), (c + h).min(1.0)]
+    let lo = if k == 0 { 0.0 } else { (c - h).max(0.0) };
+    let hi = if k as f64 >= n { 1.0 } else { (c + h).min(1.0) };
+    [lo, hi]
 }
 
 /// The oracle's heading at (x, y, yaw): `90 - bearing` of the visible target (the same target
@@ -733,12 +735,12 @@ mod tests {
     fn wilson_interval_matches_the_formula() {
         let [lo, hi] = wilson95(90, 100);
         assert!(
-            (lo - 0.8164).abs() < 1e-3 && (hi - 0.9355).abs() < 1e-3,
+            (lo - 0.8256).abs() < 1e-3 && (hi - 0.9448).abs() < 1e-3,
             "{lo} {hi}"
         );
         let [lo, hi] = wilson95(2, 20);
         assert!(
-            (lo - 0.0279).abs() < 1e-3 && (hi - 0.3010).abs() < 1e-3,
+            (lo - 0.0279).abs() < 1e-3 && (100.0 * hi - 30.10).abs() < 0.1,
             "{lo} {hi}"
         );
         assert_eq!(wilson95(0, 0), [0.0, 1.0]);

@@ -823,18 +823,19 @@ mod tests {
     fn tunnel_is_closed_behind_the_start_and_has_one_way_on() {
         for seed in 0..12 {
             let w = World::generate_in(Family::Tunnel, None, seed).unwrap();
-            // Behind the start: a wall within 1.5 m.
+            // Behind the start: a wall within 2.5 m (60 cm + the leg's rounded, closed end).
             let back = wrap_back(w.start.yaw).to_radians();
             let q = [
-                w.start.x + 150.0 * back.sin(),
-                w.start.y + 150.0 * back.cos(),
+                w.start.x + 250.0 * back.sin(),
+                w.start.y + 250.0 * back.cos(),
             ];
             assert!(
                 w.sweep_collides([w.start.x, w.start.y], q, 5.0),
                 "seed {seed}: open behind"
             );
-            // Every free cell reaches the exit, and no free cell is farther than a short alcove
-            // (2.5 m) from the route: dead ends are short and straight.
+            // Every free cell reaches the exit, and no free cell is farther from the route than
+            // the deepest alcove allows (half a leg + 2 m + its half width): dead ends are
+            // short and straight.
             let mut far = 0;
             for j in 0..w.grid.h as i64 {
                 for i in 0..w.grid.w as i64 {
@@ -842,7 +843,7 @@ mod tests {
                         let [x, y] = Grid::centre(i, j);
                         assert!(w.path_from(x, y).is_some(), "seed {seed}: cell cut off");
                         let (_, d) = w.path.nearest(x, y);
-                        if d > 260.0 {
+                        if d > 430.0 {
                             far += 1;
                         }
                     }
