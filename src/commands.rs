@@ -1004,7 +1004,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
             eprintln!(
                 "training {} seed {seed}: {}",
                 variant.name(),
-                recipe.describe()
+                recipe.describe_for(crate::closedloop::views::has_view_sets(&cfg.data))
             );
             let s = crate::train::train(&cfg, &mut |line| eprintln!("{line}"))
                 .with_context(|| format!("training {} seed {seed}", variant.name()))?;

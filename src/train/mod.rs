@@ -61,6 +61,8 @@ impl TrainError {
     }
 }
 
+const PAPER_AUGMENT: &str = "paper (±10% shift, ±15° rotation, ±10% scale)";
+
 /// The optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -153,12 +155,21 @@ impl Recipe {
                 Some(p) => format!("early stopping patience {p}"),
                 None => "no early stopping".into(),
             },
-            if self.augment {
-                "paper (±10% shift, ±15° rotation, ±10% scale)"
-            } else {
-                "off"
-            }
+            if self.augment { PAPER_AUGMENT } else { "off" }
         )
+    }
+
+    /// [`Recipe::describe`] for a run on view sets, whose augmentation is the label-true one.
+    pub fn describe_for(&self, view_sets: bool) -> String {
+        if view_sets {
+            self.describe().replace(
+                PAPER_AUGMENT,
+                "label-true (mirror with the bearing negated; brightness, contrast, gamma, tint, \
+                 glare blob, noise, blur)",
+            )
+        } else {
+            self.describe()
+        }
     }
 }
 

@@ -786,15 +786,7 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             data: Some(data),
             recipe: Some(format!(
                 "{}; variant {}; {} epochs run{}",
-                if views.is_some() {
-                    r.describe().replace(
-                        "paper (±10% shift, ±15° rotation, ±10% scale)",
-                        "label-true (mirror with the bearing negated; brightness, contrast, \
-                         gamma, tint, glare blob, noise, blur)",
-                    )
-                } else {
-                    r.describe()
-                },
+                r.describe_for(views.is_some()),
                 net.variant.name(),
                 ck.epochs_done,
                 if early_stopped { " (early stop)" } else { "" }
