@@ -265,23 +265,11 @@ pub fn crash_place(w: &World, x: f32, y: f32) -> &'static str {
     use crate::world::{Cell, Grid};
     let (ci, cj) = Grid::cell_of(x, y);
     let door = (w.appearance.walls.len().saturating_sub(1)) as u8;
-    let mut walls = 0usize;
-    let mut door_cells = 0usize;
-    for j in cj - 3..=cj + 3 {
-        for i in ci - 3..=ci + 3 {
-            match w.grid.get(i, j) {
-                Some(Cell::Wall(m)) => {
-                    walls += 1;
-                    if m == door && w.family != Family::Maze {
-                        door_cells += 1;
-                    }
-                }
-                None => walls += 1,
-                _ => {}
-            }
-        }
-    }
-    if door_cells > 0 {
+    // Door material near the crash (the maze reuses that style for ordinary walls).
+    let doorway = w.family != Family::Maze
+        && (cj - 3..=cj + 3)
+            .any(|j| (ci - 3..=ci + 3).any(|i| w.grid.get(i, j) == Some(Cell::Wall(door))));
+    if doorway {
         return "doorway";
     }
     // A pillar or box: a small wall blob with free cells all around it.
@@ -299,7 +287,6 @@ pub fn crash_place(w: &World, x: f32, y: f32) -> &'static str {
     let Some(p) = w.path_from(x, y) else {
         return "dead-end";
     };
-    let _ = walls;
     // Turning of the route within 1.5 m ahead.
     let h0 = p.heading_at(0.0);
     let h1 = p.heading_at(150.0f32.min(p.length()));

@@ -470,7 +470,7 @@ mod tests {
 
     #[test]
     fn target_is_visible_around_a_bend() {
-        // The corridor turns east: from before the corner the target stops at what is visible.
+        // All along a tunnel's route, bends included, the target is never behind a wall.
         let w = World::generate_in(Family::Tunnel, None, 3).unwrap();
         let mut s = 0.0;
         while s < w.path.length() {

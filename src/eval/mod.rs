@@ -291,6 +291,41 @@ fn plot_name(model: &std::path::Path) -> String {
     }
 }
 
+/// Predictions and targets of one evaluation, overall and per scenario.
+struct Scored {
+    pred: Vec<f32>,
+    target: Vec<f32>,
+    by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)>,
+    skipped: Vec<Skipped>,
+}
+
+impl Scored {
+    /// The metrics, the scatter plot (when asked for) and the report.
+    fn report(
+        self,
+        cfg: &EvalConfig,
+        model: &Path,
+        data: &Path,
+        architecture: Option<String>,
+    ) -> Result<EvalReport, EvalError> {
+        let scatter = write_scatter(cfg, model, &self.pred, &self.target)?;
+        Ok(EvalReport {
+            model: model.to_path_buf(),
+            architecture,
+            data: data.to_path_buf(),
+            overall: regression_metrics(&self.pred, &self.target),
+            class3: class_metrics(&self.pred, &self.target, cfg.beta_deg),
+            per_scenario: self
+                .by_scn
+                .into_iter()
+                .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
+                .collect(),
+            scatter,
+            skipped: self.skipped,
+        })
+    }
+}
+
 /// The scatter plot of `cfg.plots`, if asked for.
 fn write_scatter(
     cfg: &EvalConfig,
@@ -365,20 +400,13 @@ fn evaluate_views(model: &Path, data: &Path, cfg: &EvalConfig) -> Result<EvalRep
             data.display()
         )));
     }
-    let scatter = write_scatter(cfg, model, &pred, &target)?;
-    Ok(EvalReport {
-        model: model.to_path_buf(),
-        architecture: c.architecture.clone(),
-        data: data.to_path_buf(),
-        overall: regression_metrics(&pred, &target),
-        class3: class_metrics(&pred, &target, cfg.beta_deg),
-        per_scenario: by_scn
-            .into_iter()
-            .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
-            .collect(),
-        scatter,
+    let scored = Scored {
+        pred,
+        target,
+        by_scn,
         skipped,
-    })
+    };
+    scored.report(cfg, model, data, c.architecture.clone())
 }
 
 /// Runs `model` over the test split of `data`.
@@ -419,20 +447,13 @@ pub fn evaluate_model(
             if cfg.include_manual { "" } else { "drone " }
         )));
     }
-    let scatter = write_scatter(cfg, model, &pred, &target)?;
-    Ok(EvalReport {
-        model: model.into(),
-        architecture: m.contract().contract.architecture.clone(),
-        data: data.into(),
-        overall: regression_metrics(&pred, &target),
-        class3: class_metrics(&pred, &target, cfg.beta_deg),
-        per_scenario: by_scn
-            .into_iter()
-            .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
-            .collect(),
-        scatter,
+    let scored = Scored {
+        pred,
+        target,
+        by_scn,
         skipped,
-    })
+    };
+    scored.report(cfg, model, data, m.contract().contract.architecture.clone())
 }
 
 /// One model's report as Markdown.
