@@ -6,12 +6,27 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
+/// The commit this binary was built from (`git rev-parse`, or `unknown` outside a checkout).
+pub const BUILD_COMMIT: &str = env!("TELLO_YAW_COMMIT");
+
+/// `--version`: crate version, build commit and the sha256 of the built-in model.
+pub fn version_line() -> &'static str {
+    static LINE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    LINE.get_or_init(|| {
+        format!(
+            "{} (commit {BUILD_COMMIT}, built-in model sha256 {})",
+            env!("CARGO_PKG_VERSION"),
+            crate::model::contract::sha256_hex(crate::model::contract::BUILT_IN_ONNX)
+        )
+    })
+}
+
 /// Fly a DJI/Ryze Tello with a learned vision yaw controller.
 ///
 /// Safety: a real flight needs a clear space and a person ready to press `l` (land) or `!!`
 /// (emergency). Tests and the demo only ever talk to the simulator on 127.0.0.1.
 #[derive(Debug, Parser)]
-#[command(name = "tello-yaw", version, about, long_about = None, propagate_version = true)]
+#[command(name = "tello-yaw", version = version_line(), about, long_about = None, propagate_version = true)]
 pub struct Cli {
     /// Log filter for diagnostics (e.g. `info`, `tello_yaw=debug`); also RUST_LOG.
     #[arg(long, global = true, default_value = "info")]
@@ -19,6 +34,12 @@ pub struct Cli {
     /// Diagnostics file while the terminal UI runs (default ./tello-yaw.log).
     #[arg(long, global = true)]
     pub log_file: Option<PathBuf>,
+    /// Settings file for `fly` and `demo` (default ./tello-yaw.toml, then
+    /// tello-yaw/tello-yaw.toml in the user's config directory). Keys are the long option
+    /// names: gain, deadband, max-yaw, speed, rc-hz, drone, model, record. The command line
+    /// and TELLO_YAW_* variables override it.
+    #[arg(long, global = true, value_name = "PATH")]
+    pub config: Option<PathBuf>,
     /// The subcommand.
     #[command(subcommand)]
     pub command: Cmd,
@@ -67,6 +88,20 @@ pub enum Cmd {
     /// Evaluate models on a dataset's test split (paper metrics, confusion matrix, scatter plot,
     /// Table II for several models).
     Eval(EvalArgs),
+    /// Print a shell completion script: `tello-yaw completions bash > ~/.local/share/bash-completion/completions/tello-yaw`.
+    Completions {
+        /// The shell.
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (roff): `tello-yaw manpage > tello-yaw.1; man ./tello-yaw.1`.
+    Manpage,
+    /// Print the effective flight settings (`fly` with no flags) and where each came from:
+    /// default, settings file, or TELLO_YAW_* environment variable.
+    Config {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// `tello-yaw world ...`.
@@ -303,10 +338,11 @@ pub struct EvalArgs {
 /// `tello-yaw model ...`.
 #[derive(Debug, Subcommand)]
 pub enum ModelCmd {
-    /// Validate a model (ONNX + sidecar) and print its contract.
+    /// Validate a model (ONNX + sidecar) and print its contract and where it came from.
     Check {
-        /// The ONNX file.
-        path: PathBuf,
+        /// The ONNX file (`built-in` for the model compiled into the binary). Default: the
+        /// model `fly` would use (see `--model`).
+        path: Option<PathBuf>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -457,29 +493,29 @@ pub struct FlightArgs {
     #[command(flatten)]
     pub model: ModelArg,
     /// Constant forward stick in Auto (0..=100).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, env = "TELLO_YAW_SPEED", default_value_t = 20)]
     pub speed: i8,
     /// Proportional gain, rc units per degree of heading error.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, env = "TELLO_YAW_GAIN", default_value_t = 1.0)]
     pub gain: f32,
     /// Heading errors below this many degrees count as 0.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, env = "TELLO_YAW_DEADBAND", default_value_t = 3.0)]
     pub deadband: f32,
     /// Largest |rc yaw|.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, env = "TELLO_YAW_MAX_YAW", default_value_t = 60)]
     pub max_yaw: i8,
     /// Skip H.264's deblocking filter and scale with fast bilinear: lower latency, pictures that
     /// differ slightly from the reference decoder's (see docs/PERFORMANCE.md).
     #[arg(long)]
     pub fast_decode: bool,
     /// Fixed rc rate, Hz (in Auto every new prediction is also sent at once).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, env = "TELLO_YAW_RC_HZ", default_value_t = 30.0)]
     pub rc_hz: f64,
     /// Land after this many seconds in the air.
     #[arg(long)]
     pub max_flight: Option<f64>,
     /// Write the flight log (JSONL) to `DIR/flight-TIME.jsonl` (and the raw video as `.h264`).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", env = "TELLO_YAW_RECORD")]
     pub record: Option<PathBuf>,
     /// No terminal UI: connect, take off, Auto for SECS, land, print a JSON summary.
     #[arg(long)]
@@ -532,7 +568,7 @@ pub struct DemoArgs {
 #[derive(Debug, Clone, Args)]
 pub struct DroneArgs {
     /// The drone's command address. Use `127.0.0.1:PORT` for the simulator.
-    #[arg(long, default_value = "192.168.10.1:8889")]
+    #[arg(long, env = "TELLO_YAW_DRONE", default_value = "192.168.10.1:8889")]
     pub drone: SocketAddr,
     /// Local command socket. A real drone keeps replying to the first endpoint it saw, so this
     /// is a fixed port by default.
@@ -607,8 +643,8 @@ pub struct InfoArgs {
 /// Used by subcommands that take a path to a model.
 #[derive(Debug, Clone, Args)]
 pub struct ModelArg {
-    /// ONNX model (with a JSON sidecar of the same stem). Default: models/yaw.onnx, or the
-    /// untrained placeholder models/yaw-untrained.onnx while no trained model is there.
-    #[arg(long)]
+    /// ONNX model (with a JSON sidecar of the same stem), or `built-in`. Default:
+    /// $TELLO_YAW_MODEL, else ./models/yaw.onnx, else the model built into this binary.
+    #[arg(long, env = "TELLO_YAW_MODEL")]
     pub model: Option<PathBuf>,
 }

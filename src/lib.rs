@@ -37,6 +37,7 @@ pub mod link;
 pub mod model;
 pub mod pano;
 pub mod replay;
+pub mod settings;
 pub mod sim;
 pub mod tello;
 #[cfg(feature = "train")]

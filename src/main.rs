@@ -3,11 +3,20 @@
 
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches};
 use tello_yaw::cli::{Cli, Cmd, ModelCmd};
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let mut cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
+    // Settings file below the command line and the environment (bad file: exit 2, like clap).
+    if let Err(e) = tello_yaw::commands::apply_settings(&mut cli, &matches) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -61,11 +70,14 @@ fn main() -> ExitCode {
         Cmd::SimEval(a) => tello_yaw::commands::sim_eval(a),
         Cmd::Train(a) => tello_yaw::commands::train(a),
         Cmd::Eval(a) => tello_yaw::commands::eval(a),
+        Cmd::Completions { shell } => tello_yaw::commands::completions(shell),
+        Cmd::Manpage => tello_yaw::commands::manpage(),
+        Cmd::Config { json } => tello_yaw::commands::config(cli.config.as_deref(), json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", tello_yaw::commands::error_text(&e));
             ExitCode::from(1)
         }
     }

@@ -45,10 +45,8 @@ pub enum ReplayError {
     #[error(transparent)]
     Record(#[from] crate::video::record::RecordError),
     /// Nothing decodable in it.
-    #[error(
-        "{0}: no frame could be decoded (not an H.264 stream, or truncated before the first IDR)"
-    )]
-    NothingDecoded(PathBuf),
+    #[error("{0}: no frame could be decoded: {1}")]
+    NothingDecoded(PathBuf, String),
     /// The model failed to load.
     #[error(transparent)]
     Model(#[from] crate::model::ModelError),
@@ -337,7 +335,12 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     report.width = w;
     report.height = h;
     if report.frames_decoded == 0 {
-        return Err(ReplayError::NothingDecoded(cfg.file.clone()));
+        let contents =
+            crate::video::annexb::StreamContents::of(units.iter().map(|u| u.data.as_slice()));
+        return Err(ReplayError::NothingDecoded(
+            cfg.file.clone(),
+            contents.why_undecodable(),
+        ));
     }
     report.wall_s = start.elapsed().as_secs_f64();
     report.fps = report.frames_decoded as f64 / report.wall_s.max(1e-9);

@@ -111,6 +111,19 @@ pub struct FlightSummary {
     pub error: Option<String>,
     /// Damaged (concealed) pictures among the decoded frames.
     pub frames_damaged: u64,
+    /// The model flown (`built-in:yaw.onnx` for the one compiled into the binary).
+    pub model: String,
+    /// Its sha256.
+    pub model_sha256: String,
+    /// Video datagrams the kernel dropped for a full receive buffer on our video socket
+    /// (Linux `SO_RXQ_OVFL`; also in `link`).
+    pub video_socket_drops: u64,
+    /// The video socket's receive buffer as granted.
+    pub video_socket: Option<crate::link::VideoSocketInfo>,
+    /// System-wide UDP `RcvbufErrors` (`/proc/net/snmp`) when the flight started...
+    pub udp_rcvbuf_errors_before: Option<u64>,
+    /// ...and when it ended (other programs' sockets count too).
+    pub udp_rcvbuf_errors_after: Option<u64>,
 }
 
 /// Flight phase as the client knows it.
@@ -205,6 +218,8 @@ pub async fn fly_report(
     let mut model = YawModel::load(&cfg.model)
         .with_context(|| format!("loading model {}", cfg.model.display()))?;
     let trained = model.contract().contract.trained;
+    let model_name = model.contract().onnx_path.display().to_string();
+    let model_sha256 = model.contract().sha256.clone();
     let model_warnings = model.contract().warnings.clone();
     for w in &model_warnings {
         tracing::warn!("model: {w}");
@@ -281,6 +296,7 @@ pub async fn fly_report(
             let _ = sender.submit(au);
         }
     });
+    let udp_rcvbuf_errors_before = crate::link::video_rx::kernel_udp_rcvbuf_errors();
     let link = Link::start(cfg.link.clone(), Some(sink))
         .await
         .context("opening the UDP link")?;
@@ -379,7 +395,11 @@ pub async fn fly_report(
     };
 
     // SDK mode and video.
-    let mut summary = FlightSummary::default();
+    let mut summary = FlightSummary {
+        model: model_name,
+        model_sha256,
+        ..FlightSummary::default()
+    };
     let setup = async {
         link.enter_sdk(cfg.link.connect_attempts)
             .await
@@ -481,6 +501,10 @@ pub async fn fly_report(
     summary.latency_samples = latencies.len();
     summary.link = link.counters();
     summary.rc_sent = summary.link.session.rc_sent;
+    summary.video_socket_drops = summary.link.video_socket_drops;
+    summary.video_socket = link.video_socket();
+    summary.udp_rcvbuf_errors_before = udp_rcvbuf_errors_before;
+    summary.udp_rcvbuf_errors_after = crate::link::video_rx::kernel_udp_rcvbuf_errors();
     summary.peak_rss_mb = peak_rss_mb();
     summary.log = writer.as_ref().map(|w| w.path().display().to_string());
     log.log(Record::Summary {
@@ -891,7 +915,18 @@ impl ControlLoop {
             }
         };
         let inp = self.inputs(auto_rc);
+        let was_auto = self.arbiter.auto_engaged();
         let r = self.arbiter.request(now, req, &inp);
+        if was_auto
+            && matches!(req, Request::Sticks(_))
+            && r.is_ok()
+            && !self.arbiter.auto_engaged()
+        {
+            self.say(
+                crate::ui::view::LogLevel::Warn,
+                "override: a stick key took control from the network".into(),
+            );
+        }
         self.log.log(Record::Key {
             t_us: micros(self.t0, now),
             action: format!("{req:?}"),
@@ -930,6 +965,7 @@ impl ControlLoop {
         let mut takeoff_attempts = 0u32;
         let mut auto_since: Option<Instant> = None;
         let mut link_alarm = false;
+        let mut shown_mode = (Mode::Manual, None);
         loop {
             let wake = tokio::time::Instant::from_std(next_tick);
             tokio::select! {
@@ -981,6 +1017,10 @@ impl ControlLoop {
             }
             let inp = self.inputs(auto_rc);
             let d = self.arbiter.tick(t, &inp);
+            if let Some((level, text)) = mode_note(shown_mode, (d.mode, d.hold)) {
+                self.say(level, text);
+            }
+            shown_mode = (d.mode, d.hold);
             let sent_at = now();
             if let Err(e) = self.link.rc(d.rc) {
                 tracing::warn!(%e, "rc not sent");
@@ -1153,5 +1193,71 @@ impl ControlLoop {
             log: self.lines.clone(),
         };
         let _ = self.status.send(Some(s));
+    }
+}
+
+/// The log pane's line for a change of the arbiter's mode or hold reason, if it is one.
+fn mode_note(
+    before: (Mode, Option<crate::control::HoldReason>),
+    after: (Mode, Option<crate::control::HoldReason>),
+) -> Option<(crate::ui::view::LogLevel, String)> {
+    use crate::ui::view::LogLevel;
+    if before == after {
+        return None;
+    }
+    Some(match after {
+        (Mode::Auto, _) if before.0 == Mode::Hold => (LogLevel::Info, "Auto resumed".into()),
+        (Mode::Auto, _) => (LogLevel::Info, "Auto on: the network steers yaw".into()),
+        (Mode::Hold, Some(why)) => (LogLevel::Warn, format!("hold: {}, hovering", why.text())),
+        (Mode::Hold, None) => (LogLevel::Warn, "hold: hovering".into()),
+        (Mode::Manual, _) if matches!(before.0, Mode::Auto | Mode::Hold) => {
+            (LogLevel::Info, "Auto off: manual control".into())
+        }
+        // Manual with a lost link, or back from it: the link alarm says so.
+        (Mode::Manual, _) => return None,
+        (Mode::Landing, _) => (LogLevel::Info, "landing".into()),
+        (Mode::Emergency, _) => (LogLevel::Error, "EMERGENCY: motors cut".into()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::HoldReason;
+
+    #[test]
+    fn mode_changes_are_told_once() {
+        let manual = (Mode::Manual, None);
+        let auto = (Mode::Auto, None);
+        let hold = (Mode::Hold, Some(HoldReason::NoVideo));
+        let text = |b, a| mode_note(b, a).map(|(_, t)| t);
+        assert_eq!(text(manual, manual), None);
+        assert_eq!(text(auto, auto), None);
+        assert_eq!(
+            text(manual, auto).as_deref(),
+            Some("Auto on: the network steers yaw")
+        );
+        assert_eq!(
+            text(auto, hold).as_deref(),
+            Some("hold: no video, hovering")
+        );
+        assert_eq!(
+            text(hold, (Mode::Hold, Some(HoldReason::LinkLost))).as_deref(),
+            Some("hold: link lost, hovering")
+        );
+        assert_eq!(text(hold, auto).as_deref(), Some("Auto resumed"));
+        assert_eq!(
+            text(auto, manual).as_deref(),
+            Some("Auto off: manual control")
+        );
+        assert_eq!(
+            text(manual, (Mode::Manual, Some(HoldReason::LinkLost))),
+            None
+        );
+        assert_eq!(
+            text(auto, (Mode::Landing, None)).as_deref(),
+            Some("landing")
+        );
+        assert!(text(auto, (Mode::Emergency, None)).is_some_and(|t| t.contains("EMERGENCY")));
     }
 }

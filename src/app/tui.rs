@@ -160,6 +160,7 @@ fn build_view(inp: &UiInputs) -> View {
             frames_decoded: vs.frames,
             decode_errors: vs.decode_errors,
             damaged: vs.damaged,
+            socket_drops: c.video_socket_drops,
         };
         if let Some(p) = &f.preview {
             v.picture = Some(Picture {

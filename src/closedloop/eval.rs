@@ -547,6 +547,15 @@ type WorkerOut = (Vec<(usize, FlightRow)>, Option<ViewSet>);
 
 /// Flies `cfg.starts` flights in each of `cfg.worlds` worlds, on `cfg.threads` threads.
 pub fn run(cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
+    run_with_progress(cfg, &|_, _| {})
+}
+
+/// [`run`], calling `progress(flights done, flights in all)` after each flight (from the worker
+/// threads).
+pub fn run_with_progress(
+    cfg: &EvalConfig,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<EvalReport, EvalError> {
     if cfg.worlds == 0 || cfg.worlds > 10_000 || cfg.starts == 0 {
         return Err(EvalError::Bad(
             "worlds must be 1..=10000 and starts >= 1".into(),
@@ -590,6 +599,7 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
     }
     let threads = cfg.threads.clamp(1, 16).min(starts.len());
     let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
     let work = || -> Result<WorkerOut, EvalError> {
         let mut model = match &cfg.policy {
             Policy::Model(p) => Some(YawModel::load(p)?),
@@ -609,6 +619,8 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
             let Some(st) = starts.get(i) else { break };
             let w = &worlds[st.world];
             out.push((i, fly_one(w, cfg, &mut model, *st, &mut collect)?));
+            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(d, starts.len());
         }
         Ok((out, collect))
     };

@@ -56,6 +56,14 @@ impl fmt::Display for CheckReport {
             )?;
         }
         writeln!(f, "model      {}", l.onnx_path.display())?;
+        writeln!(
+            f,
+            "source     {}",
+            match l.source {
+                contract::ModelSource::File => "file",
+                contract::ModelSource::BuiltIn => "built-in (compiled into this binary)",
+            }
+        )?;
         match &l.sidecar_path {
             Some(p) => writeln!(f, "sidecar    {}", p.display())?,
             None => writeln!(f, "sidecar    (none: paper defaults)")?,

@@ -238,10 +238,41 @@ impl ModelContract {
     }
 }
 
+/// The name under which the model compiled into the binary is passed around where a model
+/// path goes (`--model built-in` also selects it).
+pub const BUILT_IN: &str = "built-in:yaw.onnx";
+/// The default model (`models/yaw.onnx` at build time), compiled into the binary so that a
+/// copied or installed binary flies without the checkout.
+pub static BUILT_IN_ONNX: &[u8] = include_bytes!("../../models/yaw.onnx");
+/// Its sidecar (`models/yaw.json` at build time).
+pub static BUILT_IN_SIDECAR: &str = include_str!("../../models/yaw.json");
+
+/// Whether `path` names the built-in model (`built-in:yaw.onnx`, or `built-in` as typed).
+pub fn is_built_in(path: &Path) -> bool {
+    path == Path::new(BUILT_IN) || path == Path::new("built-in")
+}
+
+/// The path that names the built-in model.
+pub fn built_in_path() -> PathBuf {
+    PathBuf::from(BUILT_IN)
+}
+
+/// Where a loaded model came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelSource {
+    /// An ONNX file (and its sidecar) on disk.
+    File,
+    /// The model compiled into this binary.
+    BuiltIn,
+}
+
 /// A validated model file: its bytes' hash, its contract and any warnings.
 #[derive(Debug, Clone, Serialize)]
 pub struct LoadedContract {
-    /// The ONNX file.
+    /// File or built in.
+    pub source: ModelSource,
+    /// The ONNX file (`built-in:yaw.onnx` for the built-in model).
     pub onnx_path: PathBuf,
     /// The sidecar, if there was one.
     pub sidecar_path: Option<PathBuf>,
@@ -272,8 +303,19 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 
 /// Reads and validates a model file and its sidecar. Returns the bytes (so the runtime parses
 /// exactly what was hashed) and the contract.
+/// [`is_built_in`] paths load the model compiled into the binary.
 pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
-    let bytes = std::fs::read(onnx_path).map_err(|e| ModelError::io(onnx_path, e))?;
+    let built_in = is_built_in(onnx_path);
+    let onnx_path = if built_in {
+        Path::new(BUILT_IN)
+    } else {
+        onnx_path
+    };
+    let bytes = if built_in {
+        BUILT_IN_ONNX.to_vec()
+    } else {
+        std::fs::read(onnx_path).map_err(|e| ModelError::io(onnx_path, e))?
+    };
     let sha = sha256_hex(&bytes);
     let graph = onnx::inspect(&bytes).map_err(|reason| ModelError::NotOnnx {
         path: onnx_path.into(),
@@ -281,7 +323,12 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
     })?;
     let side = sidecar_path(onnx_path);
     let mut warnings = Vec::new();
-    let (contract, sidecar) = match std::fs::read_to_string(&side) {
+    let sidecar_text = if built_in {
+        Ok(BUILT_IN_SIDECAR.to_string())
+    } else {
+        std::fs::read_to_string(&side)
+    };
+    let (contract, sidecar) = match sidecar_text {
         Ok(text) => (ModelContract::from_json(&side, &text)?, Some(side)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             warnings.push(format!(
@@ -318,6 +365,11 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
         warnings.push(w.clone());
     }
     let loaded = LoadedContract {
+        source: if built_in {
+            ModelSource::BuiltIn
+        } else {
+            ModelSource::File
+        },
         onnx_path: onnx_path.into(),
         sidecar_path: sidecar,
         contract,
@@ -526,5 +578,26 @@ mod tests {
             load(Path::new("/nonexistent/yaw.onnx")),
             Err(ModelError::Io { .. })
         ));
+    }
+
+    #[test]
+    fn built_in_model_is_the_shipped_default_and_needs_no_file() {
+        let (bytes, c) = load(&built_in_path()).unwrap();
+        assert_eq!(c.source, ModelSource::BuiltIn);
+        assert!(
+            c.contract.trained,
+            "the built-in model is the trained default"
+        );
+        let on_disk = std::fs::read(shipped().with_file_name("yaw.onnx")).unwrap();
+        assert_eq!(bytes, on_disk, "built-in bytes are models/yaw.onnx");
+        assert_eq!(c.sha256, sha256_hex(&on_disk));
+        // `built-in` as typed on the command line names it too; a file path does not.
+        assert!(is_built_in(Path::new("built-in")));
+        assert!(!is_built_in(Path::new("models/yaw.onnx")));
+        let (_, f) = load(&shipped().with_file_name("yaw.onnx")).unwrap();
+        assert_eq!(f.source, ModelSource::File);
+        let json = serde_json::to_value(&c).unwrap();
+        assert_eq!(json["source"], "built-in");
+        assert_eq!(serde_json::to_value(&f).unwrap()["source"], "file");
     }
 }

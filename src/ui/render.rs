@@ -558,8 +558,8 @@ fn render_panel(buf: &mut Buffer, area: Rect, view: &View) {
         v.drops
     )));
     lines.push(Line::raw(format!(
-        "  frames {}  err {}  damaged {}",
-        v.frames_decoded, v.decode_errors, v.damaged
+        "  frames {} err {} dmg {} lost {}",
+        v.frames_decoded, v.decode_errors, v.damaged, v.socket_drops
     )));
     let l = &view.link;
     lines.push(Line::from(vec![
@@ -803,6 +803,7 @@ mod tests {
             frames_decoded: 1234,
             decode_errors: 1,
             damaged: 0,
+            socket_drops: 0,
         };
         v.recording = Some("rec/2024-flight.jsonl".into());
         v.log.push(LogLine::new(LogLevel::Info, "auto engaged"));

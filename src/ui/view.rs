@@ -135,6 +135,8 @@ pub struct VideoStats {
     pub decode_errors: u64,
     /// Damaged (concealed) pictures shown and used anyway.
     pub damaged: u64,
+    /// Video datagrams the kernel dropped at our socket (full receive buffer).
+    pub socket_drops: u64,
 }
 
 /// A small RGB picture (e.g. 160x120), row-major, 3 bytes per pixel.

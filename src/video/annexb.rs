@@ -529,6 +529,69 @@ impl<T: Copy> Reassembler<T> {
     }
 }
 
+/// What an Annex-B stream carries, to tell a user why nothing in it decodes.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct StreamContents {
+    /// NAL units found.
+    pub nal_units: usize,
+    /// Sequence parameter sets (type 7).
+    pub sps: usize,
+    /// Picture parameter sets (type 8).
+    pub pps: usize,
+    /// IDR slices (type 5): keyframes.
+    pub idr: usize,
+    /// Non-IDR slices (type 1).
+    pub slices: usize,
+}
+
+impl StreamContents {
+    /// Counts the NAL units of each buffer.
+    pub fn of<'a>(buffers: impl IntoIterator<Item = &'a [u8]>) -> Self {
+        let mut c = StreamContents::default();
+        for b in buffers {
+            for n in nal_units(b) {
+                c.nal_units += 1;
+                match n.kind() {
+                    1 => c.slices += 1,
+                    5 => c.idr += 1,
+                    7 => c.sps += 1,
+                    8 => c.pps += 1,
+                    _ => {}
+                }
+            }
+        }
+        c
+    }
+
+    /// Why a decoder gets no picture out of such a stream, in words.
+    #[must_use]
+    pub fn why_undecodable(&self) -> String {
+        if self.nal_units == 0 {
+            "not an H.264 stream (no Annex-B start codes)".into()
+        } else if self.sps == 0 || self.pps == 0 {
+            format!(
+                "H.264 without parameter sets (no SPS/PPS; {} slices, {} of them keyframes): a \
+                 fragment cut from inside a stream; keep the part from a keyframe that carries \
+                 SPS and PPS",
+                self.slices + self.idr,
+                self.idr
+            )
+        } else if self.idr == 0 {
+            format!(
+                "H.264 with parameter sets but no keyframe (IDR; {} predicted slices only): \
+                 nothing to start decoding from",
+                self.slices
+            )
+        } else {
+            format!(
+                "H.264 with SPS, PPS and {} keyframes that the decoder rejected (damaged or \
+                 an unsupported profile)",
+                self.idr
+            )
+        }
+    }
+}
+
 /// Whether `data` starts with a 3- or 4-byte Annex-B start code.
 #[must_use]
 pub fn begins_with_start_code(data: &[u8]) -> bool {
@@ -1072,5 +1135,25 @@ pub(crate) mod tests {
                 }
             });
         }
+    }
+
+    #[test]
+    fn stream_contents_say_what_is_missing() {
+        let nal = |t: u8| vec![0u8, 0, 0, 1, t, 0x88, 0x84];
+        let cat = |ts: &[u8]| ts.iter().flat_map(|&t| nal(t)).collect::<Vec<u8>>();
+        let why = |b: &[u8]| StreamContents::of([b]).why_undecodable();
+        assert!(why(b"junk without start codes").starts_with("not an H.264 stream"));
+        let p_only = cat(&[0x41, 0x41, 0x41]);
+        assert_eq!(
+            StreamContents::of([p_only.as_slice()]),
+            StreamContents {
+                nal_units: 3,
+                slices: 3,
+                ..StreamContents::default()
+            }
+        );
+        assert!(why(&p_only).starts_with("H.264 without parameter sets"));
+        assert!(why(&cat(&[0x67, 0x68, 0x41])).contains("no keyframe"));
+        assert!(why(&cat(&[0x67, 0x68, 0x65])).contains("1 keyframes that the decoder rejected"));
     }
 }

@@ -43,6 +43,10 @@ pub enum RecordError {
     /// No H.264 access unit could be found.
     #[error("{0}: not an H.264 stream")]
     NotH264(PathBuf),
+    /// H.264 NAL units, but no access unit a decoder can start from (the reason says what is
+    /// missing: parameter sets, a keyframe).
+    #[error("{0}: {1}")]
+    Incomplete(PathBuf, String),
     /// The sidecar is malformed.
     #[error("{path}:{line}: bad timing sidecar: {reason}")]
     BadSidecar {
@@ -265,7 +269,12 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, RecordError> 
         None => split_stream(&raw),
     };
     if units.is_empty() {
-        return Err(RecordError::NotH264(path.to_owned()));
+        let contents = super::annexb::StreamContents::of([raw.as_slice()]);
+        return Err(if contents.nal_units == 0 {
+            RecordError::NotH264(path.to_owned())
+        } else {
+            RecordError::Incomplete(path.to_owned(), contents.why_undecodable())
+        });
     }
     Ok(Recording { units, timed })
 }

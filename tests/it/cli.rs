@@ -2,6 +2,7 @@
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::process::{Command as Process, Stdio};
 use std::time::Duration;
 
@@ -16,10 +17,11 @@ impl Drop for Killed {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sim_process_answers_and_streams_video() {
-    let mut child = Process::new(env!("CARGO_BIN_EXE_tello-yaw"))
-        .args(["sim", "--bind", "127.0.0.1:0", "--video", "test"])
+/// Starts `BIN sim --bind 127.0.0.1:0 ARGS...` and reads the address it bound.
+fn start_sim(bin: &Path, args: &[&str]) -> (Killed, SocketAddr) {
+    let mut child = Process::new(bin)
+        .args(["sim", "--bind", "127.0.0.1:0"])
+        .args(args)
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
         .spawn()
@@ -27,26 +29,28 @@ async fn sim_process_answers_and_streams_video() {
     let stderr = child.stderr.take().unwrap();
     let child = Killed(child);
     // "simulated Tello on 127.0.0.1:PORT (Ctrl-C to stop)"
-    let addr: SocketAddr = tokio::task::spawn_blocking(move || {
-        let mut lines = BufReader::new(stderr).lines();
-        let addr = lines
-            .by_ref()
-            .map_while(Result::ok)
-            .find_map(|l| {
-                l.split("simulated Tello on ")
-                    .nth(1)
-                    .and_then(|r| r.split_whitespace().next())
-                    .map(str::to_owned)
-            })
-            .unwrap();
-        // Keep draining so the child never blocks on a full pipe.
-        std::thread::spawn(move || lines.for_each(drop));
-        addr
-    })
-    .await
-    .unwrap()
-    .parse()
-    .unwrap();
+    let mut lines = BufReader::new(stderr).lines();
+    let addr = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|l| {
+            l.split("simulated Tello on ")
+                .nth(1)
+                .and_then(|r| r.split_whitespace().next())
+                .map(str::to_owned)
+        })
+        .unwrap();
+    // Keep draining so the child never blocks on a full pipe.
+    std::thread::spawn(move || lines.for_each(drop));
+    (child, addr.parse().unwrap())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sim_process_answers_and_streams_video() {
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let (child, addr) = tokio::task::spawn_blocking(move || start_sim(bin, &["--video", "test"]))
+        .await
+        .unwrap();
     let link = Link::start(LinkConfig::loopback(addr), None).await.unwrap();
     link.enter_sdk(3).await.unwrap();
     assert!(link
@@ -67,4 +71,236 @@ async fn sim_process_answers_and_streams_video() {
     );
     link.close();
     drop(child);
+}
+
+/// A scratch directory that sees neither the checkout nor a `models/` directory.
+fn bare_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tello-yaw-it-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run_json(bin: &Path, cwd: &Path, args: &[&str]) -> serde_json::Value {
+    let out = Process::new(bin)
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("TELLO_YAW_MODEL")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: {e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+#[test]
+fn copied_binary_flies_with_the_built_in_model() {
+    let dir = bare_dir("copied");
+    let bin = dir.join("tello-yaw");
+    std::fs::copy(env!("CARGO_BIN_EXE_tello-yaw"), &bin).unwrap();
+    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/yaw.onnx")).unwrap();
+    let sha = tello_yaw::model::contract::sha256_hex(&shipped);
+
+    // Without a models/ directory in sight, `model check` checks the built-in model.
+    let check = run_json(&bin, &dir, &["model", "check", "--json"]);
+    assert_eq!(check["source"], "built-in", "{check}");
+    assert_eq!(check["sha256"], sha.as_str());
+    assert_eq!(check["runs"], true);
+
+    // And a headless mission against the simulator flies it.
+    let (_sim, addr) = start_sim(&bin, &["--video", "test"]);
+    let drone = addr.to_string();
+    let fly = run_json(
+        &bin,
+        &dir,
+        &[
+            "fly",
+            "--drone",
+            &drone,
+            "--local",
+            "127.0.0.1:0",
+            "--state-bind",
+            "127.0.0.1:0",
+            "--video-bind",
+            "127.0.0.1:0",
+            "--headless",
+            "--auto-for",
+            "1",
+            "--json",
+        ],
+    );
+    assert_eq!(fly["model"], "built-in:yaw.onnx", "{fly}");
+    assert_eq!(fly["model_sha256"], sha.as_str());
+    assert_eq!(fly["landed"], true, "{fly}");
+    assert!(fly["error"].is_null(), "{fly}");
+
+    // In the checkout, ./models/yaw.onnx is a file and wins over the built-in one; the flag
+    // wins over both.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let here = run_json(&bin, root, &["model", "check", "--json"]);
+    assert_eq!(here["source"], "file", "{here}");
+    let named = run_json(
+        &bin,
+        &dir,
+        &[
+            "model",
+            "check",
+            "--json",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/models/yaw-untrained.onnx"),
+        ],
+    );
+    assert_eq!(named["source"], "file");
+    assert_eq!(named["contract"]["trained"], false);
+
+    // --version names the commit and the built-in model.
+    let out = Process::new(&bin).arg("--version").output().unwrap();
+    let v = String::from_utf8_lossy(&out.stdout);
+    assert!(v.starts_with("tello-yaw 0."), "{v}");
+    assert!(v.contains("commit "), "{v}");
+    assert!(v.contains(&sha), "{v}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn completions_and_man_page_come_from_the_binary() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    for (shell, marker) in [
+        ("bash", "complete -F"),
+        ("zsh", "#compdef tello-yaw"),
+        ("fish", "complete -c tello-yaw"),
+    ] {
+        let out = Process::new(bin)
+            .args(["completions", shell])
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            text.contains(marker),
+            "{shell}: {}",
+            &text[..text.len().min(300)]
+        );
+        assert!(
+            text.contains("sim-eval"),
+            "{shell} completes the subcommands"
+        );
+    }
+    let out = Process::new(bin).arg("manpage").output().unwrap();
+    assert!(out.status.success());
+    let man = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        man.contains(".TH tello-yaw"),
+        "{}",
+        &man[..man.len().min(300)]
+    );
+    assert!(
+        man.contains(r"sim\-eval"),
+        "the man page lists the subcommands"
+    );
+    assert!(
+        Process::new(bin)
+            .args(["completions", "tcsh"])
+            .output()
+            .unwrap()
+            .status
+            .code()
+            == Some(2)
+    );
+}
+
+/// Runs `cmd` under a pseudo-terminal (util-linux `script`) and returns all it wrote.
+fn in_pty(cmd: &str) -> Option<String> {
+    let out = Process::new("script")
+        .args(["-q", "-e", "-c", cmd, "/dev/null"])
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
+    assert!(
+        out.status.success(),
+        "{cmd}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+#[test]
+fn long_commands_show_progress_in_a_terminal_only() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    let cmd = format!("{bin} sim-eval --family hall --worlds 3 --seed 7 --policy oracle");
+    let Some(tty) = in_pty(&cmd) else {
+        eprintln!("no `script` (util-linux) here: progress bar not checked");
+        return;
+    };
+    assert!(tty.contains("flights ["), "{tty}");
+    assert!(tty.contains("/3"), "{tty}");
+    // JSON output, or stderr that is not a terminal: no bar.
+    let json = in_pty(&format!("{cmd} --json")).unwrap_or_default();
+    assert!(!json.contains("flights ["), "{json}");
+    let piped = Process::new(bin)
+        .args([
+            "sim-eval", "--family", "hall", "--worlds", "1", "--seed", "7", "--policy", "oracle",
+        ])
+        .output()
+        .unwrap();
+    assert!(!String::from_utf8_lossy(&piped.stderr).contains("flights ["));
+}
+
+#[test]
+fn settings_come_from_flags_then_environment_then_file() {
+    let dir = bare_dir("settings");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    std::fs::write(
+        dir.join("tello-yaw.toml"),
+        "gain = 2.0\nspeed = 25\nmax-yaw = 40\n",
+    )
+    .unwrap();
+    let out = Process::new(bin)
+        .args(["config", "--json"])
+        .current_dir(&dir)
+        .env("XDG_CONFIG_HOME", dir.join("none"))
+        .env("TELLO_YAW_GAIN", "1.5")
+        .env_remove("TELLO_YAW_SPEED")
+        .env_remove("TELLO_YAW_MAX_YAW")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let get = |k: &str| {
+        v["settings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["key"] == k)
+            .cloned()
+            .unwrap()
+    };
+    assert_eq!(get("gain")["value"], "1.5");
+    assert_eq!(get("gain")["origin"], "env");
+    assert_eq!(get("speed")["value"], "25");
+    assert_eq!(get("speed")["origin"], "file");
+    assert_eq!(get("max-yaw")["value"], "40");
+    // A bad file stops `fly` before it does anything, naming the key and the line, exit 2.
+    std::fs::write(
+        dir.join("tello-yaw.toml"),
+        "gain = 2.0\n\nspeed = \"fast\"\n",
+    )
+    .unwrap();
+    let out = Process::new(bin)
+        .args(["fly", "--drone", "127.0.0.1:9", "--headless"])
+        .current_dir(&dir)
+        .env("XDG_CONFIG_HOME", dir.join("none"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 3") && err.contains("speed"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

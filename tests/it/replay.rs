@@ -92,12 +92,23 @@ fn garbage_and_empty_files_are_errors() {
         let p = write(name, &bytes);
         let e = replay(&cfg(p.clone())).unwrap_err();
         assert!(
-            matches!(e, ReplayError::Record(_) | ReplayError::NothingDecoded(_)),
+            matches!(e, ReplayError::Record(_) | ReplayError::NothingDecoded(..)),
             "{e}"
         );
         let _ = std::fs::remove_file(p);
     }
     assert!(replay(&cfg("/nonexistent/x.h264".into())).is_err());
+}
+
+#[test]
+fn fragment_without_parameter_sets_is_named_as_such() {
+    // Frames 5..25 of a GOP of 30: P slices only, no SPS, PPS or IDR.
+    let p = write("ponly.h264", &stream(25, 5));
+    let e = replay(&cfg(p.clone())).unwrap_err();
+    let text = e.to_string();
+    assert!(text.contains("H.264 without parameter sets"), "{text}");
+    assert!(!text.contains("not an H.264 stream"), "{text}");
+    let _ = std::fs::remove_file(p);
 }
 
 /// Per-frame predictions from a replay's rows file, by frame index.

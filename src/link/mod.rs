@@ -5,8 +5,9 @@
 //!   to the first endpoint it saw.
 //! - Datagrams from any address other than the drone's are ignored and counted, on every port.
 //! - State lines are parsed and published as the latest value ([`tokio::sync::watch`]).
-//! - Video datagrams go to a [`VideoSink`] (the reassembler), called on the link task: it must be
-//!   cheap (no decoding there).
+//! - Video datagrams are read by a thread of their own ([`video_rx`]: large receive buffer,
+//!   kernel drop count) and go, timestamped on arrival at the link task, to a [`VideoSink`] (the
+//!   reassembler), called on the link task: it must be cheap (no decoding there).
 //! - If the state/video ports bound here are not the SDK defaults, [`Link::enter_sdk`] sends SDK
 //!   3.0's `port` command so the drone sends there.
 
@@ -20,6 +21,10 @@ use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
+
+pub mod video_rx;
+
+pub use video_rx::VideoSocketInfo;
 
 use crate::tello::command::{Command, Port, Rc};
 use crate::tello::session::{Event, SessionStats, Tag};
@@ -169,6 +174,11 @@ pub struct LinkCounters {
     pub video_datagrams: AtomicU64,
     /// Video bytes received.
     pub video_bytes: AtomicU64,
+    /// Video datagrams the kernel dropped for this socket's full receive buffer
+    /// (`SO_RXQ_OVFL`, Linux; as of the last datagram received).
+    pub video_socket_drops: AtomicU64,
+    /// Video datagrams dropped because the queue to the link task was full.
+    pub video_queue_drops: AtomicU64,
     session: Mutex<SessionStats>,
 }
 
@@ -185,6 +195,10 @@ pub struct LinkSnapshot {
     pub video_datagrams: u64,
     /// See [`LinkCounters::video_bytes`].
     pub video_bytes: u64,
+    /// See [`LinkCounters::video_socket_drops`].
+    pub video_socket_drops: u64,
+    /// See [`LinkCounters::video_queue_drops`].
+    pub video_queue_drops: u64,
     /// The session's totals.
     pub session: SessionStats,
 }
@@ -198,6 +212,8 @@ impl LinkCounters {
             state_bad: self.state_bad.load(Ordering::Relaxed),
             video_datagrams: self.video_datagrams.load(Ordering::Relaxed),
             video_bytes: self.video_bytes.load(Ordering::Relaxed),
+            video_socket_drops: self.video_socket_drops.load(Ordering::Relaxed),
+            video_queue_drops: self.video_queue_drops.load(Ordering::Relaxed),
             session: self.session.lock().map(|s| *s).unwrap_or_default(),
         }
     }
@@ -220,6 +236,7 @@ pub struct Link {
     cancel: CancellationToken,
     state_port: u16,
     video_port: Option<u16>,
+    video_socket: Option<VideoSocketInfo>,
     drone: SocketAddr,
 }
 
@@ -249,19 +266,29 @@ impl Link {
     pub async fn start(cfg: LinkConfig, video: Option<VideoSink>) -> Result<Link, LinkError> {
         let cmd = bind("command socket", cfg.local).await?;
         let st = bind("state socket", cfg.state_bind).await?;
-        let vid = match cfg.video_bind {
-            Some(a) => Some(bind("video socket", a).await?),
-            None => None,
+        let counters = Arc::new(LinkCounters::default());
+        let (vid, video_port, video_socket) = match cfg.video_bind {
+            Some(addr) => {
+                let io = |source| LinkError::Io {
+                    what: "video socket",
+                    addr,
+                    source,
+                };
+                let (sock, info) = video_rx::bind(addr).map_err(io)?;
+                let port = sock.local_addr().map_err(io)?.port();
+                if let Some(w) = info.warning() {
+                    tracing::warn!("{w}");
+                }
+                let (tx, rx) = mpsc::channel(video_rx::QUEUE_DATAGRAMS);
+                video_rx::spawn(sock, info, tx, counters.clone()).map_err(io)?;
+                (Some(rx), Some(port), Some(info))
+            }
+            None => (None, None, None),
         };
         let state_port = st.local_addr().map(|a| a.port()).unwrap_or(STATE_PORT);
-        let video_port = vid
-            .as_ref()
-            .and_then(|v| v.local_addr().ok())
-            .map(|a| a.port());
         let (req_tx, req_rx) = mpsc::channel(256);
         let (state_tx, state_rx) = watch::channel(None);
         let (ev_tx, _) = broadcast::channel(1024);
-        let counters = Arc::new(LinkCounters::default());
         let cancel = CancellationToken::new();
         let task = LinkTask {
             drone: cfg.drone,
@@ -285,6 +312,7 @@ impl Link {
             cancel,
             state_port,
             video_port,
+            video_socket,
             drone: cfg.drone,
         })
     }
@@ -400,6 +428,11 @@ impl Link {
         self.video_port
     }
 
+    /// What the video socket got from the kernel (buffer size, drop counter), if bound.
+    pub fn video_socket(&self) -> Option<VideoSocketInfo> {
+        self.video_socket
+    }
+
     /// The drone's address.
     pub fn drone(&self) -> SocketAddr {
         self.drone
@@ -416,7 +449,7 @@ struct LinkTask {
     session: Session,
     cmd: UdpSocket,
     st: UdpSocket,
-    vid: Option<UdpSocket>,
+    vid: Option<mpsc::Receiver<video_rx::VideoDatagram>>,
     video: Option<VideoSink>,
     state_tx: watch::Sender<Option<StateSample>>,
     events: broadcast::Sender<LinkEvent>,
@@ -425,9 +458,11 @@ struct LinkTask {
     state_seq: u64,
 }
 
-async fn recv_opt(s: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
-    match s {
-        Some(s) => s.recv_from(buf).await,
+async fn recv_video(
+    rx: &mut Option<mpsc::Receiver<video_rx::VideoDatagram>>,
+) -> Option<video_rx::VideoDatagram> {
+    match rx {
+        Some(r) => r.recv().await,
         None => std::future::pending().await,
     }
 }
@@ -436,7 +471,6 @@ impl LinkTask {
     async fn run(mut self, mut req: mpsc::Receiver<Request>, cancel: CancellationToken) {
         let mut cbuf = vec![0u8; 4096];
         let mut sbuf = vec![0u8; 4096];
-        let mut vbuf = vec![0u8; 65536];
         loop {
             self.flush().await;
             let wake = self
@@ -464,16 +498,17 @@ impl LinkTask {
                         self.foreign(from, "state");
                     }
                 },
-                r = recv_opt(&self.vid, &mut vbuf) => if let Ok((n, from)) = r {
-                    if from.ip() == self.drone.ip() {
+                d = recv_video(&mut self.vid) => match d {
+                    Some(d) if d.from.ip() == self.drone.ip() => {
                         self.counters.video_datagrams.fetch_add(1, Ordering::Relaxed);
-                        self.counters.video_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                        self.counters.video_bytes.fetch_add(d.data.len() as u64, Ordering::Relaxed);
                         if let Some(sink) = self.video.as_mut() {
-                            sink(now(), cbuf_slice(&vbuf, n));
+                            sink(now(), &d.data);
                         }
-                    } else {
-                        self.foreign(from, "video");
                     }
+                    Some(d) => self.foreign(d.from, "video"),
+                    // The reader thread ended (it cannot outlive its queue otherwise).
+                    None => self.vid = None,
                 },
                 _ = tokio::time::sleep_until(tokio::time::Instant::from_std(wake)) => {
                     self.session.handle_timeout(now());
