@@ -565,7 +565,23 @@ pub fn demo(a: crate::cli::DemoArgs) -> anyhow::Result<()> {
 }
 
 /// `tello-yaw model check`.
-pub fn model_check(path: Option<std::path::PathBuf>, json: bool) -> anyhow::Result<()> {
+pub fn model_check(
+    path: Option<std::path::PathBuf>,
+    json: bool,
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    // Without a path: the model `fly` would use, the settings file's `model` included (below
+    // TELLO_YAW_MODEL, which `resolve_model` reads).
+    let path = match path {
+        Some(p) => Some(p),
+        None if std::env::var_os(MODEL_ENV).is_some_and(|v| !v.is_empty()) => None,
+        None => crate::settings::find(
+            config,
+            std::path::Path::new("."),
+            crate::settings::config_dir().as_deref(),
+        )?
+        .and_then(|f| f.values.model),
+    };
     let r = crate::model::commands::model_check(&crate::model::commands::CheckArgs {
         model: resolve_model(&path),
     })?;

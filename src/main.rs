@@ -63,7 +63,9 @@ fn main() -> ExitCode {
         Cmd::MakeStream(a) => tello_yaw::commands::make_stream(a),
         Cmd::Views(a) => tello_yaw::commands::views(a),
         Cmd::BenchViews(a) => tello_yaw::commands::bench_views(a),
-        Cmd::Model(ModelCmd::Check { path, json }) => tello_yaw::commands::model_check(path, json),
+        Cmd::Model(ModelCmd::Check { path, json }) => {
+            tello_yaw::commands::model_check(path, json, cli.config.as_deref())
+        }
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
         Cmd::World(c) => tello_yaw::commands::world(c),

@@ -287,6 +287,28 @@ fn settings_come_from_flags_then_environment_then_file() {
     assert_eq!(get("speed")["value"], "25");
     assert_eq!(get("speed")["origin"], "file");
     assert_eq!(get("max-yaw")["value"], "40");
+    // `model check` without a path checks the model the file names, as `fly` would fly it.
+    let untrained = concat!(env!("CARGO_MANIFEST_DIR"), "/models/yaw-untrained.onnx");
+    std::fs::write(
+        dir.join("tello-yaw.toml"),
+        format!("model = \"{untrained}\"\n"),
+    )
+    .unwrap();
+    let out = Process::new(bin)
+        .args(["model", "check", "--json"])
+        .current_dir(&dir)
+        .env("XDG_CONFIG_HOME", dir.join("none"))
+        .env_remove("TELLO_YAW_MODEL")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["onnx_path"], untrained);
+    assert_eq!(v["contract"]["trained"], false);
     // A bad file stops `fly` before it does anything, naming the key and the line, exit 2.
     std::fs::write(
         dir.join("tello-yaw.toml"),
