@@ -337,9 +337,7 @@ mod tests {
         );
         let e = parse(p, "gain = -1.0\n").unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("`gain`"), "{e}");
-        let e = parse(p, "drone = \"192.168.10.1\"\n")
-            .unwrap_err()
-            .to_string();
+        let e = parse(p, "drone = \"127.0.0.1\"\n").unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("drone"), "{e}");
         assert!(parse(p, "gain = [\n").is_err());
         assert_eq!(parse(p, "").unwrap(), FileSettings::default());

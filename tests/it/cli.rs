@@ -82,12 +82,28 @@ fn bare_dir(name: &str) -> PathBuf {
 }
 
 fn run_json(bin: &Path, cwd: &Path, args: &[&str]) -> serde_json::Value {
-    let out = Process::new(bin)
-        .args(args)
+    run_json_env(bin, cwd, args, &[])
+}
+
+/// Runs `bin args` in `cwd` with `TELLO_YAW_MODEL` unset and `env` applied (`None` unsets), and
+/// parses its stdout as JSON.
+fn run_json_env(
+    bin: &Path,
+    cwd: &Path,
+    args: &[&str],
+    env: &[(&str, Option<&std::ffi::OsStr>)],
+) -> serde_json::Value {
+    let mut cmd = Process::new(bin);
+    cmd.args(args)
         .current_dir(cwd)
-        .env_remove("TELLO_YAW_MODEL")
-        .output()
-        .unwrap();
+        .env_remove("TELLO_YAW_MODEL");
+    for (k, v) in env {
+        match v {
+            Some(v) => cmd.env(k, v),
+            None => cmd.env_remove(k),
+        };
+    }
+    let out = cmd.output().unwrap();
     assert!(
         out.status.success(),
         "{args:?} failed: {}",
@@ -258,21 +274,19 @@ fn settings_come_from_flags_then_environment_then_file() {
         "gain = 2.0\nspeed = 25\nmax-yaw = 40\n",
     )
     .unwrap();
-    let out = Process::new(bin)
-        .args(["config", "--json"])
-        .current_dir(&dir)
-        .env("XDG_CONFIG_HOME", dir.join("none"))
-        .env("TELLO_YAW_GAIN", "1.5")
-        .env_remove("TELLO_YAW_SPEED")
-        .env_remove("TELLO_YAW_MAX_YAW")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let no_config = dir.join("none");
+    let xdg = ("XDG_CONFIG_HOME", Some(no_config.as_os_str()));
+    let v = run_json_env(
+        bin,
+        &dir,
+        &["config", "--json"],
+        &[
+            xdg,
+            ("TELLO_YAW_GAIN", Some("1.5".as_ref())),
+            ("TELLO_YAW_SPEED", None),
+            ("TELLO_YAW_MAX_YAW", None),
+        ],
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let get = |k: &str| {
         v["settings"]
             .as_array()
@@ -294,19 +308,7 @@ fn settings_come_from_flags_then_environment_then_file() {
         format!("model = \"{untrained}\"\n"),
     )
     .unwrap();
-    let out = Process::new(bin)
-        .args(["model", "check", "--json"])
-        .current_dir(&dir)
-        .env("XDG_CONFIG_HOME", dir.join("none"))
-        .env_remove("TELLO_YAW_MODEL")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = run_json_env(bin, &dir, &["model", "check", "--json"], &[xdg]);
     assert_eq!(v["onnx_path"], untrained);
     assert_eq!(v["contract"]["trained"], false);
     // A bad file stops `fly` before it does anything, naming the key and the line, exit 2.
@@ -318,7 +320,7 @@ fn settings_come_from_flags_then_environment_then_file() {
     let out = Process::new(bin)
         .args(["fly", "--drone", "127.0.0.1:9", "--headless"])
         .current_dir(&dir)
-        .env("XDG_CONFIG_HOME", dir.join("none"))
+        .env("XDG_CONFIG_HOME", &no_config)
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
