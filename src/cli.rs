@@ -481,6 +481,23 @@ pub struct BenchArgs {
     /// Stream for the end-to-end figure (default: 90 generated drone-shaped frames).
     #[arg(long)]
     pub stream: Option<PathBuf>,
+    /// Measure training instead: samples/s of full steps (forward, MSE, backward, Adam) on
+    /// synthetic input, the figure `scripts/bench-train-pytorch.py` prints for PyTorch.
+    #[arg(long)]
+    pub train: bool,
+    /// With --train: cores the step may use (micro-batch threads; candle's own matrix
+    /// products single-threaded). Default: all cores.
+    #[arg(long, requires = "train", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub threads: Option<u16>,
+    /// With --train: samples per step.
+    #[arg(long, requires = "train", default_value_t = 16, value_parser = clap::value_parser!(u16).range(1..=4096))]
+    pub batch: u16,
+    /// With --train: timed steps (after two warm-up steps).
+    #[arg(long, requires = "train", default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
+    pub steps: u32,
+    /// With --train: the variant.
+    #[arg(long, requires = "train", default_value = "leaky0.05")]
+    pub variant: String,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

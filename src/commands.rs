@@ -13,6 +13,13 @@ use crate::sim::{SimConfig, SimServer};
 use crate::tello::command::{Command, Query};
 use tokio_util::sync::CancellationToken;
 
+/// Returns a bad-argument error (exit 2, [`crate::exit::UsageError`]).
+macro_rules! usage {
+    ($($t:tt)*) => {
+        return Err(anyhow::Error::new(crate::exit::UsageError(format!($($t)*))))
+    };
+}
+
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -46,21 +53,21 @@ pub fn link_config(d: &DroneArgs) -> LinkConfig {
 pub fn sim_config(a: &SimArgs) -> anyhow::Result<SimConfig> {
     let secs = |what: &str, s: f32| -> anyhow::Result<Duration> {
         if !(0.0..=120.0).contains(&s) {
-            bail!("{what} must be within 0..=120 s, got {s}");
+            usage!("{what} must be within 0..=120 s, got {s}");
         }
         Ok(Duration::from_secs_f32(s))
     };
     if !(0.0..=10.0).contains(&a.drain) {
-        bail!(
+        usage!(
             "--drain must be within 0..=10 % per second, got {}",
             a.drain
         );
     }
     if !(0.0..=100.0).contains(&a.battery) {
-        bail!("--battery must be within 0..=100, got {}", a.battery);
+        usage!("--battery must be within 0..=100, got {}", a.battery);
     }
     if !(0.0..=1.0).contains(&a.emergency_reply) {
-        bail!(
+        usage!(
             "--emergency-reply must be a probability in 0..=1, got {}",
             a.emergency_reply
         );
@@ -405,20 +412,20 @@ fn fly_config(
 ) -> anyhow::Result<crate::app::FlyConfig> {
     use crate::control::{ArbiterConfig, ControllerConfig};
     if !(0..=100).contains(&f.speed) {
-        bail!("--speed must be within 0..=100, got {}", f.speed);
+        usage!("--speed must be within 0..=100, got {}", f.speed);
     }
     if !(0..=100).contains(&f.max_yaw) {
-        bail!("--max-yaw must be within 0..=100, got {}", f.max_yaw);
+        usage!("--max-yaw must be within 0..=100, got {}", f.max_yaw);
     }
     if !(f.auto_for.is_finite() && f.auto_for > 0.0 && f.auto_for <= 3600.0) {
-        bail!(
+        usage!(
             "--auto-for must be within (0, 3600] seconds, got {}",
             f.auto_for
         );
     }
     let max_flight = match f.max_flight {
         Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-        Some(s) => bail!("--max-flight must be a positive number of seconds, got {s}"),
+        Some(s) => usage!("--max-flight must be a positive number of seconds, got {s}"),
         None => None,
     };
     let controller = ControllerConfig {
@@ -503,15 +510,27 @@ fn print_summary(s: &crate::app::FlightSummary, json: bool) -> anyhow::Result<()
 
 type Flight = (crate::app::FlightSummary, anyhow::Result<()>);
 
+/// Flies until the flight ends or Ctrl-C; a flight ended by Ctrl-C (after its safe landing)
+/// returns [`crate::exit::Interrupted`] unless it failed otherwise.
 async fn fly_until_signal(cfg: crate::app::FlyConfig) -> anyhow::Result<Flight> {
     let cancel = CancellationToken::new();
     let c = cancel.clone();
+    let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = interrupted.clone();
     tokio::spawn(async move {
         if tokio::signal::ctrl_c().await.is_ok() {
+            flag.store(true, std::sync::atomic::Ordering::SeqCst);
             c.cancel();
         }
     });
-    crate::app::fly_report(cfg, cancel).await
+    let (s, r) = crate::app::fly_report(cfg, cancel).await?;
+    let r = match r {
+        Ok(()) if interrupted.load(std::sync::atomic::Ordering::SeqCst) => {
+            Err(anyhow::Error::new(crate::exit::Interrupted))
+        }
+        r => r,
+    };
+    Ok((s, r))
 }
 
 /// `tello-yaw fly`.
@@ -643,8 +662,11 @@ struct EndToEnd {
 /// `tello-yaw bench`: the paper's protocol on the model, then decode + preprocess + inference per
 /// frame on a stream (`--stream`, or 90 generated frames shaped like the drone's).
 pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if a.train {
+        return bench_train(&a);
+    }
     if a.runs < 2 {
-        bail!("--runs must be at least 2 (the first is a warm-up)");
+        usage!("--runs must be at least 2 (the first is a warm-up)");
     }
     let model = resolve_model(&a.model.model);
     let mut args = crate::model::commands::BenchArgs::paper(model.clone());
@@ -800,7 +822,7 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     use crate::video::encode::{test_pattern, EncoderConfig, H264Encoder};
     use std::io::Write;
     if a.frames == 0 || a.frames > 100_000 {
-        bail!("--frames must be within 1..=100000");
+        usage!("--frames must be within 1..=100000");
     }
     let cfg = EncoderConfig {
         preset: a.preset.clone(),
@@ -838,7 +860,7 @@ pub fn views(a: crate::cli::ViewsArgs) -> anyhow::Result<()> {
         .parse()
         .map_err(|e| anyhow::anyhow!("--back-mapping: {e}"))?;
     if a.yaws.is_empty() && a.sample.is_none() {
-        bail!("give at least one --yaw DEG or --sample N");
+        usage!("give at least one --yaw DEG or --sample N");
     }
     let args = crate::dataset::views::ViewsArgs {
         inputs: a.inputs,
@@ -923,15 +945,24 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             if geometry == "flight" {
                 use crate::closedloop::views;
                 let t0 = std::time::Instant::now();
-                let set = views::record_views(&views::ViewRecordConfig {
-                    seed,
-                    family,
-                    condition,
-                    out: out.clone(),
-                    split,
-                    per_station,
-                    ..views::ViewRecordConfig::default()
-                })?;
+                let bar = progress_bar(0, "route cm", false);
+                let set = views::record_views_with_progress(
+                    &views::ViewRecordConfig {
+                        seed,
+                        family,
+                        condition,
+                        out: out.clone(),
+                        split,
+                        per_station,
+                        ..views::ViewRecordConfig::default()
+                    },
+                    &|done, total| {
+                        bar.set_length(total);
+                        bar.set_position(done);
+                    },
+                );
+                bar.finish_and_clear();
+                let set = set?;
                 let dir = out.join(views::set_dir_name(family.resolve(seed), seed));
                 set.save(&dir)?;
                 println!(
@@ -948,10 +979,10 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 return Ok(());
             }
             if geometry != "paper" {
-                bail!("--geometry must be paper or flight, got {geometry}");
+                usage!("--geometry must be paper or flight, got {geometry}");
             }
             if family != crate::world::Family::Maze || condition.is_some() {
-                bail!(
+                usage!(
                     "--geometry paper records the maze family only (its recovery paths and \
                      manifest layout); use --geometry flight for tunnel, rooms and hall"
                 );
@@ -1013,7 +1044,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                         .save(&out)
                         .with_context(|| format!("writing {}", out.display()))?;
                 }
-                k => bail!("--kind must be equirect, front or map, got {k}"),
+                k => usage!("--kind must be equirect, front or map, got {k}"),
             }
             println!("{}", out.display());
         }
@@ -1026,6 +1057,37 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
 }
 
 /// `tello-yaw bench-views`: prints a JSON report.
+#[cfg(feature = "train")]
+fn bench_train(a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    // Candle's matrix products read this on every call; one thread each, so that --threads is
+    // the number of cores the step uses (what `train` does too).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    let threads = a.threads.map_or_else(
+        || std::thread::available_parallelism().map_or(1, usize::from),
+        usize::from,
+    );
+    crate::train::keep_freed_memory();
+    let r = crate::train::bench::bench_train(&crate::train::bench::TrainBenchConfig {
+        variant: a.variant.clone(),
+        batch: usize::from(a.batch),
+        threads,
+        steps: a.steps as usize,
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "train"))]
+fn bench_train(_a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    bail!("this build has no training (built without the `train` feature)")
+}
+
 pub fn bench_views(_a: crate::cli::BenchViewsArgs) -> anyhow::Result<()> {
     let r = crate::dataset::bench::bench_views(&crate::dataset::bench::BenchConfig::default())?;
     println!("{}", serde_json::to_string_pretty(&r)?);
@@ -1040,13 +1102,13 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         "straight" => Policy::Straight,
         "oracle" => Policy::Oracle,
         "random" => Policy::Random,
-        p => bail!("--policy must be model, straight, oracle or random, got {p}"),
+        p => usage!("--policy must be model, straight, oracle or random, got {p}"),
     };
     if !(1..=100).contains(&a.speed) {
-        bail!("--speed must be within 1..=100, got {}", a.speed);
+        usage!("--speed must be within 1..=100, got {}", a.speed);
     }
     if !(a.hfov > 10.0 && a.hfov < 170.0) {
-        bail!("--hfov must be within (10, 170) degrees, got {}", a.hfov);
+        usage!("--hfov must be within (10, 170) degrees, got {}", a.hfov);
     }
     let mut cfg = EvalConfig {
         worlds: a.worlds,
@@ -1152,6 +1214,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
     #[cfg(feature = "train")]
     {
         use crate::train::{Recipe, TrainConfig, Variant};
+        crate::train::keep_freed_memory();
         let variant = Variant::parse(&a.variant)?;
         let mut recipe = Recipe::by_name(&a.recipe)?;
         if let Some(e) = a.epochs {

@@ -1,5 +1,5 @@
 //! `tello-yaw`: parse the command line, set up diagnostics, run the subcommand, map errors to an
-//! exit code.
+//! exit code ([`tello_yaw::exit`]).
 
 use std::process::ExitCode;
 
@@ -15,7 +15,7 @@ fn main() -> ExitCode {
     // Settings file below the command line and the environment (bad file: exit 2, like clap).
     if let Err(e) = tello_yaw::commands::apply_settings(&mut cli, &matches) {
         eprintln!("error: {e}");
-        return ExitCode::from(2);
+        return ExitCode::from(tello_yaw::exit::USAGE);
     }
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))
@@ -80,7 +80,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", tello_yaw::commands::error_text(&e));
-            ExitCode::from(1)
+            ExitCode::from(tello_yaw::exit::code(&e))
         }
     }
 }

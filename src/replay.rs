@@ -81,7 +81,7 @@ impl Timing {
             return Timing::default();
         }
         us.sort_unstable();
-        let at = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+        let at = |p: f64| crate::numeric::rank(us.len(), p).map_or(0.0, |i| us[i] as f64 / 1000.0);
         let mean = us.iter().sum::<u64>() as f64 / us.len() as f64 / 1000.0;
         Timing {
             p50_ms: at(0.5),

@@ -36,7 +36,7 @@ use crate::tello::Rc;
 use crate::ui::keymap::Action as Key;
 use crate::video::annexb::{Reassembler, ReassemblerConfig};
 use crate::video::pipeline::{DecodeWorker, FrameSlot, PipelineConfig};
-use crate::video::record::Recorder;
+use crate::video::record::{RecordWriter, Recorder};
 
 /// A scripted flight for tests and automation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,6 +101,8 @@ pub struct FlightSummary {
     pub log: Option<String>,
     /// The raw video recording.
     pub recording: Option<String>,
+    /// Video datagrams left out of the recording because its writer thread fell behind.
+    pub recording_drops: u64,
     /// The link's counters.
     pub link: crate::link::LinkSnapshot,
     /// The shutdown steps as carried out.
@@ -188,12 +190,9 @@ pub fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    sorted.get(i).map(|v| *v as f64 / 1000.0)
+/// The `p`-quantile of ascending microsecond samples, in milliseconds.
+fn percentile(sorted_us: &[u64], p: f64) -> Option<f64> {
+    crate::numeric::rank(sorted_us.len(), p).map(|i| sorted_us[i] as f64 / 1000.0)
 }
 
 /// Runs a flight. Always ends with the drone commanded safe.
@@ -213,7 +212,10 @@ pub async fn fly_report(
         .map_err(anyhow::Error::msg)
         .context("controller settings")?;
     if !(1.0..=100.0).contains(&cfg.rc_hz) {
-        anyhow::bail!("--rc-hz must be within 1..=100, got {}", cfg.rc_hz);
+        return Err(anyhow::Error::new(crate::exit::UsageError(format!(
+            "--rc-hz must be within 1..=100, got {}",
+            cfg.rc_hz
+        ))));
     }
     let mut model = YawModel::load(&cfg.model)
         .with_context(|| format!("loading model {}", cfg.model.display()))?;
@@ -275,21 +277,15 @@ pub async fn fly_report(
             let path = p.with_extension("h264");
             let r = Recorder::create(&path, t0)
                 .with_context(|| format!("creating {}", path.display()))?;
-            Some(Arc::new(Mutex::new(Some(r))))
+            // Disk writes on their own thread, not on the link task that calls the sink.
+            Some(RecordWriter::spawn(r).with_context(|| format!("recording {}", path.display()))?)
         }
         None => None,
     };
-    let rec = recorder.clone();
+    let rec = recorder.as_ref().map(RecordWriter::sender);
     let sink: VideoSink = Box::new(move |t: Instant, d: &[u8]| {
         if let Some(r) = &rec {
-            if let Ok(mut g) = r.lock() {
-                if let Some(r) = g.as_mut() {
-                    if let Err(e) = r.push(t, d) {
-                        tracing::warn!(%e, "recording stopped");
-                        *g = None;
-                    }
-                }
-            }
+            r.push(t, d);
         }
         reasm.push(t, d, &mut aus);
         for au in aus.drain(..) {
@@ -477,10 +473,12 @@ pub async fn fly_report(
     let _ = inference.join();
     let _ = log_task.await;
     let vstats = worker.shutdown().unwrap_or_default();
-    if let Some(r) = recorder.and_then(|r| r.lock().ok().and_then(|mut g| g.take())) {
-        let path = r.path().display().to_string();
+    if let Some(r) = recorder {
         match r.finish() {
-            Ok(n) => summary.recording = Some(format!("{path} ({n} frames)")),
+            Ok(o) => {
+                summary.recording = Some(format!("{} ({} frames)", o.path.display(), o.units));
+                summary.recording_drops = o.drops;
+            }
             Err(e) => tracing::warn!(%e, "recording could not be completed"),
         }
     }
@@ -605,7 +603,7 @@ struct ControlLoop {
     down_since: Option<Instant>,
     up_since: Option<Instant>,
     /// Why the arbiter last landed on its own (battery, link, video, flight time).
-    safety_landing: Option<&'static str>,
+    safety_landing: Option<crate::control::arbiter::LandCause>,
     /// A `command` (+ `streamon`) sent to bring a lost link back is under way.
     reconnecting: Arc<AtomicBool>,
     last_reconnect: Option<Instant>,
@@ -1049,7 +1047,7 @@ impl ControlLoop {
             });
             if let Some(a) = d.action {
                 if a == Action::Land {
-                    self.safety_landing = d.why;
+                    self.safety_landing = d.cause;
                 }
                 self.say(
                     crate::ui::view::LogLevel::Warn,
@@ -1094,7 +1092,9 @@ impl ControlLoop {
                             }
                             Ok(None) => {}
                             Err(e) => {
-                                result = Err(anyhow::anyhow!("takeoff refused: {e}"));
+                                result = Err(anyhow::Error::new(crate::exit::DroneError(format!(
+                                    "takeoff refused: {e}"
+                                ))));
                                 ended_by = "takeoff refused".into();
                                 break;
                             }
@@ -1111,7 +1111,9 @@ impl ControlLoop {
                     1 if self.phase == Phase::Grounded => {
                         takeoff_attempts += 1;
                         if takeoff_attempts >= 3 {
-                            result = Err(anyhow::anyhow!("takeoff failed 3 times"));
+                            result = Err(anyhow::Error::new(crate::exit::DroneError(
+                                "takeoff failed 3 times".into(),
+                            )));
                             ended_by = "takeoff failed".into();
                             break;
                         }
@@ -1122,14 +1124,22 @@ impl ControlLoop {
                         mission_step = 0;
                     }
                     2 | 3 if self.phase == Phase::Grounded && self.safety_landing.is_some() => {
-                        ended_by = format!(
-                            "safety landing: {}",
-                            self.safety_landing.unwrap_or_default()
-                        );
+                        let cause = self.safety_landing.map_or("", |c| c.text());
+                        ended_by = format!("safety landing: {cause}");
+                        // Down safely, but the link is gone: a link failure for the caller
+                        // (exit 3). Battery, flight time and video landings are successes.
+                        if self.safety_landing == Some(crate::control::arbiter::LandCause::LinkLost)
+                        {
+                            result = Err(anyhow::Error::new(crate::exit::DroneError(format!(
+                                "safety landing: {cause}"
+                            ))));
+                        }
                         break;
                     }
                     2 if self.phase == Phase::Grounded => {
-                        result = Err(anyhow::anyhow!("the drone came down during the mission"));
+                        result = Err(anyhow::Error::new(crate::exit::DroneError(
+                            "the drone came down during the mission".into(),
+                        )));
                         ended_by = "drone down during the mission".into();
                         break;
                     }

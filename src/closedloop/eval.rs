@@ -389,7 +389,7 @@ fn fly_one(
         let pose = snap.pose;
         dist += f64::from(((pose.x - last[0]).powi(2) + (pose.y - last[1]).powi(2)).sqrt());
         last = [pose.x, pose.y];
-        if cfg.keep_trajectories && step % 5 == 0 {
+        if cfg.keep_trajectories && step.is_multiple_of(5) {
             traj.push(last);
         }
         if snap.collisions > 0 {
@@ -483,7 +483,7 @@ fn fly_one(
                 },
             };
             if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
-                if policy_steps % cfg.collect_every.max(1) == 0 {
+                if policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
                     set.push(
                         ViewRecord {
                             world: world.seed,

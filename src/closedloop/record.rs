@@ -183,7 +183,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     if !(cfg.lateral_cm.is_finite() && (0.0..=200.0).contains(&cfg.lateral_cm)) {
         return Err(RecordError::Bad("lateral must be 0..=200 cm".into()));
     }
-    if cfg.width < 16 || cfg.width > 8192 || cfg.width % 2 != 0 {
+    if cfg.width < 16 || cfg.width > 8192 || !cfg.width.is_multiple_of(2) {
         return Err(RecordError::Bad("width must be even, 16..=8192".into()));
     }
     let split = split_of(cfg.split.as_deref(), cfg.seed)?;

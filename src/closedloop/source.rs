@@ -43,7 +43,7 @@ impl WorldSource {
     /// Opens the encoder (call on the thread that will use it).
     pub fn new(world: Arc<World>, cfg: WorldSourceConfig) -> Result<WorldSource, String> {
         let s = cfg.scale.max(1) as u32;
-        if cfg.encoder.width % (2 * s) != 0 || cfg.encoder.height % (2 * s) != 0 {
+        if !cfg.encoder.width.is_multiple_of(2 * s) || !cfg.encoder.height.is_multiple_of(2 * s) {
             return Err(format!(
                 "stream {}x{} is not divisible by 2x the scale {s}",
                 cfg.encoder.width, cfg.encoder.height

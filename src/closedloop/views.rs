@@ -254,6 +254,14 @@ pub fn flight_picture(world: &World, x: f32, y: f32, z: f32, yaw: f32) -> Vec<u8
 /// Poses along the world's route, across the corridor and yawed off it, with visible-target
 /// labels; returns the set (not yet saved).
 pub fn record_views(cfg: &ViewRecordConfig) -> Result<ViewSet, RecordError> {
+    record_views_with_progress(cfg, &|_, _| {})
+}
+
+/// [`record_views`], telling `progress(done, total)` (centimetres of route) at every station.
+pub fn record_views_with_progress(
+    cfg: &ViewRecordConfig,
+    progress: &dyn Fn(u64, u64),
+) -> Result<ViewSet, RecordError> {
     if !(cfg.spacing_cm.is_finite() && (5.0..=500.0).contains(&cfg.spacing_cm)) {
         return Err(RecordError::Bad("spacing must be 5..=500 cm".into()));
     }
@@ -272,7 +280,9 @@ pub fn record_views(cfg: &ViewRecordConfig) -> Result<ViewSet, RecordError> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0F1E_57A7);
     let len = world.path.length();
     let mut s = 0.0;
+    let total = (len - 50.0).max(0.0) as u64;
     while s < len - 50.0 {
+        progress(s as u64, total);
         let p = world.path.point_at(s);
         let h = world.path.heading_at(s);
         let (rx, ry) = (h.to_radians().cos(), -h.to_radians().sin());
@@ -314,6 +324,7 @@ pub fn record_views(cfg: &ViewRecordConfig) -> Result<ViewSet, RecordError> {
         }
         s += cfg.spacing_cm;
     }
+    progress(total, total);
     Ok(set)
 }
 

@@ -154,6 +154,34 @@ pub struct Decision {
     pub action: Option<Action>,
     /// Why that action (e.g. "battery 9 % < 10 %").
     pub why: Option<&'static str>,
+    /// The safety landing's cause, typed ([`Decision::why`] is its text).
+    pub cause: Option<LandCause>,
+}
+
+/// Why the arbiter lands on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LandCause {
+    /// Battery below `land_battery`.
+    BatteryLow,
+    /// Airborne for `max_flight`.
+    MaxFlightTime,
+    /// No state from the drone for `land_after_link_loss`: the link is gone.
+    LinkLost,
+    /// No video for `land_after_no_video` while in Auto.
+    NoVideo,
+}
+
+impl LandCause {
+    /// What the log and the summary say.
+    pub fn text(self) -> &'static str {
+        match self {
+            LandCause::BatteryLow => "battery below the landing threshold",
+            LandCause::MaxFlightTime => "maximum flight time reached",
+            LandCause::LinkLost => "link lost for too long",
+            LandCause::NoVideo => "no video for too long in Auto",
+        }
+    }
 }
 
 /// Why a request was refused.
@@ -202,13 +230,14 @@ impl Arbiter {
         }
     }
 
-    fn land_now(&mut self, d: &mut Decision, why: &'static str) {
+    fn land_now(&mut self, d: &mut Decision, cause: LandCause) {
         self.landing = true;
         self.auto = false;
         self.sticks = None;
         d.mode = Mode::Landing;
         d.action = Some(Action::Land);
-        d.why = Some(why);
+        d.why = Some(cause.text());
+        d.cause = Some(cause);
     }
 
     /// Settings.
@@ -287,6 +316,7 @@ impl Arbiter {
             hold: None,
             action: None,
             why: None,
+            cause: None,
         };
         if self.emergency {
             // Motors are off; only a new takeoff clears the emergency.
@@ -310,9 +340,9 @@ impl Arbiter {
                 self.land_now(
                     &mut d,
                     if battery_low {
-                        "battery below the landing threshold"
+                        LandCause::BatteryLow
                     } else {
-                        "maximum flight time reached"
+                        LandCause::MaxFlightTime
                     },
                 );
                 return d;
@@ -354,7 +384,7 @@ impl Arbiter {
                 _ => false,
             };
             if inp.airborne && too_long {
-                self.land_now(&mut d, "link lost for too long");
+                self.land_now(&mut d, LandCause::LinkLost);
                 d.hold = Some(HoldReason::LinkLost);
                 return d;
             }
@@ -375,7 +405,7 @@ impl Arbiter {
                 _ => false,
             };
             if too_long {
-                self.land_now(&mut d, "no video for too long in Auto");
+                self.land_now(&mut d, LandCause::NoVideo);
                 return d;
             }
             d.mode = Mode::Hold;
@@ -519,6 +549,8 @@ mod tests {
         low.battery = Some(9);
         let d = a.tick(t0, &low);
         assert_eq!((d.action, d.mode), (Some(Action::Land), Mode::Landing));
+        assert_eq!(d.cause, Some(LandCause::BatteryLow));
+        assert_eq!(d.why, Some(LandCause::BatteryLow.text()));
     }
 
     #[test]
@@ -545,6 +577,7 @@ mod tests {
         assert_eq!((d.mode, d.action), (Mode::Hold, None));
         let d = a.tick(lost_at + Duration::from_millis(10_050), &inp);
         assert_eq!((d.mode, d.action), (Mode::Landing, Some(Action::Land)));
+        assert_eq!(d.cause, Some(LandCause::LinkLost));
         assert_eq!(d.rc, Rc::HOVER);
 
         // Video lost in Auto with the link fine: hold, then land.
@@ -557,6 +590,7 @@ mod tests {
             inp.last_state = Some(t);
             let d = a.tick(t, &inp);
             if d.action.is_some() {
+                assert_eq!(d.cause, Some(LandCause::NoVideo));
                 break;
             }
             if t > t0 + Duration::from_millis(300) {
@@ -580,7 +614,9 @@ mod tests {
         let mut inp = flying(t0);
         let t1 = t0 + Duration::from_secs(61);
         inp.last_state = Some(t1);
-        assert_eq!(a.tick(t1, &inp).action, Some(Action::Land));
+        let d = a.tick(t1, &inp);
+        assert_eq!(d.action, Some(Action::Land));
+        assert_eq!(d.cause, Some(LandCause::MaxFlightTime));
     }
 
     fn rc_strategy() -> impl Strategy<Value = Rc> {

@@ -7,6 +7,7 @@
 //! reproducible whatever the consumer does. The stream runs on one worker thread and hands samples
 //! over a bounded channel: memory stays bounded by the channel, the shuffle buffer and one frame.
 
+use crate::model::contract::Normalisation;
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -77,6 +78,8 @@ pub struct GeneratorConfig {
     pub shuffle_buffer: usize,
     /// Visit sources in a seeded random order per epoch.
     pub shuffle_sources: bool,
+    /// Input normalisation of the batches, from the model contract (trained or evaluated).
+    pub norm: Normalisation,
 }
 
 impl Default for GeneratorConfig {
@@ -98,6 +101,7 @@ impl Default for GeneratorConfig {
             val_split: ValSplit::Sources,
             channel_capacity: 256,
             shuffle_buffer: 512,
+            norm: Normalisation::PAPER,
             shuffle_sources: true,
         }
     }
@@ -290,6 +294,7 @@ pub struct StreamReport {
 
 /// Streaming samples of one subset: `Iterator<Item = Sample>`. Dropping it stops the worker.
 pub struct SampleStream {
+    norm: Normalisation,
     rx: Option<Receiver<Sample>>,
     handle: Option<JoinHandle<()>>,
     report: Arc<Mutex<StreamReport>>,
@@ -353,6 +358,7 @@ impl SampleStream {
         }));
         let (tx, rx) = sync_channel(cfg.channel_capacity.max(1));
         let ds = dataset.clone();
+        let norm = cfg.norm;
         let cfg = cfg.clone();
         let rep = report.clone();
         let handle = std::thread::Builder::new()
@@ -361,6 +367,7 @@ impl SampleStream {
             .map_err(|e| DatasetError::Config(format!("cannot start the generator thread: {e}")))?;
         Ok(Self {
             rx: Some(rx),
+            norm,
             handle: Some(handle),
             report,
         })
@@ -372,6 +379,11 @@ impl SampleStream {
     }
 
     /// Groups the samples into batches of `size` (the last one may be smaller unless `drop_last`).
+    /// The normalisation its batches use ([`GeneratorConfig::norm`]).
+    pub fn norm(&self) -> Normalisation {
+        self.norm
+    }
+
     pub fn batches(self, size: usize, drop_last: bool) -> Batches {
         Batches {
             stream: self,
@@ -507,7 +519,8 @@ fn worker(
     update(&mut |r| r.finished = true);
 }
 
-/// A batch as the network wants it: f32 NCHW in [-1, 1] (`x/127.5 - 1`), labels y.
+/// A batch as the network wants it: f32 NCHW normalised as the model contract says (the
+/// paper's `x/127.5 - 1`, in [-1, 1]), labels y.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
     pub n: usize,
@@ -522,22 +535,22 @@ pub struct Batch {
     pub scenarios: Vec<Arc<str>>,
 }
 
-/// Appends `img` as CHW f32 in [-1, 1] to `out`.
-pub fn image_to_chw(img: &RgbImage, out: &mut Vec<f32>) {
+/// Appends `img` as CHW f32, normalised by `norm`, to `out`.
+pub fn image_to_chw(img: &RgbImage, norm: Normalisation, out: &mut Vec<f32>) {
     let px = img.data();
     for c in 0..3 {
         out.extend(
             px.iter()
                 .skip(c)
                 .step_by(3)
-                .map(|&v| f32::from(v) / 127.5 - 1.0),
+                .map(|&v| norm.apply(f32::from(v))),
         );
     }
 }
 
 impl Batch {
-    /// Stacks samples of equal size.
-    pub fn from_samples(samples: &[Sample]) -> Result<Self, DatasetError> {
+    /// Stacks samples of equal size, normalised by `norm` (the model contract's).
+    pub fn from_samples(samples: &[Sample], norm: Normalisation) -> Result<Self, DatasetError> {
         let Some(first) = samples.first() else {
             return Err(DatasetError::Config("empty batch".into()));
         };
@@ -549,7 +562,7 @@ impl Batch {
                     "samples of different sizes in one batch".into(),
                 ));
             }
-            image_to_chw(&s.image, &mut data);
+            image_to_chw(&s.image, norm, &mut data);
         }
         Ok(Self {
             n: samples.len(),
@@ -586,6 +599,6 @@ impl Iterator for Batches {
         if chunk.is_empty() || (self.drop_last && chunk.len() < self.size) {
             return None;
         }
-        Batch::from_samples(&chunk).ok()
+        Batch::from_samples(&chunk, self.stream.norm).ok()
     }
 }

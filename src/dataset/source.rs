@@ -145,7 +145,7 @@ fn sequence(
     }
     let mut st = FrameStats::default();
     for (i, p) in files.iter().enumerate() {
-        if i as u64 % step != 0 {
+        if !(i as u64).is_multiple_of(step) {
             continue;
         }
         if max_frames.is_some_and(|m| st.kept >= m) {
@@ -235,7 +235,7 @@ fn decode_video(
             while !*stop && decoder.receive_frame(&mut decoded).is_ok() {
                 let idx = stats.decoded;
                 stats.decoded += 1;
-                if idx % step != 0 {
+                if !idx.is_multiple_of(step) {
                     continue;
                 }
                 if decoded.width() as usize != w || decoded.height() as usize != h {

@@ -9,6 +9,7 @@ use super::labels::{label_for_theta, true_heading_offset_deg};
 use super::source::{for_each_frame, load_equirect, save_png};
 use super::views::{run_views, ViewsArgs};
 use super::*;
+use crate::model::contract::Normalisation;
 use crate::pano::testscene::{room, Door, RoomScene, DOOR_RGB};
 use crate::pano::{PanoError, Panorama, RgbImage};
 
@@ -391,7 +392,7 @@ fn batches_are_nchw_in_minus_one_one() {
             .next()
             .unwrap()
     };
-    let one = Batch::from_samples(std::slice::from_ref(&s)).unwrap();
+    let one = Batch::from_samples(std::slice::from_ref(&s), Normalisation::PAPER).unwrap();
     let g = s.image.get(0, 0).unwrap()[1];
     assert!((one.data[101 * 101] - (f32::from(g) / 127.5 - 1.0)).abs() < 1e-6);
     let dropped: Vec<Batch> = SampleStream::spawn(&ds, Subset::Train, &cfg)

@@ -423,6 +423,9 @@ pub fn evaluate_model(
     // Test views at the FOV the model was trained on (its sidecar's `view_fov_deg`).
     let mut gen = cfg.generator.clone();
     gen.fov_deg = m.contract().contract.view_fov_deg;
+    // The same normalisation as in flight: the contract's.
+    gen.norm = m.contract().contract.input.normalisation;
+    let norm = gen.norm;
     let stream = SampleStream::spawn(&ds, Subset::Test, &gen)?;
     let (mut pred, mut target) = (Vec::new(), Vec::new());
     let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
@@ -431,7 +434,7 @@ pub fn evaluate_model(
         if !cfg.include_manual && s.kind != SourceKind::Drone {
             continue;
         }
-        let b = Batch::from_samples(std::slice::from_ref(&s))?;
+        let b = Batch::from_samples(std::slice::from_ref(&s), norm)?;
         let p = m.predict(&b.data)?.y_raw;
         pred.push(p);
         target.push(s.label_y);

@@ -326,9 +326,9 @@ pub fn stats(mut ms: Vec<f64>) -> (f64, f64, f64, f64) {
         return (0.0, 0.0, 0.0, 0.0);
     }
     let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-    ms.sort_by(f64::total_cmp);
-    let pct = |p: f64| ms[(((ms.len() - 1) as f64) * p).round() as usize];
-    (mean, pct(0.5), pct(0.99), ms[0])
+    let p50 = crate::numeric::percentile_of(&mut ms, 0.5).unwrap_or(0.0);
+    let p99 = crate::numeric::percentile(&ms, 0.99).unwrap_or(0.0);
+    (mean, p50, p99, ms[0])
 }
 
 /// 1001 (or `runs`) forward passes on the golden input; the first is a warm-up, statistics over

@@ -4,8 +4,9 @@
 //! - [`preprocess`]: camera frame -> 1x3x101x101 NCHW tensor in [-1, 1] (pure).
 //! - [`onnx`]: writes a TrailNet ONNX file from plain weights (`tract_onnx::pb`), the seeded
 //!   untrained model, its golden pair, and a pure-Rust reference forward pass.
-//! - [`runtime`]: loads the ONNX file in tract (the only file that uses tract's engine), with
-//!   the load-time graph rewrites that make it fast.
+//! - [`runtime`]: loads the ONNX file in tract and runs it (the model API); [`rewrites`]: the
+//!   load-time graph rewrites that make it fast; [`ops`]: the custom tract ops they insert. These
+//!   three are the only files that use tract's engine.
 //! - [`commands`]: what the CLI calls (`model check`, `predict`, `bench`); serialisable reports.
 //!
 //! Nothing here panics on any input: every failure is a [`ModelError`].
@@ -14,7 +15,9 @@ pub mod commands;
 pub mod contract;
 mod error;
 pub mod onnx;
+pub mod ops;
 pub mod preprocess;
+pub mod rewrites;
 pub mod runtime;
 
 pub use contract::{LoadedContract, ModelContract};

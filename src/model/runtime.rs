@@ -1,4 +1,5 @@
-//! The inference engine: the only file that uses tract.
+//! The inference engine: the model API over tract (`model/rewrites.rs` and `model/ops.rs` are the
+//! other files that import tract).
 //!
 //! [`YawModel::load`] validates the contract, parses the ONNX bytes that were hashed, fixes the
 //! input to 1x3x101x101 f32, declutters, applies the load-time rewrites of [`RuntimeMode::Fast`]
@@ -7,18 +8,11 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Context as _;
 use serde::Serialize;
 use tract_onnx::prelude::*;
-use tract_onnx::tract_core::internal::{
-    AxisOp, EvalContext, EvalOp, StaticName, TypedModelPatch, TypedOp,
-};
-use tract_onnx::tract_core::ops::binary::TypedBinOp;
-use tract_onnx::tract_core::ops::cnn::{Conv, MaxPool, PaddingSpec};
-use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
-use tract_onnx::tract_core::ops::nn::DataFormat;
 
 use super::contract::{self, LoadedContract};
+use super::rewrites::apply_rewrites;
 use super::{InputTensor, ModelError, INPUT_LEN, INPUT_SHAPE};
 
 /// How much of the load-time optimisation to apply.
@@ -41,7 +35,7 @@ pub enum RuntimeMode {
 pub struct Rewrites {
     /// Move each monotone activation (tanh, relu, leaky relu) after its max-pool.
     pub act_after_pool: bool,
-    /// Replace 2x2/stride-2 max-pools by [`MaxPool2x2`].
+    /// Replace 2x2/stride-2 max-pools by [`MaxPool2x2`](super::ops::MaxPool2x2).
     pub custom_pool: bool,
     /// Build tract's `DirectSpatialConv` for convolutions with at most this many input
     /// channels x kernel taps (0: never). 512 takes conv1 (48) and conv2 (512).
@@ -54,6 +48,10 @@ pub struct Rewrites {
     /// With `flat_conv`: cut a convolution followed by a 2x2 pool into row bands when its
     /// output exceeds this many bytes (0: never).
     pub band_bytes: usize,
+    /// With `flat_conv`: run the convolutions that are not banded on the project's own
+    /// register-blocked kernel ([`crate::kernels::conv`]) where the CPU has one, instead of
+    /// tract's direct kernel.
+    pub own_conv_kernel: bool,
 }
 
 impl Default for Rewrites {
@@ -65,6 +63,7 @@ impl Default for Rewrites {
             direct_conv_min_w: 40,
             flat_conv: true,
             band_bytes: 0,
+            own_conv_kernel: true,
         }
     }
 }
@@ -101,7 +100,7 @@ impl std::fmt::Debug for YawModel {
     }
 }
 
-fn rt(e: impl std::fmt::Display) -> ModelError {
+pub(crate) fn rt(e: impl std::fmt::Display) -> ModelError {
     ModelError::Runtime(format!("{e:#}"))
 }
 
@@ -305,811 +304,6 @@ fn decluttered(bytes: &[u8]) -> Result<TypedModel, ModelError> {
         .map_err(rt)
 }
 
-// ---------------------------------------------------------------------------------------------
-// Rewrites
-// ---------------------------------------------------------------------------------------------
-
-/// Applies the enabled rewrites to a decluttered model; returns a line per rewrite applied.
-pub(crate) fn apply_rewrites(
-    model: &mut TypedModel,
-    rw: Rewrites,
-) -> Result<Vec<String>, ModelError> {
-    let mut applied = Vec::new();
-    if rw.act_after_pool {
-        applied.extend(act_after_pool(model)?);
-    }
-    if rw.custom_pool {
-        applied.extend(custom_pool(model)?);
-    }
-    if rw.flat_conv {
-        applied.extend(flat_conv(model, rw.band_bytes)?);
-    }
-    if rw.direct_conv_max_k > 0 {
-        applied.extend(direct_conv(model, rw)?);
-    }
-    Ok(applied)
-}
-
-/// Is this node a monotone non-decreasing elementwise activation of its input 0? Then
-/// `maxpool(act(x)) == act(maxpool(x))` exactly.
-fn is_monotone_activation(model: &TypedModel, node: &TypedNode) -> bool {
-    if let Some(ew) = node.op_as::<ElementWiseOp>() {
-        let name = ew.0.name();
-        if name == "Tanh" || name == "Sigmoid" || name == "Relu" {
-            return true;
-        }
-        if name == "LeakyRelu" {
-            // Monotone for alpha >= 0; tract's LeakyRelu shows its alpha in Debug only.
-            let dbg = format!("{:?}", ew.0);
-            return !dbg.contains("alpha: -");
-        }
-        return false;
-    }
-    if let Some(bin) = node.op_as::<TypedBinOp>() {
-        // relu: max(x, c) with a constant scalar-like c.
-        if bin.0.name() != "Max" || node.inputs.len() != 2 {
-            return false;
-        }
-        let Ok(c) = model.outlet_fact(node.inputs[1]) else {
-            return false;
-        };
-        return c.konst.as_ref().is_some_and(|k| k.len() == 1);
-    }
-    false
-}
-
-fn act_after_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
-    let mut applied = Vec::new();
-    let pools: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| n.op_is::<MaxPool>())
-        .map(|n| n.id)
-        .collect();
-    for pool_id in pools {
-        let pool = &model.nodes[pool_id];
-        let Some(mp) = pool.op_as::<MaxPool>() else {
-            continue;
-        };
-        if mp.with_index_outputs.is_some() || pool.inputs.len() != 1 {
-            continue;
-        }
-        let act = &model.nodes[pool.inputs[0].node];
-        let single_use = act.outputs.len() == 1
-            && act.outputs[0].successors.len() == 1
-            && !model
-                .output_outlets()
-                .map_err(rt)?
-                .contains(&pool.inputs[0]);
-        if !single_use || !is_monotone_activation(model, act) {
-            continue;
-        }
-        let mut patch = TypedModelPatch::new("act-after-pool");
-        let x = patch.tap_model(model, act.inputs[0]).map_err(rt)?;
-        let pooled = patch
-            .wire_node(&pool.name, pool.op.clone(), &[x])
-            .map_err(rt)?[0];
-        let mut act_inputs = tvec!(pooled);
-        for i in &act.inputs[1..] {
-            act_inputs.push(patch.tap_model(model, *i).map_err(rt)?);
-        }
-        let out = patch
-            .wire_node(
-                format!("{}.after_pool", act.name),
-                act.op.clone(),
-                &act_inputs,
-            )
-            .map_err(rt)?[0];
-        patch
-            .shunt_outside(model, pool_id.into(), out)
-            .map_err(rt)?;
-        applied.push(format!("act-after-pool: {} after {}", act.name, pool.name));
-        patch.apply(model).map_err(rt)?;
-    }
-    Ok(applied)
-}
-
-fn custom_pool(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
-    let mut applied = Vec::new();
-    let pools: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| n.op_is::<MaxPool>())
-        .map(|n| n.id)
-        .collect();
-    for pool_id in pools {
-        let node = &model.nodes[pool_id];
-        let Some(mp) = node.op_as::<MaxPool>() else {
-            continue;
-        };
-        let spec = &mp.pool_spec;
-        let fact = model.outlet_fact(node.inputs[0]).map_err(rt)?;
-        let stride_ok = spec
-            .strides
-            .as_ref()
-            .is_some_and(|s| s.iter().all(|&s| s == 2));
-        let dil_ok = spec
-            .dilations
-            .as_ref()
-            .is_none_or(|d| d.iter().all(|&d| d == 1));
-        let pad_ok = matches!(spec.padding, PaddingSpec::Valid)
-            || matches!(&spec.padding, PaddingSpec::Explicit(b, a) if b.iter().chain(a.iter()).all(|&p| p == 0));
-        let eligible = mp.with_index_outputs.is_none()
-            && spec.data_format == DataFormat::NCHW
-            && spec.kernel_shape.as_slice() == [2, 2]
-            && stride_ok
-            && dil_ok
-            && pad_ok
-            && fact.datum_type == f32::datum_type()
-            && fact.rank() == 4
-            && fact
-                .shape
-                .as_concrete()
-                .is_some_and(|s| s[2] >= 2 && s[3] >= 2);
-        if !eligible {
-            continue;
-        }
-        let mut patch = TypedModelPatch::new("maxpool-2x2");
-        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
-        let out = patch.wire_node(&node.name, MaxPool2x2, &[x]).map_err(rt)?[0];
-        patch
-            .shunt_outside(model, pool_id.into(), out)
-            .map_err(rt)?;
-        applied.push(format!("maxpool-2x2: {}", node.name));
-        patch.apply(model).map_err(rt)?;
-    }
-    Ok(applied)
-}
-
-/// The conv kernel is `[O, C, kh, kw]` (OIHW) and the conv is plain: stride 1, dilation 1, no
-/// padding, group 1, f32, NCHW, batch 1, concrete shape, O a multiple of 4.
-fn plain_conv_geometry(model: &TypedModel, node: &TypedNode) -> Option<[usize; 6]> {
-    let conv = node.op_as::<Conv>()?;
-    let x_fact = model.outlet_fact(node.inputs[0]).ok()?;
-    let s = x_fact.shape.as_concrete()?;
-    let spec = &conv.pool_spec;
-    let k = &spec.kernel_shape;
-    let ones = |v: &Option<TVec<usize>>| v.as_ref().is_none_or(|v| v.iter().all(|&x| x == 1));
-    let unpadded = matches!(spec.padding, PaddingSpec::Valid)
-        || matches!(&spec.padding, PaddingSpec::Explicit(b, a) if b.iter().chain(a.iter()).all(|&p| p == 0));
-    let kernel_oihw = model
-        .outlet_fact(node.inputs[1])
-        .ok()?
-        .shape
-        .as_concrete()
-        .is_some_and(|ks| ks == [conv.output_channels(), conv.input_channels(), k[0], k[1]]);
-    let ok = conv.q_params.is_none()
-        && x_fact.datum_type == f32::datum_type()
-        && spec.data_format == DataFormat::NCHW
-        && conv.group == 1
-        && k.len() == 2
-        && s.len() == 4
-        && s[0] == 1
-        && node.inputs.len() == 3
-        && ones(&spec.strides)
-        && ones(&spec.dilations)
-        && unpadded
-        && kernel_oihw
-        && conv.kernel_fmt == tract_onnx::tract_core::ops::cnn::KernelFormat::OIHW
-        && conv.output_channels() % 4 == 0
-        && s[2] >= k[0]
-        && s[3] >= k[1]
-        && k[0] * k[1] >= 2;
-    ok.then(|| [s[1], s[2], s[3], conv.output_channels(), k[0], k[1]])
-}
-
-/// Rewrites each plain convolution as tract's `DirectSpatialConv` over the image flattened to
-/// one row: output point `p = y*W + x` of a `[C, H, W]` input reads `p + ky*W + kx`, so the
-/// whole output is one run of `(H-kh+1)*W - (kw-1)` points (the `kw-1` last columns of each
-/// row are garbage, never read later) instead of `H-kh+1` runs of `W-kw+1`. The kernel's
-/// vector loop then runs at full width instead of spending a third of conv2 in its masked
-/// tail. A [`FlatRows`] op (fused into the next 2x2 max-pool when there is one) drops the
-/// garbage columns.
-///
-/// Safety of the reads: every tap offset plus the run length stays inside its channel plane
-/// (checked below); the direct conv's kernel loads nothing past `offsets[t] + len - 1`.
-/// Suggested `band_bytes` (off by default: measured slower, see docs/PERFORMANCE.md). Output
-/// bytes above which a flat convolution followed by a 2x2 pool is cut into row bands, so
-/// each band's output is pooled while still in L2 (conv1: 1.27 MB in one piece).
-pub const BAND_BYTES: usize = 256 * 1024;
-
-/// tract's `DirectSpatialConv` for a `[1, c, 1, lin]` flattened image whose rows are `w` apart,
-/// producing `[1, o, 1, lout]`, tap `(ky, kx)` at offset `ky*w + kx`.
-fn flat_direct_conv(
-    c: usize,
-    lin: usize,
-    o: usize,
-    lout: usize,
-    (kh, kw): (usize, usize),
-    w: usize,
-) -> Result<Option<tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv>, ModelError> {
-    use tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv;
-    use tract_onnx::tract_core::ops::cnn::PatchSpec;
-    // Largest offset read: (lout - 1) + (kh-1)*w + (kw-1) must stay inside the plane.
-    if lout == 0 || kw > w || (lout - 1) + (kh - 1) * w + (kw - 1) >= lin {
-        return Ok(None);
-    }
-    let fmt = DataFormat::NCHW;
-    let in_flat = [1, c, 1, lin];
-    let mut geo = PatchSpec::for_full_shape(fmt, &in_flat)
-        .map_err(rt)?
-        .with_kernel_shape(tvec!(1, kw))
-        .into_patch();
-    let Some(mut zone) = geo.valid_zone_id.and_then(|z| geo.zones.get(z).cloned()) else {
-        return Ok(None);
-    };
-    zone.valid = true;
-    zone.input_zone_offset = 0;
-    zone.output_zone_offset = 0;
-    zone.output_ranges = vec![0..1, 0..lout].into_boxed_slice();
-    zone.output_shape = vec![1, lout].into_boxed_slice();
-    zone.values_offsets = (0..kh)
-        .flat_map(|ky| (0..kw).map(move |kx| (ky * kw + kx, (ky * w + kx) as isize)))
-        .collect::<Vec<_>>()
-        .into_boxed_slice();
-    geo.spec.kernel_shape = tvec!(kh, kw);
-    geo.output_shape = tvec!(1, lout);
-    geo.zones = vec![zone];
-    geo.valid_zone_id = Some(0);
-    let input_shape = fmt.shape(TVec::from(in_flat.to_vec())).map_err(rt)?;
-    let output_shape = fmt.shape(tvec!(1, o, 1, lout)).map_err(rt)?;
-    Ok(Some(DirectSpatialConv::new(geo, input_shape, output_shape)))
-}
-
-/// The monotone activation right after `node` (its only successor), as a fusable [`PoolAct`].
-fn following_act(model: &TypedModel, node: &TypedNode) -> Option<(usize, PoolAct)> {
-    let [succ] = node.outputs.first()?.successors.as_slice() else {
-        return None;
-    };
-    let next = &model.nodes[succ.node];
-    if succ.slot != 0 || !is_monotone_activation(model, next) {
-        return None;
-    }
-    if let Some(ew) = next.op_as::<ElementWiseOp>() {
-        return Some((next.id, PoolAct::ElementWise(ew.clone())));
-    }
-    let c = model
-        .outlet_fact(next.inputs[1])
-        .ok()?
-        .konst
-        .as_ref()?
-        .cast_to_scalar::<f32>()
-        .ok()?;
-    c.is_finite()
-        .then(|| (next.id, PoolAct::MaxConst(c.to_bits())))
-}
-
-pub(crate) fn flat_conv(
-    model: &mut TypedModel,
-    band_bytes: usize,
-) -> Result<Vec<String>, ModelError> {
-    use tract_onnx::tract_core::ops::array::{Slice, TypedConcat};
-    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
-    let mut applied = Vec::new();
-    if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
-        return Ok(applied);
-    }
-    let convs: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| n.op_is::<Conv>())
-        .map(|n| n.id)
-        .collect();
-    for id in convs {
-        let node = &model.nodes[id];
-        let Some([c, h, w, o, kh, kw]) = plain_conv_geometry(model, node) else {
-            continue;
-        };
-        let Some(conv) = node.op_as::<Conv>() else {
-            continue;
-        };
-        let (oh, ow) = (h - kh + 1, w - kw + 1);
-        let lin = h * w;
-        let lout = oh * w - (kw - 1);
-        let Some(whole) = flat_direct_conv(c, lin, o, lout, (kh, kw), w)? else {
-            continue;
-        };
-
-        // Banding: only when a 2x2 pool follows and the output would not stay in L2.
-        let pool_next = match node.outputs[0].successors.as_slice() {
-            [s] if model.nodes[s.node].op_is::<MaxPool2x2>() => Some(s.node),
-            _ => None,
-        };
-        let band_rows = {
-            let per_row = o * w * 4;
-            let rows = (band_bytes / per_row.max(1)) & !1; // even
-            rows.clamp(2, oh.max(2))
-        };
-        let banded =
-            band_bytes > 0 && pool_next.is_some() && o * lout * 4 > band_bytes && band_rows < oh;
-
-        let mut patch = TypedModelPatch::new("flat-conv");
-        let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
-        let x = patch
-            .wire_node(
-                format!("{}.flatten_rows", node.name),
-                AxisOp::Reshape(
-                    2,
-                    tvec!(h.to_dim(), w.to_dim()),
-                    tvec!(1.to_dim(), lin.to_dim()),
-                ),
-                &[inputs[0]],
-            )
-            .map_err(rt)?[0];
-        let kernel = conv
-            .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
-            .map_err(rt)?;
-        let bias =
-            wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
-        if let (true, Some(pool_id)) = (banded, pool_next) {
-            // Each band: input rows [r0, r0 + rows + kh - 1) -> conv -> pool (+ act).
-            let act = following_act(model, &model.nodes[pool_id]);
-            let mut outs = TVec::new();
-            let mut r0 = 0;
-            while r0 < oh {
-                let rows = band_rows.min(oh - r0);
-                let (a, b) = (r0 * w, (r0 + rows + kh - 1) * w);
-                let blin = b - a;
-                let blout = rows * w - (kw - 1);
-                let Some(op) = flat_direct_conv(c, blin, o, blout, (kh, kw), w)? else {
-                    return Err(rt(format!("band geometry of {} does not fit", node.name)));
-                };
-                let xb = patch
-                    .wire_node(
-                        format!("{}.band{r0}.slice", node.name),
-                        Slice::new(3, a, b),
-                        &[x],
-                    )
-                    .map_err(rt)?[0];
-                let yb = patch
-                    .wire_node(
-                        format!("{}.band{r0}", node.name),
-                        op,
-                        &[xb, kernel[0], bias],
-                    )
-                    .map_err(rt)?[0];
-                let fr = FlatRows {
-                    rows,
-                    row_stride: w,
-                    width: ow,
-                    pool: true,
-                    act: act.as_ref().map(|(_, a)| a.clone()),
-                };
-                outs.push(
-                    patch
-                        .wire_node(format!("{}.band{r0}.pool", node.name), fr, &[yb])
-                        .map_err(rt)?[0],
-                );
-                r0 += rows;
-            }
-            let n_bands = outs.len();
-            let out = patch
-                .wire_node(format!("{}.bands", node.name), TypedConcat::new(2), &outs)
-                .map_err(rt)?[0];
-            let replaced = act.as_ref().map_or(pool_id, |(a, _)| *a);
-            patch
-                .shunt_outside(model, replaced.into(), out)
-                .map_err(rt)?;
-            applied.push(format!(
-                "flat-conv-banded: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}) + {}{} in {n_bands} bands of \
-                 {band_rows} rows",
-                node.name,
-                model.nodes[pool_id].name,
-                act.as_ref().map_or(String::new(), |(a, _)| format!(
-                    " + {}",
-                    model.nodes[*a].name
-                )),
-            ));
-        } else {
-            let y = patch
-                .wire_node(format!("{}.flat", node.name), whole, &[x, kernel[0], bias])
-                .map_err(rt)?[0];
-            let unflat = FlatRows {
-                rows: oh,
-                row_stride: w,
-                width: ow,
-                pool: false,
-                act: None,
-            };
-            let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
-            patch.shunt_outside(model, id.into(), out).map_err(rt)?;
-            applied.push(format!(
-                "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points)",
-                node.name
-            ));
-        }
-        patch.apply(model).map_err(rt)?;
-    }
-    // Fuse FlatRows + MaxPool2x2 into one strided pool.
-    let flats: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| n.op_is::<FlatRows>())
-        .map(|n| n.id)
-        .collect();
-    for id in flats {
-        let node = &model.nodes[id];
-        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
-            continue;
-        };
-        let [succ] = node.outputs[0].successors.as_slice() else {
-            continue;
-        };
-        let next = &model.nodes[succ.node];
-        if !next.op_is::<MaxPool2x2>()
-            || model
-                .output_outlets()
-                .map_err(rt)?
-                .contains(&OutletId::new(id, 0))
-        {
-            continue;
-        }
-        let mut patch = TypedModelPatch::new("flat-rows-pool");
-        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
-        let out = patch
-            .wire_node(&next.name, FlatRows { pool: true, ..fr }, &[x])
-            .map_err(rt)?[0];
-        patch
-            .shunt_outside(model, next.id.into(), out)
-            .map_err(rt)?;
-        applied.push(format!("flat-rows-pool: {} + {}", node.name, next.name));
-        patch.apply(model).map_err(rt)?;
-    }
-    // Fuse the monotone activation that follows a FlatRows pool.
-    let pools: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| {
-            n.op_as::<FlatRows>()
-                .is_some_and(|f| f.pool && f.act.is_none())
-        })
-        .map(|n| n.id)
-        .collect();
-    for id in pools {
-        let node = &model.nodes[id];
-        let Some(fr) = node.op_as::<FlatRows>().cloned() else {
-            continue;
-        };
-        let Some((act_id, act)) = following_act(model, node) else {
-            continue;
-        };
-        let next = &model.nodes[act_id];
-        let mut patch = TypedModelPatch::new("flat-rows-pool-act");
-        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
-        let op = FlatRows {
-            act: Some(act),
-            ..fr
-        };
-        let out = patch.wire_node(&next.name, op, &[x]).map_err(rt)?[0];
-        patch
-            .shunt_outside(model, next.id.into(), out)
-            .map_err(rt)?;
-        applied.push(format!("flat-rows-pool-act: {} + {}", node.name, next.name));
-        patch.apply(model).map_err(rt)?;
-    }
-    Ok(applied)
-}
-
-fn direct_conv(model: &mut TypedModel, rw: Rewrites) -> Result<Vec<String>, ModelError> {
-    use tract_onnx::tract_core::ops::cnn::conv::DirectSpatialConv;
-    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
-    let mut applied = Vec::new();
-    if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
-        return Ok(applied);
-    }
-    let convs: Vec<usize> = model
-        .nodes
-        .iter()
-        .filter(|n| n.op_is::<Conv>())
-        .map(|n| n.id)
-        .collect();
-    for id in convs {
-        let node = &model.nodes[id];
-        let Some(conv) = node.op_as::<Conv>() else {
-            continue;
-        };
-        let x_fact = model.outlet_fact(node.inputs[0]).map_err(rt)?.clone();
-        let Some(x_shape) = x_fact.shape.as_concrete().map(|s| s.to_vec()) else {
-            continue;
-        };
-        let kvol: usize = conv.pool_spec.kernel_shape.iter().product();
-        let k = conv.input_channels() * kvol;
-        let Ok(out_shape) = conv.pool_spec.output_shape(&x_shape) else {
-            continue;
-        };
-        let out_w = out_shape.hw_dims().last().copied().unwrap_or(0);
-        let eligible = conv.q_params.is_none()
-            && x_fact.datum_type == f32::datum_type()
-            && conv.pool_spec.data_format == DataFormat::NCHW
-            && conv.group == 1
-            && conv.pool_spec.rank() == 2
-            && node.inputs.len() == 3
-            && kvol >= 2
-            && k <= rw.direct_conv_max_k
-            && conv.pool_spec.stride(1) <= 2
-            && conv.output_channels() % 4 == 0
-            && out_w >= rw.direct_conv_min_w;
-        if !eligible {
-            continue;
-        }
-        let mut patch = TypedModelPatch::new("direct-spatial-conv");
-        let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
-        let geo = conv
-            .pool_spec
-            .compute_geo(&x_fact.shape)
-            .and_then(|g| g.to_concrete(&x_shape).map(|c| c.into_owned()))
-            .map_err(rt)?;
-        let kernel = conv
-            .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
-            .map_err(rt)?;
-        let c_axis = conv
-            .pool_spec
-            .data_format
-            .shape(&x_shape)
-            .map_err(rt)?
-            .c_axis();
-        let bias = wire_reshape_bias_for_bin(
-            &mut patch,
-            &node.name,
-            inputs[2],
-            x_fact.rank(),
-            c_axis,
-            conv.output_channels(),
-        )
-        .map_err(rt)?[0];
-        let op = DirectSpatialConv::new(geo.patch, geo.input_shape, geo.output_shape);
-        let out = patch
-            .wire_node(&node.name, op, &[inputs[0], kernel[0], bias])
-            .map_err(rt)?[0];
-        patch.shunt_outside(model, id.into(), out).map_err(rt)?;
-        applied.push(format!(
-            "direct-spatial-conv: {} (K = {k}, out W = {out_w})",
-            node.name
-        ));
-        patch.apply(model).map_err(rt)?;
-    }
-    Ok(applied)
-}
-
-/// `a > b ? a : b`: one `maxps`, unlike `f32::max` (NaN rules). Inputs are finite here.
-#[inline(always)]
-fn fmax(a: f32, b: f32) -> f32 {
-    if a > b {
-        a
-    } else {
-        b
-    }
-}
-
-/// 2x2/stride-2 max-pool of one plane whose rows lie `rs` apart, into `dst` (`oh` rows of `ow`).
-/// Written with plain indices, pairs first within each row: measured 24 µs on conv1's output
-/// against 35-45 µs for a vertical-max-then-pairs loop (the vectoriser handles this form).
-fn pool_plane(plane: &[f32], rs: usize, ow: usize, dst: &mut [f32]) {
-    for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
-        let r0 = &plane[2 * oy * rs..][..2 * ow];
-        let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
-        for j in 0..ow {
-            let a = fmax(r0[2 * j], r0[2 * j + 1]);
-            let b = fmax(r1[2 * j], r1[2 * j + 1]);
-            drow[j] = fmax(a, b);
-        }
-    }
-}
-
-/// A monotone activation fused into a pool: tract's own element-wise op (same numerics as the
-/// node it replaces), or `max(x, c)` (relu as decluttered by tract).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum PoolAct {
-    /// An element-wise tract op (tanh, leaky relu, sigmoid...).
-    ElementWise(ElementWiseOp),
-    /// `max(x, c)`, `c` stored as its bits (ops must be `Eq`).
-    MaxConst(u32),
-}
-
-impl PoolAct {
-    fn apply(&self, t: &mut Tensor) -> TractResult<()> {
-        match self {
-            PoolAct::ElementWise(op) => op.0.eval_in_place(t, None),
-            PoolAct::MaxConst(bits) => {
-                let c = f32::from_bits(*bits);
-                let mut v = t.try_as_plain_ram_mut()?;
-                for x in v.as_slice_mut::<f32>()? {
-                    *x = fmax(*x, c);
-                }
-                Ok(())
-            }
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Custom op: 2x2 / stride 2 max-pool, NCHW f32, no padding (floor).
-// ---------------------------------------------------------------------------------------------
-
-/// 2x2, stride-2, unpadded NCHW f32 max-pool. Bit-identical to tract's `MaxPool` for finite
-/// inputs, ~18x faster on 32x98x98 (tract's fast path vectorises stride 1 only).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct MaxPool2x2;
-
-impl Op for MaxPool2x2 {
-    fn name(&self) -> StaticName {
-        "MaxPool2x2".into()
-    }
-
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
-}
-
-impl EvalOp for MaxPool2x2 {
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(EvalOp::eval(
-            self,
-            &EvalContext::out_of_plan(),
-            inputs,
-        )?))
-    }
-
-    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-        let input = inputs.first().context("MaxPool2x2 needs one input")?;
-        let shape = input.shape();
-        anyhow::ensure!(shape.len() == 4, "MaxPool2x2 needs NCHW, got {shape:?}");
-        let (n, c, h, w) = (shape[0], shape[1], shape[2], shape[3]);
-        let (oh, ow) = (h / 2, w / 2);
-        anyhow::ensure!(
-            oh > 0 && ow > 0,
-            "MaxPool2x2 needs at least 2x2, got {shape:?}"
-        );
-        let view = input.try_as_plain_ram()?;
-        let x = view.as_slice::<f32>()?;
-        let mut out = vec![0.0f32; n * c * oh * ow];
-        for (plane, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(oh * ow)) {
-            pool_plane(plane, w, ow, dst);
-        }
-        let t = tract_ndarray::Array4::from_shape_vec((n, c, oh, ow), out)?;
-        Ok(tvec!(t.into_tensor().into_tvalue()))
-    }
-}
-
-impl TypedOp for MaxPool2x2 {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
-
-    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
-        let x = inputs.first().context("MaxPool2x2 needs one input")?;
-        let s = x
-            .shape
-            .as_concrete()
-            .context("MaxPool2x2 needs a concrete shape")?;
-        anyhow::ensure!(s.len() == 4, "MaxPool2x2 needs NCHW");
-        Ok(tvec!(x.datum_type.fact([s[0], s[1], s[2] / 2, s[3] / 2])))
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Custom op: rows of a flattened conv output back to NCHW, optionally 2x2/2 max-pooled.
-// ---------------------------------------------------------------------------------------------
-
-/// Input `[1, C, 1, L]`: per channel, `rows` rows of `row_stride` values (the last row may be
-/// short by `row_stride - width`), of which the first `width` are valid. Output NCHW
-/// `[1, C, rows, width]`, or with `pool` its 2x2/stride-2 max-pool `[1, C, rows/2, width/2]`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct FlatRows {
-    /// Valid rows.
-    pub rows: usize,
-    /// Distance between two rows in the input.
-    pub row_stride: usize,
-    /// Valid values per row.
-    pub width: usize,
-    /// Whether to max-pool 2x2/2 on the way.
-    pub pool: bool,
-    /// A monotone activation applied to the output.
-    pub act: Option<PoolAct>,
-}
-
-impl FlatRows {
-    fn out_hw(&self) -> (usize, usize) {
-        if self.pool {
-            (self.rows / 2, self.width / 2)
-        } else {
-            (self.rows, self.width)
-        }
-    }
-}
-
-impl Op for FlatRows {
-    fn name(&self) -> StaticName {
-        if self.pool {
-            if self.act.is_some() {
-                "FlatRowsMaxPool2x2Act".into()
-            } else {
-                "FlatRowsMaxPool2x2".into()
-            }
-        } else {
-            "FlatRows".into()
-        }
-    }
-
-    fn info(&self) -> TractResult<Vec<String>> {
-        Ok(vec![format!("{self:?}")])
-    }
-
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
-}
-
-impl EvalOp for FlatRows {
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(EvalOp::eval(
-            self,
-            &EvalContext::out_of_plan(),
-            inputs,
-        )?))
-    }
-
-    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-        let input = inputs.first().context("FlatRows needs one input")?;
-        let shape = input.shape();
-        anyhow::ensure!(
-            shape.len() == 4 && shape[0] == 1 && shape[2] == 1,
-            "FlatRows input {shape:?}"
-        );
-        let (c, l) = (shape[1], shape[3]);
-        let (rs, w) = (self.row_stride, self.width);
-        anyhow::ensure!(
-            w <= rs && self.rows > 0 && (self.rows - 1) * rs + w <= l,
-            "FlatRows {self:?} does not fit rows of {l}"
-        );
-        let view = input.try_as_plain_ram()?;
-        let x = view.as_slice::<f32>()?;
-        let (oh, ow) = self.out_hw();
-        anyhow::ensure!(l > 0 && oh > 0 && ow > 0, "FlatRows {self:?}: empty output");
-        let mut out = vec![0.0f32; c * oh * ow];
-        for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
-            if self.pool {
-                pool_plane(plane, rs, ow, dst);
-            } else {
-                for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
-                    drow.copy_from_slice(&plane[oy * rs..][..ow]);
-                }
-            }
-        }
-        let mut t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?.into_tensor();
-        if let Some(act) = &self.act {
-            act.apply(&mut t)?;
-        }
-        let t = t;
-        Ok(tvec!(t.into_tvalue()))
-    }
-}
-
-impl TypedOp for FlatRows {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
-
-    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
-        let x = inputs.first().context("FlatRows needs one input")?;
-        let s = x
-            .shape
-            .as_concrete()
-            .context("FlatRows needs a concrete shape")?;
-        anyhow::ensure!(s.len() == 4, "FlatRows needs [1, C, 1, L]");
-        let (oh, ow) = self.out_hw();
-        Ok(tvec!(x.datum_type.fact([s[0], s[1], oh, ow])))
-    }
-}
-
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -1201,7 +395,18 @@ pub(crate) mod tests {
                 "{act:?}\n{applied}"
             );
             assert_eq!(applied.matches("maxpool-2x2").count(), 4, "{applied}");
-            assert_eq!(applied.matches("flat-conv").count(), 4, "{applied}");
+            assert_eq!(applied.matches("flat-conv: ").count(), 4, "{applied}");
+            // The own kernel, fused with its pool, wherever the CPU has a vector path for it.
+            let own = if crate::kernels::Isa::selected() == crate::kernels::Isa::Scalar {
+                0
+            } else {
+                4
+            };
+            assert_eq!(
+                applied.matches("flat-conv-rows: ").count(),
+                own,
+                "{applied}"
+            );
             let pools_done = applied.matches("flat-rows-pool-act:").count()
                 + applied.matches("flat-conv-banded").count();
             assert_eq!(pools_done, 4, "{applied}");
@@ -1244,6 +449,7 @@ pub(crate) mod tests {
             direct_conv_min_w: 40,
             flat_conv: false,
             band_bytes: 0,
+            own_conv_kernel: false,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();
@@ -1267,6 +473,11 @@ pub(crate) mod tests {
             Rewrites {
                 flat_conv: true,
                 custom_pool: true,
+                ..off
+            },
+            Rewrites {
+                flat_conv: true,
+                own_conv_kernel: true,
                 ..off
             },
             Rewrites {

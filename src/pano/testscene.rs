@@ -179,11 +179,13 @@ pub fn stripes(
 ) -> Result<RgbImage, PanoError> {
     check(2 * height, height)?;
     let p = period.max(1);
-    RgbImage::from_fn(
-        2 * height,
-        height,
-        |x, _| if (x / p) % 2 == 0 { a } else { b },
-    )
+    RgbImage::from_fn(2 * height, height, |x, _| {
+        if (x / p).is_multiple_of(2) {
+            a
+        } else {
+            b
+        }
+    })
 }
 
 /// A smooth image, periodic in longitude (continuous across the seam), with gentle gradients in all

@@ -268,17 +268,7 @@ pub struct SimDrone {
 /// At most this many delayed outputs are kept (a bounded queue even under absurd delays).
 const MAX_PENDING: usize = 1024;
 
-/// Normalises degrees into (-180, 180].
-pub fn wrap_deg(d: f32) -> f32 {
-    let mut d = d % 360.0;
-    if d <= -180.0 {
-        d += 360.0;
-    }
-    if d > 180.0 {
-        d -= 360.0;
-    }
-    d
-}
+pub use crate::numeric::wrap_deg;
 
 impl SimDrone {
     /// A drone on the ground, switched on at `now`.

@@ -210,7 +210,7 @@ impl Foreign {
 baro:0.00;time:0;agx:0.00;agy:0.00;agz:-1000.00;\r\n";
         let mut video = vec![0u8, 0, 0, 1, 0x65];
         video.extend((0..1455u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8));
-        let big = vec![b'A'; if self.n % 5 == 0 { 9000 } else { 10 }];
+        let big = vec![b'A'; if self.n.is_multiple_of(5) { 9000 } else { 10 }];
         let to_state = SocketAddr::new(client.ip(), state_port);
         let to_video = SocketAddr::new(client.ip(), video_port);
         for (data, to) in [

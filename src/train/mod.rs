@@ -7,6 +7,7 @@
 //! Data comes from [`crate::dataset::SampleStream`] (a manifest directory); metrics from
 //! [`crate::eval`]. See `docs/TRAINING.md`.
 
+pub mod bench;
 pub mod net;
 pub mod ops;
 pub mod synth;
@@ -18,6 +19,40 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use net::{Head, Net, Variant};
+
+/// Tells glibc's allocator to keep the memory a training step frees for the next step instead
+/// of returning it to the kernel, which then page-faults it back in: the step's buffers (im2col
+/// matrices up to ~35 MB, gradients) are freed and allocated again every step. Measured on
+/// `bench --train` (1 thread): 50 -> ~110 samples/s, what `MALLOC_MMAP_THRESHOLD_=1000000000`
+/// gave when set by hand (docs/PERFORMANCE.md). Costs up to ~1 GB of resident memory that is
+/// not handed back while the process runs. Call before the worker threads start. A no-op
+/// outside glibc, and when the user set any `MALLOC_*_` variable (their choice wins).
+pub fn keep_freed_memory() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let user_set = std::env::vars_os().any(|(k, _)| {
+            k.to_str()
+                .is_some_and(|k| k.starts_with("MALLOC_") && k.ends_with('_'))
+        });
+        if user_set {
+            return false;
+        }
+        // SAFETY: `mallopt` only sets allocator parameters (no pointers; invalid values are
+        // refused with 0, not undefined behaviour). It is called before the training threads
+        // start, so no allocation runs concurrently on another thread of ours.
+        #[allow(unsafe_code)]
+        unsafe {
+            let big = 1_000_000_000;
+            libc::mallopt(libc::M_MMAP_THRESHOLD, big) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, big) == 1
+                && libc::mallopt(libc::M_TOP_PAD, 256 << 20) == 1
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
 pub use trainer::{grad_step, train, RunSummary, StepOutput, TrainConfig};
 
 /// Errors of the trainer.

@@ -334,6 +334,7 @@ fn evaluate_stream(
     max: usize,
     drone_only: bool,
 ) -> Result<Evaluated, TrainError> {
+    let norm = stream.norm();
     let mut preds = Vec::new();
     let mut targets = Vec::new();
     let mut buf = Vec::new();
@@ -342,7 +343,7 @@ fn evaluate_stream(
         if buf.is_empty() {
             return Ok(());
         }
-        let b = Batch::from_samples(buf)?;
+        let b = Batch::from_samples(buf, norm)?;
         let p = net.predict_nchw(&b.data, b.n)?;
         debug_assert_eq!(p.len(), b.n * outs);
         preds.extend(p);
@@ -530,6 +531,8 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
 
     let mut gen = cfg.generator.clone();
     gen.seed = cfg.seed;
+    // Batches normalised as the exported contract will tell the flight runtime to.
+    gen.norm = contract0.input.normalisation;
     gen.val_fraction = r.val_fraction;
     let mut early_stopped = false;
     let mut samples_per_epoch: Option<u64> = ck.history.last().map(|h| h.samples);
@@ -748,6 +751,7 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
     let model = if net.variant.head == Head::Regression {
         let path = cfg.out.join("yaw.onnx");
         let mut c = ModelContract::paper_defaults(String::new());
+        c.input.normalisation = contract0.input.normalisation;
         c.trained = true;
         c.view_fov_deg = views
             .as_ref()

@@ -760,7 +760,7 @@ pub(crate) mod tests {
             assert_eq!(au.data, frames[f], "frame {f} bit-identical");
             assert_eq!(au.index, f as u64);
             assert_eq!(au.is_idr, frames[f][4] == 0x67);
-            let exact = (frames[f].len() - if au.is_idr { 21 } else { 0 }) % mtu == 0;
+            let exact = (frames[f].len() - if au.is_idr { 21 } else { 0 }).is_multiple_of(mtu);
             if exact {
                 assert_eq!(
                     *k,

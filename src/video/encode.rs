@@ -119,7 +119,11 @@ impl H264Encoder {
     /// Open libx264 with `cfg`.
     pub fn new(cfg: EncoderConfig) -> Result<Self, EncodeError> {
         super::ffmpeg_init()?;
-        if cfg.width == 0 || cfg.height == 0 || cfg.width % 2 != 0 || cfg.height % 2 != 0 {
+        if cfg.width == 0
+            || cfg.height == 0
+            || !cfg.width.is_multiple_of(2)
+            || !cfg.height.is_multiple_of(2)
+        {
             return Err(EncodeError::Config(format!(
                 "size {}x{} must be even and non-zero",
                 cfg.width, cfg.height

@@ -103,7 +103,7 @@ mod tests {
         for (k, (emitted_at, au)) in got.iter().enumerate() {
             assert_eq!(*emitted_at, k, "zero delay");
             assert_eq!(au.data, aus[k], "bit-identical");
-            assert_eq!(au.is_idr, k as u32 % cfg.gop == 0);
+            assert_eq!(au.is_idr, (k as u32).is_multiple_of(cfg.gop));
             let c = dec.decode_to(&au.data, &Target::full_rgb(w, h)).unwrap();
             assert_eq!(
                 read_test_pattern(&c.image.data, w, h, w, h, None),

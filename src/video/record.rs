@@ -234,6 +234,113 @@ impl Recorder {
     }
 }
 
+/// A [`Recorder`] on its own thread behind a bounded queue, so that disk writes never run on
+/// the task that reads the sockets. [`RecordWriter::sender`] is cheap to clone into the video
+/// sink; a datagram that finds the queue full is dropped and counted, never waited for.
+pub struct RecordWriter {
+    tx: std::sync::mpsc::SyncSender<RecordMsg>,
+    drops: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    handle: std::thread::JoinHandle<Result<u64, RecordError>>,
+    path: PathBuf,
+}
+
+enum RecordMsg {
+    Datagram(Instant, Vec<u8>),
+    Finish,
+}
+
+/// The video sink's end of a [`RecordWriter`].
+#[derive(Clone)]
+pub struct RecordSender {
+    tx: std::sync::mpsc::SyncSender<RecordMsg>,
+    drops: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl RecordSender {
+    /// Queues a copy of `datagram`; counts it as dropped if the queue is full. After the
+    /// recording stopped (finished, or a write failed) this does nothing.
+    pub fn push(&self, now: Instant, datagram: &[u8]) {
+        use std::sync::mpsc::TrySendError;
+        match self
+            .tx
+            .try_send(RecordMsg::Datagram(now, datagram.to_vec()))
+        {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(_)) => {
+                self.drops
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// What a finished [`RecordWriter`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordOutcome {
+    /// The raw stream's path.
+    pub path: PathBuf,
+    /// Access units logged in the sidecar.
+    pub units: u64,
+    /// Datagrams dropped because the writer fell `QUEUE` datagrams behind.
+    pub drops: u64,
+}
+
+impl RecordWriter {
+    /// Datagrams the queue holds (~6 MB of Tello video, seconds of a stalled disk).
+    pub const QUEUE: usize = 4096;
+
+    /// Starts the writer thread for `recorder`.
+    pub fn spawn(recorder: Recorder) -> Result<Self, RecordError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(Self::QUEUE);
+        let path = recorder.path().to_owned();
+        let handle = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                let mut rec = recorder;
+                // On a write error the loop ends, which drops the receiver: later pushes are
+                // ignored and `finish` reports the error.
+                while let Ok(RecordMsg::Datagram(t, d)) = rx.recv() {
+                    rec.push(t, &d)?;
+                }
+                rec.finish()
+            })
+            .map_err(io_err(&path))?;
+        Ok(Self {
+            tx,
+            drops: Default::default(),
+            handle,
+            path,
+        })
+    }
+
+    /// A sender for the video sink.
+    pub fn sender(&self) -> RecordSender {
+        RecordSender {
+            tx: self.tx.clone(),
+            drops: self.drops.clone(),
+        }
+    }
+
+    /// Writes what is queued, closes the files and reports.
+    pub fn finish(self) -> Result<RecordOutcome, RecordError> {
+        // Fails only if the thread already stopped on an error, which `join` then returns.
+        let _ = self.tx.send(RecordMsg::Finish);
+        let units = match self.handle.join() {
+            Ok(r) => r?,
+            Err(_) => {
+                return Err(io_err(&self.path)(std::io::Error::other(
+                    "the recorder thread panicked",
+                )))
+            }
+        };
+        Ok(RecordOutcome {
+            path: self.path,
+            units,
+            drops: self.drops.load(std::sync::atomic::Ordering::Relaxed),
+        })
+    }
+}
+
 /// A recording read back.
 #[derive(Debug, Clone)]
 pub struct Recording {
@@ -522,6 +629,33 @@ mod tests {
         assert!(!rec.timed);
         let data: Vec<Vec<u8>> = rec.units.into_iter().map(|u| u.data).collect();
         assert_eq!(data, aus);
+    }
+
+    #[test]
+    fn writer_thread_records_the_same_bytes_and_sidecar() {
+        let (_, aus, _) = encoded(12);
+        let direct = record("direct.h264", &aus);
+        let path = dir().join("threaded.h264");
+        let start = Instant::now();
+        let w = RecordWriter::spawn(Recorder::create(&path, start).unwrap()).unwrap();
+        let tx = w.sender();
+        for (i, au) in aus.iter().enumerate() {
+            for d in packetize(au, 1460) {
+                tx.push(start + Duration::from_millis(33 * i as u64 + 5), d);
+            }
+        }
+        let out = w.finish().unwrap();
+        assert_eq!((out.units, out.drops), (12, 0));
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            std::fs::read(&direct).unwrap()
+        );
+        assert_eq!(
+            std::fs::read(sidecar_path(&path)).unwrap(),
+            std::fs::read(sidecar_path(&direct)).unwrap()
+        );
+        // After the end, pushes are ignored, not errors or drops.
+        tx.push(start, &aus[0]);
     }
 
     #[test]

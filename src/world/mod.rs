@@ -168,17 +168,7 @@ pub fn bearing(a: [f32; 2], b: [f32; 2]) -> f32 {
     (b[0] - a[0]).atan2(b[1] - a[1]).to_degrees()
 }
 
-/// Wraps degrees into (-180, 180].
-pub fn wrap_deg(d: f32) -> f32 {
-    let mut d = d % 360.0;
-    if d <= -180.0 {
-        d += 360.0;
-    }
-    if d > 180.0 {
-        d -= 360.0;
-    }
-    d
-}
+pub use crate::numeric::wrap_deg;
 
 impl Path {
     /// Point spacing after resampling, cm.

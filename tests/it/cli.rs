@@ -328,3 +328,75 @@ fn settings_come_from_flags_then_environment_then_file() {
     assert!(err.contains("line 3") && err.contains("speed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Scripts can tell failures apart by the exit code (README, `src/exit.rs`).
+#[test]
+fn exit_codes_say_what_failed() {
+    let dir = bare_dir("exit-codes");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let code = |args: &[&str]| {
+        let out = Process::new(bin)
+            .args(args)
+            .current_dir(&dir)
+            .env("XDG_CONFIG_HOME", dir.join("none"))
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    // Unknown flag and an out-of-range value: 2.
+    assert_eq!(code(&["fly", "--no-such-flag"]).0, Some(2));
+    let (c, err) = code(&["bench", "--runs", "1"]);
+    assert_eq!(c, Some(2), "{err}");
+    // A file that is not ONNX: 4; a file that is not there: 5.
+    let bogus = dir.join("bogus.onnx");
+    std::fs::write(&bogus, b"this is not a protobuf").unwrap();
+    let (c, err) = code(&["model", "check", bogus.to_str().unwrap()]);
+    assert_eq!(c, Some(4), "{err}");
+    let (c, err) = code(&["model", "check", dir.join("missing.onnx").to_str().unwrap()]);
+    assert_eq!(c, Some(5), "{err}");
+    // Nothing listening on the drone address: 3, after the connection attempts.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let drone = format!("127.0.0.1:{port}");
+    let (c, err) = code(&["fly", "--drone", &drone, "--headless", "--auto-for", "1"]);
+    assert_eq!(c, Some(3), "{err}");
+    assert!(err.contains("no answer from the drone"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `TELLO_YAW_KERNELS` forces the project's own kernels down to their fallbacks (`scalar`: the
+/// model then runs tract's convolution kernel); the prediction `predict` reports is the same.
+/// (The kernel paths themselves agree bit for bit: `kernels::conv::tests`.)
+#[test]
+fn forced_kernel_fallbacks_predict_the_same() {
+    let dir = bare_dir("kernels");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let img = image::RgbImage::from_fn(320, 240, |x, y| {
+        image::Rgb([
+            (x * 7 % 256) as u8,
+            (y * 13 % 256) as u8,
+            ((x ^ y) % 256) as u8,
+        ])
+    });
+    let png = dir.join("frame.png");
+    img.save(&png).unwrap();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/yaw.onnx");
+    let args = ["predict", png.to_str().unwrap(), "--model", model, "--json"];
+    let auto = run_json_env(bin, &dir, &args, &[("TELLO_YAW_KERNELS", None)]);
+    for forced in ["avx2", "scalar"] {
+        let v = run_json_env(
+            bin,
+            &dir,
+            &args,
+            &[("TELLO_YAW_KERNELS", Some(forced.as_ref()))],
+        );
+        assert_eq!(v, auto, "TELLO_YAW_KERNELS={forced}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -249,7 +249,13 @@ async fn long_state_blackout_hovers_then_lands() {
     let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim("state-blackout=6s+60s").await;
     let f = fly_with(&sim, Duration::from_secs(40), "blackout").await;
-    assert_eq!(f.error, None, "{:?}", f.summary);
+    // Landed safely, but the link is gone: reported as a link failure (exit code 3).
+    assert_eq!(
+        f.error.as_deref(),
+        Some("safety landing: link lost for too long"),
+        "{:?}",
+        f.summary
+    );
     assert_eq!(f.summary.ended_by, "safety landing: link lost for too long");
     assert_down(&sim, &f);
     assert_no_stale_sticks(&f.log);

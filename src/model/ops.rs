@@ -1,0 +1,381 @@
+//! The project's tract ops: a 2x2/stride-2 max-pool, the flat-row unflatten + pool + activation,
+//! and the flat-row convolution on the project's own kernel ([`crate::kernels::conv`]).
+
+use anyhow::Context as _;
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::{EvalContext, EvalOp, StaticName, TypedOp};
+use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
+
+use crate::kernels::{conv::FlatConv, Isa};
+
+/// The methods of tract's op traits that are the same for every custom op here.
+macro_rules! op_methods {
+    (op) => {
+        fn as_typed(&self) -> Option<&dyn TypedOp> {
+            Some(self)
+        }
+    };
+    (eval) => {
+        fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
+            Ok(Some(EvalOp::eval(
+                self,
+                &EvalContext::out_of_plan(),
+                inputs,
+            )?))
+        }
+    };
+    (typed) => {
+        fn as_op(&self) -> &dyn Op {
+            self
+        }
+
+        fn as_op_mut(&mut self) -> &mut dyn Op {
+            self
+        }
+    };
+}
+
+/// `a > b ? a : b`: one `maxps`, unlike `f32::max` (NaN rules). Inputs are finite here.
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// 2x2/stride-2 max-pool of one plane whose rows lie `rs` apart, into `dst` (`oh` rows of `ow`).
+/// Written with plain indices, pairs first within each row: measured 24 µs on conv1's output
+/// against 35-45 µs for a vertical-max-then-pairs loop (the vectoriser handles this form).
+pub(crate) fn pool_plane(plane: &[f32], rs: usize, ow: usize, dst: &mut [f32]) {
+    for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+        let r0 = &plane[2 * oy * rs..][..2 * ow];
+        let r1 = &plane[(2 * oy + 1) * rs..][..2 * ow];
+        for j in 0..ow {
+            let a = fmax(r0[2 * j], r0[2 * j + 1]);
+            let b = fmax(r1[2 * j], r1[2 * j + 1]);
+            drow[j] = fmax(a, b);
+        }
+    }
+}
+
+/// A monotone activation fused into a pool: tract's own element-wise op (same numerics as the
+/// node it replaces), or `max(x, c)` (relu as decluttered by tract).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PoolAct {
+    /// An element-wise tract op (tanh, leaky relu, sigmoid...).
+    ElementWise(ElementWiseOp),
+    /// `max(x, c)`, `c` stored as its bits (ops must be `Eq`).
+    MaxConst(u32),
+}
+
+impl PoolAct {
+    pub(crate) fn apply(&self, t: &mut Tensor) -> TractResult<()> {
+        match self {
+            PoolAct::ElementWise(op) => op.0.eval_in_place(t, None),
+            PoolAct::MaxConst(bits) => {
+                let c = f32::from_bits(*bits);
+                let mut v = t.try_as_plain_ram_mut()?;
+                for x in v.as_slice_mut::<f32>()? {
+                    *x = fmax(*x, c);
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Custom op: 2x2 / stride 2 max-pool, NCHW f32, no padding (floor).
+// ---------------------------------------------------------------------------------------------
+
+/// 2x2, stride-2, unpadded NCHW f32 max-pool. Bit-identical to tract's `MaxPool` for finite
+/// inputs, ~18x faster on 32x98x98 (tract's fast path vectorises stride 1 only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct MaxPool2x2;
+
+impl Op for MaxPool2x2 {
+    fn name(&self) -> StaticName {
+        "MaxPool2x2".into()
+    }
+
+    op_methods!(op);
+}
+
+impl EvalOp for MaxPool2x2 {
+    op_methods!(eval);
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("MaxPool2x2 needs one input")?;
+        let shape = input.shape();
+        anyhow::ensure!(shape.len() == 4, "MaxPool2x2 needs NCHW, got {shape:?}");
+        let (n, c, h, w) = (shape[0], shape[1], shape[2], shape[3]);
+        let (oh, ow) = (h / 2, w / 2);
+        anyhow::ensure!(
+            oh > 0 && ow > 0,
+            "MaxPool2x2 needs at least 2x2, got {shape:?}"
+        );
+        let view = input.try_as_plain_ram()?;
+        let x = view.as_slice::<f32>()?;
+        let mut out = vec![0.0f32; n * c * oh * ow];
+        for (plane, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(oh * ow)) {
+            pool_plane(plane, w, ow, dst);
+        }
+        let t = tract_ndarray::Array4::from_shape_vec((n, c, oh, ow), out)?;
+        Ok(tvec!(t.into_tensor().into_tvalue()))
+    }
+}
+
+impl TypedOp for MaxPool2x2 {
+    op_methods!(typed);
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("MaxPool2x2 needs one input")?;
+        let s = x
+            .shape
+            .as_concrete()
+            .context("MaxPool2x2 needs a concrete shape")?;
+        anyhow::ensure!(s.len() == 4, "MaxPool2x2 needs NCHW");
+        Ok(tvec!(x.datum_type.fact([s[0], s[1], s[2] / 2, s[3] / 2])))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Custom op: rows of a flattened conv output back to NCHW, optionally 2x2/2 max-pooled.
+// ---------------------------------------------------------------------------------------------
+
+/// Input `[1, C, 1, L]`: per channel, `rows` rows of `row_stride` values (the last row may be
+/// short by `row_stride - width`), of which the first `width` are valid. Output NCHW
+/// `[1, C, rows, width]`, or with `pool` its 2x2/stride-2 max-pool `[1, C, rows/2, width/2]`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlatRows {
+    /// Valid rows.
+    pub rows: usize,
+    /// Distance between two rows in the input.
+    pub row_stride: usize,
+    /// Valid values per row.
+    pub width: usize,
+    /// Whether to max-pool 2x2/2 on the way.
+    pub pool: bool,
+    /// A monotone activation applied to the output.
+    pub act: Option<PoolAct>,
+}
+
+impl FlatRows {
+    pub(crate) fn out_hw(&self) -> (usize, usize) {
+        if self.pool {
+            (self.rows / 2, self.width / 2)
+        } else {
+            (self.rows, self.width)
+        }
+    }
+}
+
+impl Op for FlatRows {
+    fn name(&self) -> StaticName {
+        if self.pool {
+            if self.act.is_some() {
+                "FlatRowsMaxPool2x2Act".into()
+            } else {
+                "FlatRowsMaxPool2x2".into()
+            }
+        } else {
+            "FlatRows".into()
+        }
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!("{self:?}")])
+    }
+
+    op_methods!(op);
+}
+
+impl EvalOp for FlatRows {
+    op_methods!(eval);
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("FlatRows needs one input")?;
+        let shape = input.shape();
+        anyhow::ensure!(
+            shape.len() == 4 && shape[0] == 1 && shape[2] == 1,
+            "FlatRows input {shape:?}"
+        );
+        let view = input.try_as_plain_ram()?;
+        let t = self.apply(view.as_slice::<f32>()?, shape[1], shape[3])?;
+        Ok(tvec!(t.into_tvalue()))
+    }
+}
+
+impl FlatRows {
+    /// The op on `c` planes of `l` values.
+    pub(crate) fn apply(&self, x: &[f32], c: usize, l: usize) -> TractResult<Tensor> {
+        let (rs, w) = (self.row_stride, self.width);
+        anyhow::ensure!(
+            w <= rs && self.rows > 0 && (self.rows - 1) * rs + w <= l && x.len() == c * l,
+            "FlatRows {self:?} does not fit {c} planes of {l}"
+        );
+        let (oh, ow) = self.out_hw();
+        anyhow::ensure!(l > 0 && oh > 0 && ow > 0, "FlatRows {self:?}: empty output");
+        let mut out = vec![0.0f32; c * oh * ow];
+        for (plane, dst) in x.chunks_exact(l).zip(out.chunks_exact_mut(oh * ow)) {
+            if self.pool {
+                pool_plane(plane, rs, ow, dst);
+            } else {
+                for (oy, drow) in dst.chunks_exact_mut(ow).enumerate() {
+                    drow.copy_from_slice(&plane[oy * rs..][..ow]);
+                }
+            }
+        }
+        let mut t = tract_ndarray::Array4::from_shape_vec((1, c, oh, ow), out)?.into_tensor();
+        if let Some(act) = &self.act {
+            act.apply(&mut t)?;
+        }
+        Ok(t)
+    }
+}
+
+impl TypedOp for FlatRows {
+    op_methods!(typed);
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("FlatRows needs one input")?;
+        let s = x
+            .shape
+            .as_concrete()
+            .context("FlatRows needs a concrete shape")?;
+        anyhow::ensure!(s.len() == 4, "FlatRows needs [1, C, 1, L]");
+        let (oh, ow) = self.out_hw();
+        Ok(tvec!(x.datum_type.fact([s[0], s[1], oh, ow])))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Custom op: a flat-row convolution on the project's own kernel.
+// ---------------------------------------------------------------------------------------------
+
+/// `[1, C, 1, lin]` -> `[1, O, 1, lout]` through [`FlatConv`] (weights inside the op), or with
+/// `rows` that [`FlatRows`] applied on the way: the full-size convolution output then lives in
+/// a per-thread buffer reused from pass to pass (a fresh 1.27 MB buffer per pass for conv1 made
+/// glibc map and fault its pages in on some runs: 1.57 vs 3.1 ms per pass).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlatConvOp {
+    pub(crate) conv: std::sync::Arc<FlatConv>,
+    pub(crate) rows: Option<FlatRows>,
+}
+
+impl Op for FlatConvOp {
+    fn name(&self) -> StaticName {
+        if self.rows.is_some() {
+            "FlatConvOwnKernelRows".into()
+        } else {
+            "FlatConvOwnKernel".into()
+        }
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!("{:?} path", Isa::selected())])
+    }
+
+    op_methods!(op);
+}
+
+impl EvalOp for FlatConvOp {
+    op_methods!(eval);
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("FlatConvOp needs one input")?;
+        let view = input.try_as_plain_ram()?;
+        let x = view.as_slice::<f32>()?;
+        let (o, lout) = self.conv.output_shape();
+        let t = match &self.rows {
+            None => {
+                let mut y = vec![0.0f32; o * lout];
+                self.conv.run(x, &mut y)?;
+                tract_ndarray::Array4::from_shape_vec((1, o, 1, lout), y)?.into_tensor()
+            }
+            Some(rows) if rows.pool => self.banded_pool(rows, x)?,
+            Some(rows) => CONV_SCRATCH.with(|cell| -> TractResult<Tensor> {
+                let mut y = cell.borrow_mut();
+                y.resize(o * lout, 0.0);
+                self.conv.run(x, &mut y[..o * lout])?;
+                rows.apply(&y[..o * lout], o, lout)
+            })?,
+        };
+        Ok(tvec!(t.into_tvalue()))
+    }
+}
+
+/// Output rows per band of a pooled [`FlatConvOp`]: the band's convolution output (o x rows x
+/// W floats) stays in L2 until it is pooled (conv1: 32 x 16 x 101 x 4 B = 207 KB). Within noise
+/// of one whole-image band (min 1.48 vs 1.50 ms per pass); 8 rows was slower (more masked
+/// block tails).
+const BAND_ROWS: usize = 16;
+
+impl FlatConvOp {
+    /// Convolution + 2x2 pool (+ activation), `BAND_ROWS` output rows at a time.
+    fn banded_pool(&self, rows: &FlatRows, x: &[f32]) -> TractResult<Tensor> {
+        let (o, lout) = self.conv.output_shape();
+        let (rs, w) = (rows.row_stride, rows.width);
+        let (oh, ow) = rows.out_hw();
+        anyhow::ensure!(
+            rows.pool
+                && oh > 0
+                && ow > 0
+                && 2 * ow <= w
+                && w <= rs
+                && (2 * oh - 1) * rs + 2 * ow <= lout,
+            "FlatConvOp rows {rows:?} do not fit {o} planes of {lout}"
+        );
+        let mut out = vec![0.0f32; o * oh * ow];
+        CONV_SCRATCH.with(|cell| -> TractResult<()> {
+            let mut band = cell.borrow_mut();
+            let mut r0 = 0;
+            while r0 < 2 * oh {
+                let nr = BAND_ROWS.min(2 * oh - r0);
+                // Points of rows r0..r0+nr; the last row of the image is short by the
+                // garbage columns, which the pool never reads.
+                let start = r0 * rs;
+                let end = ((r0 + nr) * rs).min(lout);
+                let len = end - start;
+                band.resize(o * len, 0.0);
+                self.conv
+                    .run_points(Isa::selected(), x, &mut band[..o * len], start..end)?;
+                for oc in 0..o {
+                    let plane = &band[oc * len..][..len];
+                    let dst = &mut out[oc * oh * ow..][r0 / 2 * ow..][..nr / 2 * ow];
+                    pool_plane(plane, rs, ow, dst);
+                }
+                r0 += nr;
+            }
+            Ok(())
+        })?;
+        let mut t = tract_ndarray::Array4::from_shape_vec((1, o, oh, ow), out)?.into_tensor();
+        if let Some(act) = &rows.act {
+            act.apply(&mut t)?;
+        }
+        Ok(t)
+    }
+}
+
+thread_local! {
+    /// The full-size output of a [`FlatConvOp`] with rows, reused by the next pass.
+    static CONV_SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl TypedOp for FlatConvOp {
+    op_methods!(typed);
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("FlatConvOp needs one input")?;
+        let (o, lout) = self.conv.output_shape();
+        Ok(tvec!(match &self.rows {
+            None => x.datum_type.fact([1, o, 1, lout]),
+            Some(r) => {
+                let (oh, ow) = r.out_hw();
+                x.datum_type.fact([1, o, oh, ow])
+            }
+        }))
+    }
+}
