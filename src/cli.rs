@@ -167,9 +167,9 @@ pub enum WorldCmd {
         /// family's own; nominal for tunnel, rooms and hall).
         #[arg(long)]
         condition: Option<crate::world::Condition>,
-        /// What to render.
-        #[arg(long, default_value = "equirect")]
-        kind: String,
+        /// What to render: the 360° view, the front camera, or the floor plan.
+        #[arg(long, value_enum, default_value_t = RenderKind::Equirect)]
+        kind: RenderKind,
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
@@ -206,15 +206,15 @@ pub struct SimEvalArgs {
     /// Flights per world (random starts on the recovery path).
     #[arg(long, default_value_t = 1)]
     pub starts: usize,
-    /// Who steers: model, straight, oracle, random.
-    #[arg(long, default_value = "oracle")]
-    pub policy: String,
+    /// Who steers: the network, straight ahead, the oracle (the visible target), or random.
+    #[arg(long, value_enum, default_value_t = PolicyKind::Oracle)]
+    pub policy: PolicyKind,
+    /// Constant forward stick (cm/s in the simulator), 1..=100.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(i8).range(1..=100))]
+    pub speed: i8,
     /// The model (policy `model`).
     #[command(flatten)]
     pub model: ModelArg,
-    /// Constant forward stick (cm/s in the simulator).
-    #[arg(long, default_value_t = 30)]
-    pub speed: i8,
     /// Camera horizontal FOV, degrees.
     #[arg(long, default_value_t = 70.0)]
     pub hfov: f32,
@@ -251,6 +251,16 @@ pub struct SimEvalArgs {
     /// (DAgger: `train --data` reads it beside the recordings).
     #[arg(long, value_name = "DIR")]
     pub collect: Option<PathBuf>,
+    /// The flight stack: `in-process` (the flight state machine and command session against the
+    /// simulated drone in virtual time, fast) or `full` (the simulator over UDP with H.264 video of
+    /// the world, decoded and cropped as in flight, in real time: what a real flight sees; one
+    /// flight per world, from the world's start).
+    #[arg(long, value_enum, default_value_t = StackKind::InProcess)]
+    pub stack: StackKind,
+    /// Faults the simulated drone injects, as `sim --faults` (docs/SAFETY.md): lost commands,
+    /// replies and state lines, blackouts, reboots; `video_loss` drops whole frames here.
+    #[arg(long, value_name = "SPEC", default_value = "")]
+    pub faults: String,
 }
 
 /// `tello-yaw train`.
@@ -664,4 +674,37 @@ pub struct ModelArg {
     /// $TELLO_YAW_MODEL, else ./models/yaw.onnx, else the model built into this binary.
     #[arg(long, env = "TELLO_YAW_MODEL")]
     pub model: Option<PathBuf>,
+}
+
+/// `world render --kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RenderKind {
+    /// Equirectangular 360° view.
+    Equirect,
+    /// The front camera (the Tello's 70° horizontal FOV).
+    Front,
+    /// The floor plan with the recovery path.
+    Map,
+}
+
+/// `sim-eval --policy`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyKind {
+    /// The network (`--model`).
+    Model,
+    /// Heading 90 (straight ahead) on every frame.
+    Straight,
+    /// The visible target, as the training labels.
+    Oracle,
+    /// Uniform 30..150 on every frame.
+    Random,
+}
+
+/// `sim-eval --stack`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StackKind {
+    /// The flight state machine and command session against the simulated drone, virtual time.
+    InProcess,
+    /// UDP, H.264 and the whole `fly` path against the simulator, real time.
+    Full,
 }

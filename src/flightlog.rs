@@ -1,6 +1,7 @@
 //! The flight log: one versioned JSONL file per flight with everything that crossed the program's
 //! boundary (state lines, frames and their timings, predictions, controller terms, arbiter
-//! decisions, commands sent, replies, keys), enough to re-run the controller offline.
+//! decisions, commands sent, replies, keys), and every input into the flight state machine with
+//! the decisions it gave (`step` records), enough to re-run the flight offline (`replay`).
 //!
 //! Writing never blocks the control loop: records go through a bounded channel to a writer thread;
 //! when it is full the record is dropped and counted (the count is in the closing summary). The
@@ -21,7 +22,7 @@ use serde::Serialize;
 /// Format name in the header line.
 pub const FORMAT: &str = "tello-yaw-flight-log";
 /// Format version; bump on incompatible changes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// One line of the log. `t_us` is microseconds since the flight started (monotonic clock).
 #[derive(Debug, Clone, Serialize)]
@@ -105,6 +106,15 @@ pub enum Record {
         t_us: u64,
         /// Text.
         text: String,
+    },
+    /// One input into the flight state machine and every decision it gave for it (version 2).
+    Step {
+        /// Time of the input.
+        t_us: u64,
+        /// The input.
+        input: crate::control::flight::Input,
+        /// The decisions.
+        outputs: Vec<crate::control::flight::Output>,
     },
     /// Last line.
     Summary {
@@ -246,15 +256,37 @@ pub fn read(path: &Path) -> std::io::Result<Vec<serde_json::Value>> {
         .collect())
 }
 
-/// The outcome of re-running the controller on a flight log.
+/// The outcome of re-running the flight state machine on a flight log.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Rerun {
-    /// Auto decisions that answered a new frame.
+    /// The flight's decisions in the log: every rc, command, reconnect, request, note and
+    /// ending the state machine gave.
     pub decisions: usize,
-    /// Those whose re-computed `rc` equals the logged one.
+    /// Those the re-run gives again, identical and in the same place.
     pub identical: usize,
-    /// The first mismatch: (frame seq, logged rc, re-run rc).
-    pub first_mismatch: Option<(u64, [i8; 4], [i8; 4])>,
+    /// Of the decisions, the rc sent.
+    pub rc: usize,
+    /// Of the decisions, the commands sent (takeoff, land, emergency).
+    pub commands: usize,
+    /// Inputs fed.
+    pub inputs: usize,
+    /// Records the flight lost because the log writer fell behind (a re-run may then differ).
+    pub dropped_records: u64,
+    /// The first difference.
+    pub first_mismatch: Option<Mismatch>,
+}
+
+/// Where a re-run first differs from the flight.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Mismatch {
+    /// Time of the input, µs.
+    pub t_us: u64,
+    /// The input.
+    pub input: String,
+    /// What the flight decided (JSON).
+    pub logged: String,
+    /// What the re-run decides (JSON).
+    pub rerun: String,
 }
 
 /// Errors reading a log for a re-run.
@@ -263,71 +295,133 @@ pub enum RerunError {
     /// Unreadable file.
     #[error("cannot read {path}: {source}")]
     Io {
-        /// Path.
+        /// The log.
         path: PathBuf,
-        /// Error.
+        /// Why.
         source: std::io::Error,
     },
-    /// Not a flight log of a known version.
-    #[error("{0}: not a tello-yaw flight log (version {VERSION})")]
+    /// Not a flight log.
+    #[error("{0}: not a tello-yaw flight log")]
     NotALog(PathBuf),
+    /// A flight log of another version.
+    #[error(
+        "{path}: flight log version {found}; this tello-yaw re-runs version {VERSION} \
+         (version 1 logs hold no flight inputs: record the flight again)"
+    )]
+    Version {
+        /// The log.
+        path: PathBuf,
+        /// Its version.
+        found: u64,
+    },
+    /// A damaged line.
+    #[error("{path} line {line}: {why}")]
+    Bad {
+        /// The log.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// Why.
+        why: String,
+    },
 }
 
-/// Re-runs the controller on the logged predictions, in order, with the logged settings and the
-/// logged frame times, and compares each Auto decision with the logged `rc`.
-pub fn rerun_controller(path: &Path) -> Result<Rerun, RerunError> {
-    use crate::control::{Controller, ControllerConfig};
-    let lines = read(path).map_err(|source| RerunError::Io {
+/// One `step` line as read back.
+#[derive(serde::Deserialize)]
+struct StepLine {
+    t_us: u64,
+    input: crate::control::flight::Input,
+    outputs: Vec<crate::control::flight::Output>,
+}
+
+/// Re-runs the flight state machine on the inputs a flight log recorded and compares every
+/// decision with the flight's.
+pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
+    use crate::control::flight::{Flight, FlightConfig, Output};
+    let text = std::fs::read_to_string(path).map_err(|source| RerunError::Io {
         path: path.to_owned(),
         source,
     })?;
-    let header = lines
-        .first()
-        .filter(|h| h["type"] == "header" && h["format"] == FORMAT && h["version"] == VERSION);
-    let header = header.ok_or_else(|| RerunError::NotALog(path.to_owned()))?;
-    let cfg: ControllerConfig = serde_json::from_value(header["config"]["controller"].clone())
-        .map_err(|_| RerunError::NotALog(path.to_owned()))?;
-    let mut frames = std::collections::HashMap::new();
-    for l in &lines {
-        if l["type"] == "frame" {
-            if let (Some(seq), Some(deg), Some(arr)) = (
-                l["seq"].as_u64(),
-                l["degrees"].as_f64(),
-                l["arrival_us"].as_u64(),
-            ) {
-                frames.insert(seq, (deg as f32, arr));
+    let mut lines = text.lines().enumerate();
+    let header: serde_json::Value = lines
+        .next()
+        .and_then(|(_, l)| serde_json::from_str(l).ok())
+        .filter(|h: &serde_json::Value| h["type"] == "header" && h["format"] == FORMAT)
+        .ok_or_else(|| RerunError::NotALog(path.to_owned()))?;
+    let found = header["version"].as_u64().unwrap_or(0);
+    if found != u64::from(VERSION) {
+        return Err(RerunError::Version {
+            path: path.to_owned(),
+            found,
+        });
+    }
+    let cfg: FlightConfig =
+        serde_json::from_value(header["config"]["flight"].clone()).map_err(|e| {
+            RerunError::Bad {
+                path: path.to_owned(),
+                line: 1,
+                why: format!("flight settings: {e}"),
+            }
+        })?;
+    let mut flight = Flight::new(cfg, std::time::Instant::now());
+    let mut r = Rerun::default();
+    let mut out = Vec::new();
+    let total = text.lines().count();
+    for (i, l) in lines {
+        let v: serde_json::Value = match serde_json::from_str(l) {
+            Ok(v) => v,
+            // A flight cut short (power, crash) leaves a partial last line.
+            Err(_) if i + 1 == total => break,
+            Err(e) => {
+                return Err(RerunError::Bad {
+                    path: path.to_owned(),
+                    line: i + 1,
+                    why: e.to_string(),
+                })
+            }
+        };
+        match v["type"].as_str() {
+            Some("step") => {}
+            Some("summary") => {
+                r.dropped_records = v["dropped_records"].as_u64().unwrap_or(0);
+                continue;
+            }
+            _ => continue,
+        }
+        let step: StepLine = serde_json::from_value(v).map_err(|e| RerunError::Bad {
+            path: path.to_owned(),
+            line: i + 1,
+            why: e.to_string(),
+        })?;
+        out.clear();
+        flight.step(step.t_us, step.input.clone(), &mut out);
+        r.inputs += 1;
+        r.decisions += step.outputs.len();
+        for o in &step.outputs {
+            match o {
+                Output::Rc { .. } => r.rc += 1,
+                Output::Send { .. } => r.commands += 1,
+                _ => {}
             }
         }
-    }
-    let base = std::time::Instant::now();
-    let mut ctl = Controller::new(cfg);
-    let mut out = Rerun::default();
-    for l in lines.iter().filter(|l| l["type"] == "control") {
-        let (auto, hold) = (l["mode"] == "Auto", l["mode"] == "Hold");
-        if !auto && !hold {
-            // The flight's controller resets whenever Auto is not engaged (Hold keeps it engaged).
-            ctl.reset();
-            continue;
-        }
-        let Some(seq) = l["frame_seq"].as_u64() else {
-            continue;
-        };
-        let Some(&(deg, arr)) = frames.get(&seq) else {
-            continue;
-        };
-        let (rc, _) = ctl.update(deg, base + Duration::from_micros(arr));
-        if !auto {
-            continue;
-        }
-        let Ok(logged) = serde_json::from_value::<crate::tello::Rc>(l["rc"].clone()) else {
-            continue;
-        };
-        out.decisions += 1;
-        if rc == logged {
-            out.identical += 1;
-        } else if out.first_mismatch.is_none() {
-            out.first_mismatch = Some((seq, logged.values(), rc.values()));
+        let same = step
+            .outputs
+            .iter()
+            .zip(&out)
+            .take_while(|(a, b)| a == b)
+            .count();
+        r.identical += same;
+        if (same < step.outputs.len() || out.len() != step.outputs.len())
+            && r.first_mismatch.is_none()
+        {
+            let json = |o: &[Output]| serde_json::to_string(o).unwrap_or_default();
+            r.first_mismatch = Some(Mismatch {
+                t_us: step.t_us,
+                input: serde_json::to_string(&step.input).unwrap_or_default(),
+                logged: json(&step.outputs),
+                rerun: json(&out),
+            });
         }
     }
-    Ok(out)
+    Ok(r)
 }

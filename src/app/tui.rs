@@ -25,6 +25,8 @@ pub(crate) struct UiInputs {
     pub video_stats: crate::video::pipeline::StatsHandle,
     pub status: watch::Receiver<Option<Status>>,
     pub model_trained: bool,
+    /// The flight's start: the status gives times as microseconds since it.
+    pub t0: Instant,
 }
 
 /// The running UI.
@@ -80,14 +82,14 @@ pub(crate) fn spawn(
     let tstop = stop.clone();
     let task = tokio::spawn(async move {
         let mut tick = tokio::time::interval(Duration::from_millis(66));
-        let (mut seq0, mut t0, mut fps) = (0u64, Instant::now(), 0.0f32);
+        let (mut seq0, mut t0, mut fps) = (0u64, now(), 0.0f32);
         while !tstop.load(Ordering::Relaxed) {
             tick.tick().await;
             let seq = inp.slot.latest().map_or(0, |f| f.seq);
             let dt = t0.elapsed().as_secs_f32();
             if dt >= 1.0 {
                 fps = seq.saturating_sub(seq0) as f32 / dt;
-                (seq0, t0) = (seq, Instant::now());
+                (seq0, t0) = (seq, now());
             }
             let mut v = build_view(&inp);
             v.video.fps = fps;
@@ -105,12 +107,17 @@ pub(crate) fn spawn(
     })
 }
 
+/// tokio's clock, the one the link stamps state lines and frames with.
+fn now() -> Instant {
+    tokio::time::Instant::now().into_std()
+}
+
 fn ms(d: Duration) -> u32 {
     d.as_millis().min(u128::from(u32::MAX)) as u32
 }
 
 fn build_view(inp: &UiInputs) -> View {
-    let now = Instant::now();
+    let now = now();
     let status = inp.status.borrow().clone();
     let st = inp.link.state().borrow().clone();
     let c = inp.link.counters();
@@ -189,10 +196,10 @@ fn build_view(inp: &UiInputs) -> View {
         v.rc = s.rc.values();
         v.forward_speed = s.forward.unsigned_abs();
         v.manual_speed = s.manual_speed.unsigned_abs();
-        v.prediction = s.prediction.map(|(y, degrees, at)| Prediction {
+        v.prediction = s.prediction.map(|(y, degrees, at_us)| Prediction {
             y,
             degrees,
-            age_ms: ms(now.saturating_duration_since(at)),
+            age_ms: ms(now.saturating_duration_since(inp.t0 + Duration::from_micros(at_us))),
         });
         v.video.latency_p50_ms = s.latency_p50_ms;
         v.emergency_armed = s.emergency_armed;

@@ -1,17 +1,20 @@
-//! `sim-eval`: complete flights in generated worlds, headless and faster than real time. A pure
-//! in-process loop, no UDP: [`SimDrone`] is stepped at `hz` in virtual time (with the world's
-//! collider and a slow sideways drift), the front camera's centre square is rendered straight at
-//! 101x101 (what the flight pipeline's crop + area resize gives), the policy gives a heading that
-//! reaches the controller `latency_ms` later, and the same [`Controller`] and [`Arbiter`] as
-//! `fly` turn it into the `rc` sent to the drone. Flights start at random points of the world's
-//! recovery path, yawed up to ±20° off it, each with its own seed, spread over threads.
+//! `sim-eval`: complete flights in generated worlds, headless and faster than real time, in
+//! virtual time and with no sockets: [`SimDrone`] is stepped at `hz` (with the world's collider
+//! and a slow sideways drift), and the flight is `fly`'s own: the same
+//! [`crate::control::flight::Flight`] state machine (takeoff, Auto, the arbiter's stale-input,
+//! link-loss and no-video holds and landings) talking to the drone through the same command
+//! session ([`super::stack`]), so `--faults` (lost commands and replies, state blackouts,
+//! reboots, video loss and stalls) reach it as over UDP. The front camera's centre square is
+//! rendered straight at 101x101 (what the flight pipeline's crop + area resize gives) and the
+//! policy's heading reaches the flight `latency_ms` later as a frame and its prediction. Flights
+//! start at random points of the world's recovery path, yawed up to ±20° off it, each with its
+//! own seed, spread over threads.
 //!
 //! Policies: `model` (the network, preprocessed as in flight), `oracle` (`90 - bearing` of the
 //! visible target, the same target the training labels use, clipped to the label range),
 //! `straight` (90), `random` (uniform 30..150 each frame). `collect` keeps the policy's inputs
 //! labelled with the oracle's target (DAgger).
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -19,13 +22,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use super::stack::Stack;
 use super::views::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
-use crate::control::{
-    Action, Arbiter, ArbiterConfig, Controller, ControllerConfig, Inputs, Request,
-};
+use crate::control::flight::{FlightConfig, Input, Mission};
+use crate::control::{ArbiterConfig, ControllerConfig};
 use crate::model::preprocess::resized_to_tensor;
 use crate::model::{ModelError, YawModel};
-use crate::sim::{Phase, SimConfig, SimDrone};
+use crate::sim::{FaultSpec, Phase, Pose, SimConfig, SimDrone};
 use crate::world::{render, wrap_deg, Condition, Family, World, WorldError};
 
 /// Who steers.
@@ -93,6 +96,10 @@ pub struct EvalConfig {
     /// After a collision, put the drone back on the route (30 cm past the nearest point, facing
     /// along it) and fly on until the exit or the time limit; counts bumps.
     pub continue_after_bump: bool,
+    /// Arbiter thresholds (as `fly`'s).
+    pub arbiter: ArbiterConfig,
+    /// Faults the simulated drone injects (`--faults`, the simulator's grammar).
+    pub faults: FaultSpec,
 }
 
 impl Default for EvalConfig {
@@ -119,6 +126,8 @@ impl Default for EvalConfig {
             collect: None,
             collect_every: 10,
             continue_after_bump: false,
+            arbiter: ArbiterConfig::default(),
+            faults: FaultSpec::default(),
         }
     }
 }
@@ -307,11 +316,6 @@ pub fn crash_place(w: &World, x: f32, y: f32) -> &'static str {
     "wall"
 }
 
-fn send(d: &mut SimDrone, now: Instant, text: &str) {
-    let from = SocketAddr::from(([127, 0, 0, 1], 8889));
-    d.handle(now, from, text.as_bytes());
-}
-
 /// One flight's start.
 #[derive(Debug, Clone, Copy)]
 struct Start {
@@ -320,6 +324,20 @@ struct Start {
     dyaw: f32,
     drift_dir: f32,
     seed: u64,
+}
+
+/// A drone at `pose` in `world`, at `t`.
+fn place_drone(
+    world: &Arc<World>,
+    cfg: &EvalConfig,
+    sim: &SimConfig,
+    t: Instant,
+    pose: Pose,
+) -> SimDrone {
+    let mut drone = SimDrone::new(sim.clone(), t);
+    drone.set_pose(pose);
+    drone.set_collider(Some(super::world_collider(world.clone(), cfg.radius_cm)));
+    drone
 }
 
 /// One flight in `world` from `st`; collected views go to `collect`.
@@ -341,28 +359,35 @@ fn fly_one(
         takeoff_time: Duration::from_millis(500),
         seed: rng.gen(),
         drift_cm_s: [cfg.drift_cm_s * drift.sin(), cfg.drift_cm_s * drift.cos()],
+        faults: cfg.faults.clone(),
         ..SimConfig::default()
     };
-    let mut drone = SimDrone::new(sim_cfg.clone(), t0);
-    drone.set_pose(crate::sim::Pose {
+    let start = Pose {
         x: p[0],
         y: p[1],
         z: 0.0,
         yaw,
-    });
-    drone.set_collider(Some(super::world_collider(world.clone(), cfg.radius_cm)));
-    let mut controller = Controller::new(cfg.controller);
-    let mut arbiter = Arbiter::new(ArbiterConfig::default());
+    };
+    let mut drone = place_drone(world, cfg, &sim_cfg, t0, start);
     let dt = Duration::from_secs_f64(1.0 / cfg.hz);
     let latency = Duration::from_secs_f64(cfg.latency_ms.max(0.0) / 1000.0);
     // Time limit: 2.5x the path at the commanded speed, plus 20 s.
     let speed = f64::from(cfg.controller.forward.max(5));
     let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
-    send(&mut drone, t0, "command");
+    // The flight's own mission: take off, Auto until well past the limit (the world ends it).
+    let flight_cfg = FlightConfig {
+        controller: cfg.controller,
+        arbiter: cfg.arbiter,
+        rc_hz: cfg.hz,
+        mission: Some(Mission {
+            auto_for: limit + Duration::from_secs(60),
+        }),
+    };
+    let mut stack = Stack::new(flight_cfg, t0);
+    stack.flush(&mut drone, t0);
     let mut t = t0;
     let mut airborne_since = None;
     let mut auto_since: Option<Instant> = None;
-    let mut auto_rc = None;
     let (mut dist, mut herr, mut yerr, mut n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
     let mut traj = Vec::new();
     let mut last = [p[0], p[1]];
@@ -374,17 +399,19 @@ fn fly_one(
         }
         None => (None, 60.0),
     };
-    // Headings on their way from the camera to the controller: (when they arrive, heading).
-    let mut pipe: std::collections::VecDeque<(Instant, f32)> = std::collections::VecDeque::new();
+    // Frames on their way from the camera to the flight: (arrival, seq, heading).
+    let mut pipe: std::collections::VecDeque<(Instant, u64, f32)> =
+        std::collections::VecDeque::new();
+    let mut seq = 0u64;
+    let mut video_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0x51DE0);
     let mut policy_steps = 0usize;
-    let mut need_takeoff = true;
     let mut bump_points = Vec::new();
     let mut first_bump_cm: Option<f64> = None;
     let outcome = loop {
         t += dt;
         step += 1;
         drone.step(t);
-        while drone.poll_output(t).is_some() {}
+        stack.receive(&mut drone, t);
         let snap = drone.snapshot();
         let pose = snap.pose;
         dist += f64::from(((pose.x - last[0]).powi(2) + (pose.y - last[1]).powi(2)).sqrt());
@@ -403,21 +430,17 @@ fn fly_one(
             let (s, _) = world.path.nearest(last[0], last[1]);
             let s = (s + 30.0).min(world.path.length());
             let q = world.path.point_at(s);
-            drone = SimDrone::new(sim_cfg.clone(), t);
-            drone.set_pose(crate::sim::Pose {
+            let pose = Pose {
                 x: q[0],
                 y: q[1],
                 z: 0.0,
                 yaw: world.path.heading_at(s),
-            });
-            drone.set_collider(Some(super::world_collider(world.clone(), cfg.radius_cm)));
-            send(&mut drone, t, "command");
-            controller = Controller::new(cfg.controller);
-            arbiter = Arbiter::new(ArbiterConfig::default());
+            };
+            drone = place_drone(world, cfg, &sim_cfg, t, pose);
+            stack = Stack::new(flight_cfg, t);
+            stack.flush(&mut drone, t);
             pipe.clear();
-            auto_rc = None;
             airborne_since = None;
-            need_takeoff = true;
             last = q;
             continue;
         }
@@ -428,26 +451,8 @@ fn fly_one(
         if flying && airborne_since.is_none() {
             airborne_since = Some(t);
         }
-        let inputs = |auto_rc| Inputs {
-            airborne: flying,
-            battery: Some(snap.battery as i32),
-            last_state: Some(t),
-            last_frame: Some(t),
-            auto_rc,
-            airborne_since,
-        };
-        if need_takeoff && airborne_since.is_none() && snap.phase == Phase::Ground {
-            need_takeoff = false;
-            if let Ok(Some(Action::Takeoff)) = arbiter.request(t, Request::Takeoff, &inputs(None)) {
-                send(&mut drone, t, "takeoff");
-            }
-        }
-        if flying
-            && !arbiter.auto_engaged()
-            && arbiter
-                .request(t, Request::ToggleAuto, &inputs(None))
-                .is_ok()
-        {
+        let auto = stack.flight().auto_engaged();
+        if auto {
             auto_since.get_or_insert(t);
         }
         if let Some(a) = auto_since {
@@ -455,71 +460,83 @@ fn fly_one(
                 break Outcome::Timeout;
             }
         }
-        if !flying && airborne_since.is_some() {
+        if !flying && (airborne_since.is_some() || stack.ending().is_some()) {
             break Outcome::Landed;
         }
-        if arbiter.auto_engaged() && flying {
-            let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
-            let needs_picture = matches!(cfg.policy, Policy::Model(_)) || collect.is_some();
-            let rgb = needs_picture.then(|| {
-                render::model_view(
-                    world,
-                    &super::camera(pose),
-                    cfg.hfov_deg,
-                    crate::model::INPUT_SIDE,
-                    2,
-                )
-            });
-            let heading = match &cfg.policy {
-                Policy::Oracle => oracle.unwrap_or(90.0),
-                Policy::Straight => 90.0,
-                Policy::Random => rng.gen_range(30.0..150.0),
-                Policy::Model(_) => match (model.as_mut(), norm, rgb.as_ref()) {
-                    (Some(m), Some(norm), Some(rgb)) => {
-                        let x = resized_to_tensor(rgb, norm)?;
-                        m.predict(x.as_slice())?.degrees as f32
+        // The camera: a frame each step unless the video faults take it.
+        let ft = drone.fault_time(t);
+        let lost = cfg.faults.video_loss > 0.0 && video_rng.gen_bool(cfg.faults.video_loss);
+        if !cfg.faults.video_stalled(ft) && !lost {
+            seq += 1;
+            let mut heading = 90.0;
+            if auto && flying {
+                let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
+                let needs_picture = matches!(cfg.policy, Policy::Model(_)) || collect.is_some();
+                let rgb = needs_picture.then(|| {
+                    render::model_view(
+                        world,
+                        &super::camera(pose),
+                        cfg.hfov_deg,
+                        crate::model::INPUT_SIDE,
+                        2,
+                    )
+                });
+                heading = match &cfg.policy {
+                    Policy::Oracle => oracle.unwrap_or(90.0),
+                    Policy::Straight => 90.0,
+                    Policy::Random => rng.gen_range(30.0..150.0),
+                    Policy::Model(_) => match (model.as_mut(), norm, rgb.as_ref()) {
+                        (Some(m), Some(norm), Some(rgb)) => {
+                            let x = resized_to_tensor(rgb, norm)?;
+                            m.predict(x.as_slice())?.degrees as f32
+                        }
+                        _ => 90.0,
+                    },
+                };
+                if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
+                    if policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
+                        set.push(
+                            ViewRecord {
+                                world: world.seed,
+                                x: pose.x,
+                                y: pose.y,
+                                yaw: pose.yaw,
+                                bearing_deg: 90.0 - o,
+                            },
+                            rgb,
+                        )?;
                     }
-                    _ => 90.0,
+                }
+                policy_steps += 1;
+                if let Some(o) = oracle {
+                    herr += f64::from((heading - o).abs());
+                    if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
+                        yerr += f64::from(wrap_deg(pose.yaw - b).abs());
+                    }
+                    n += 1;
+                }
+            }
+            pipe.push_back((t + latency, seq, heading));
+        }
+        while let Some(&(at, seq, heading)) = pipe.front() {
+            if at > t {
+                break;
+            }
+            pipe.pop_front();
+            let arrival_us = at.saturating_duration_since(t0).as_micros() as u64;
+            stack.feed(t, Input::Frame { seq, arrival_us });
+            stack.feed(
+                t,
+                Input::Prediction {
+                    seq,
+                    arrival_us,
+                    y: (heading - 90.0) / scale,
+                    degrees: heading,
                 },
-            };
-            if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
-                if policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
-                    set.push(
-                        ViewRecord {
-                            world: world.seed,
-                            x: pose.x,
-                            y: pose.y,
-                            yaw: pose.yaw,
-                            bearing_deg: 90.0 - o,
-                        },
-                        rgb,
-                    )?;
-                }
-            }
-            policy_steps += 1;
-            if let Some(o) = oracle {
-                herr += f64::from((heading - o).abs());
-                if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
-                    yerr += f64::from(wrap_deg(pose.yaw - b).abs());
-                }
-                n += 1;
-            }
-            pipe.push_back((t + latency, heading));
-            let mut arrived = None;
-            while pipe.front().is_some_and(|(at, _)| *at <= t) {
-                arrived = pipe.pop_front().map(|(_, h)| h);
-            }
-            if let Some(h) = arrived {
-                let (rc, _) = controller.update(h, t);
-                auto_rc = Some((rc, t));
-            }
+            );
         }
-        let d = arbiter.tick(t, &inputs(auto_rc));
-        if let Some(Action::Land) = d.action {
-            send(&mut drone, t, "land");
-        }
-        let [a, b, c, yawv] = d.rc.values();
-        send(&mut drone, t, &format!("rc {a} {b} {c} {yawv}"));
+        stack.tick(t);
+        stack.flush(&mut drone, t);
         if t.saturating_duration_since(t0) > limit + Duration::from_secs(30) {
             break Outcome::Timeout;
         }
@@ -657,12 +674,26 @@ pub fn run_with_progress(
     if let (Some(dir), Some(set)) = (&cfg.collect, &collected) {
         set.save(dir)?;
     }
+    Ok(summarise(
+        cfg,
+        rows,
+        n_collected,
+        wall.elapsed().as_secs_f64(),
+    ))
+}
+
+/// The report of a set of flights (in-process or, from `sim-eval --stack full`, over UDP).
+pub fn summarise(
+    cfg: &EvalConfig,
+    rows: Vec<FlightRow>,
+    n_collected: usize,
+    wall_s: f64,
+) -> EvalReport {
     let flights = rows.len();
     let success = |r: &FlightRow| r.outcome == Outcome::Exit && r.bumps == 0;
     let ok = rows.iter().filter(|r| success(r)).count();
     let failed: Vec<&FlightRow> = rows.iter().filter(|r| !success(r)).collect();
     let virt: f64 = rows.iter().map(|r| r.seconds).sum();
-    let wall_s = wall.elapsed().as_secs_f64();
     let mean =
         |f: &dyn Fn(&FlightRow) -> f64| rows.iter().map(f).sum::<f64>() / flights.max(1) as f64;
     let mut places = std::collections::BTreeMap::new();
@@ -671,7 +702,7 @@ pub fn run_with_progress(
             *places.entry(p.to_owned()).or_insert(0) += 1;
         }
     }
-    Ok(EvalReport {
+    EvalReport {
         policy: cfg.policy.name().to_owned(),
         family: cfg.family.name().to_owned(),
         condition: cfg
@@ -703,7 +734,7 @@ pub fn run_with_progress(
         wall_seconds: wall_s,
         speedup: virt / wall_s.max(1e-9),
         rows,
-    })
+    }
 }
 
 #[cfg(test)]
@@ -813,6 +844,30 @@ mod tests {
         for x in &r.rows {
             assert!(x.collision_free_cm <= x.distance_cm);
         }
+    }
+
+    #[test]
+    fn faults_reach_the_flight_and_it_still_lands_or_exits() {
+        // 20 % of commands, replies, state lines and frames lost: the flight holds, retries and
+        // reconnects through the same state machine and session as `fly`.
+        let cfg = EvalConfig {
+            worlds: 3,
+            seed: 11,
+            faults: FaultSpec::parse("loss=0.2").unwrap(),
+            ..EvalConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        assert_eq!(r.flights, 3);
+        assert!(r.rows.iter().all(|f| f.seconds > 0.0), "{:?}", r.rows);
+        // A drone that never answers never takes off: the flight ends on the ground.
+        let dead = EvalConfig {
+            worlds: 1,
+            faults: FaultSpec::parse("cmd-loss=1").unwrap(),
+            ..cfg
+        };
+        let r = run(&dead).unwrap();
+        assert_eq!(r.success_rate, 0.0);
+        assert_eq!(r.rows[0].distance_cm, 0.0);
     }
 
     #[test]

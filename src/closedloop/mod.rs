@@ -10,6 +10,7 @@
 pub mod eval;
 pub mod record;
 pub mod source;
+pub mod stack;
 pub mod views;
 
 use std::sync::Arc;

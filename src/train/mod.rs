@@ -10,6 +10,7 @@
 pub mod bench;
 pub mod net;
 pub mod ops;
+pub mod optim;
 pub mod synth;
 pub mod trainer;
 pub mod views;

@@ -179,7 +179,7 @@ pub struct Prediction {
 }
 
 /// Severity of a log line.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum LogLevel {
     /// Something failed.
     Error,

@@ -8,8 +8,8 @@
 //! frame replaces any unread one ("latest frame wins"), so a slow consumer never builds up lag.
 //! Losses cost frames only until the next IDR: the pure [`IdrGate`] skips every unit after a
 //! decode error or a gap in the access-unit index (a unit dropped upstream) until an IDR
-//! arrives, and the worker raises a flag ([`DecodeWorker::take_resync_request`]) that the owner
-//! of the [`Reassembler`](super::annexb::Reassembler) may use to call `resync()` early.
+//! arrives (with `publish_damaged`, as in flight, concealed pictures are published instead and
+//! the reassembler runs lenient: a lost datagram costs one picture, not a GOP).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
@@ -356,7 +356,6 @@ pub struct DecodeWorker {
     slot: Arc<FrameSlot>,
     counters: Arc<Counters>,
     stop: Arc<AtomicBool>,
-    resync: Arc<AtomicBool>,
     snapshot: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -383,7 +382,6 @@ struct Shared {
     slot: Arc<FrameSlot>,
     counters: Arc<Counters>,
     stop: Arc<AtomicBool>,
-    resync: Arc<AtomicBool>,
     snapshot: Arc<AtomicBool>,
 }
 
@@ -394,13 +392,11 @@ impl DecodeWorker {
         let counters = Arc::new(Counters::default());
         let slot = Arc::new(FrameSlot::default());
         let stop = Arc::new(AtomicBool::new(false));
-        let resync = Arc::new(AtomicBool::new(false));
         let snapshot = Arc::new(AtomicBool::new(false));
         let shared = Shared {
             slot: Arc::clone(&slot),
             counters: Arc::clone(&counters),
             stop: Arc::clone(&stop),
-            resync: Arc::clone(&resync),
             snapshot: Arc::clone(&snapshot),
         };
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), DecodeError>>();
@@ -440,7 +436,6 @@ impl DecodeWorker {
             slot,
             counters,
             stop,
-            resync,
             snapshot,
             thread: Some(thread),
         })
@@ -473,11 +468,6 @@ impl DecodeWorker {
     #[must_use]
     pub fn stats_handle(&self) -> StatsHandle {
         StatsHandle(Arc::clone(&self.counters))
-    }
-
-    /// True once after each decode error: the reassembler's owner should call `resync()`.
-    pub fn take_resync_request(&self) -> bool {
-        self.resync.swap(false, Ordering::Relaxed)
     }
 
     /// Ask for a full-size RGB copy of the next decoded frame ([`DecodedFrame::snapshot`]).
@@ -537,7 +527,6 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
                 tracing::debug!(index = au.index, error = %e, "video decode error; waiting for IDR");
                 bump(&c.decode_errors);
                 gate.on_error();
-                sh.resync.store(true, Ordering::Relaxed);
                 continue;
             }
         };

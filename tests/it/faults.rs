@@ -49,6 +49,7 @@ async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str) -> Flight {
         tui: false,
         fast_decode: false,
         panic_after: None,
+        headings: None,
     };
     let (summary, r) = tokio::time::timeout(
         Duration::from_secs(150),

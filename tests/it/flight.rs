@@ -55,6 +55,7 @@ fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfi
         tui: false,
         fast_decode: false,
         panic_after: None,
+        headings: None,
     }
 }
 
@@ -90,7 +91,7 @@ async fn headless_mission_flies_auto_and_lands() {
     // The log: versioned, complete, and rc at the configured rate within 10 %.
     let lines = tello_yaw::flightlog::read(&log).unwrap();
     assert_eq!(lines[0]["type"], "header");
-    assert_eq!(lines[0]["version"], 1);
+    assert_eq!(lines[0]["version"], 2);
     assert_eq!(lines.last().unwrap()["type"], "summary");
     let t: Vec<f64> = lines
         .iter()
@@ -112,9 +113,9 @@ async fn headless_mission_flies_auto_and_lands() {
     assert!(lines.iter().any(|l| l["type"] == "link"
         && l["event"]["kind"] == "reply"
         && l["event"]["command"] == "land"));
-    // The log is enough to re-run the controller and get the same decisions.
-    let rerun = tello_yaw::flightlog::rerun_controller(&log).unwrap();
-    assert!(rerun.decisions > 60, "{rerun:?}");
+    // The log is enough to re-run the flight and get the same decisions.
+    let rerun = tello_yaw::flightlog::rerun(&log).unwrap();
+    assert!(rerun.decisions > 60 && rerun.commands >= 2, "{rerun:?}");
     assert_eq!(rerun.identical, rerun.decisions, "{rerun:?}");
     let _ = std::fs::remove_dir_all(dir);
     sim.shutdown().await;
@@ -194,7 +195,7 @@ async fn direction_convention_end_to_end() {
         cfg.model = constant_model(&dir, t);
         let summary = fly(cfg, CancellationToken::new()).await.unwrap();
         // The rate-limited ramp depends on frame times: the re-run from the log must match it.
-        let rerun = tello_yaw::flightlog::rerun_controller(&log).unwrap();
+        let rerun = tello_yaw::flightlog::rerun(&log).unwrap();
         assert!(
             rerun.decisions > 40 && rerun.identical == rerun.decisions,
             "{rerun:?}"

@@ -1,0 +1,360 @@
+//! The network and its inputs: `model check`, `predict`, `bench`, `replay`, `make-stream`, `views`.
+
+use super::*;
+
+/// `tello-yaw model check`.
+pub fn model_check(
+    path: Option<std::path::PathBuf>,
+    json: bool,
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    // Without a path: the model `fly` would use, the settings file's `model` included (below
+    // TELLO_YAW_MODEL, which `resolve_model` reads).
+    let path = match path {
+        Some(p) => Some(p),
+        None if std::env::var_os(MODEL_ENV).is_some_and(|v| !v.is_empty()) => None,
+        None => crate::settings::find(
+            config,
+            std::path::Path::new("."),
+            crate::settings::config_dir().as_deref(),
+        )?
+        .and_then(|f| f.values.model),
+    };
+    let r = crate::model::commands::model_check(&crate::model::commands::CheckArgs {
+        model: resolve_model(&path),
+    })?;
+    emit(&r, json)?;
+    Ok(())
+}
+
+/// `tello-yaw predict`.
+pub fn predict(a: crate::cli::PredictArgs) -> anyhow::Result<()> {
+    let r = crate::model::commands::predict(&crate::model::commands::PredictArgs {
+        model: resolve_model(&a.model.model),
+        images: a.images,
+        crop: crate::model::preprocess::Crop::default(),
+    })?;
+    emit(&r, a.json)?;
+    Ok(())
+}
+
+/// End-to-end figures per frame of `bench`: decode + conversion + inference on a stream.
+#[derive(Debug, Serialize)]
+pub(crate) struct EndToEnd {
+    stream: String,
+    frames: u64,
+    decode_p50_ms: f64,
+    convert_p50_ms: f64,
+    inference_p50_ms: f64,
+    sum_p50_ms: f64,
+    pipelined_fps: f64,
+}
+
+/// `tello-yaw bench`: the paper's protocol on the model, then decode + preprocess + inference per
+/// frame on a stream (`--stream`, or 90 generated frames shaped like the drone's).
+pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if a.train {
+        return bench_train(&a);
+    }
+    if a.runs < 2 {
+        usage!("--runs must be at least 2 (the first is a warm-up)");
+    }
+    let model = resolve_model(&a.model.model);
+    let mut args = crate::model::commands::BenchArgs::paper(model.clone());
+    args.runs = a.runs;
+    let r = crate::model::commands::bench(&args)?;
+    let (stream, temp) = match &a.stream {
+        Some(p) => (p.clone(), None),
+        None => {
+            let p =
+                std::env::temp_dir().join(format!("tello-yaw-bench-{}.h264", std::process::id()));
+            make_stream(crate::cli::MakeStreamArgs {
+                out: p.clone(),
+                frames: 90,
+                preset: "veryfast".into(),
+                bitrate: 2500,
+                quiet: true,
+            })?;
+            (p.clone(), Some(p))
+        }
+    };
+    let rep = crate::replay::replay(&crate::replay::ReplayConfig {
+        file: stream.clone(),
+        model: Some(model),
+        realtime: false,
+        rows: None,
+        fast_decode: false,
+        scaler: None,
+        decode_threads: 1,
+    });
+    if let Some(t) = temp {
+        let _ = std::fs::remove_file(t);
+    }
+    let rep = rep?;
+    let inf = rep.inference.map_or(0.0, |i| i.p50_ms);
+    let e2e = EndToEnd {
+        stream: stream.display().to_string(),
+        frames: rep.frames_decoded,
+        decode_p50_ms: rep.decode.p50_ms,
+        convert_p50_ms: rep.convert.p50_ms,
+        inference_p50_ms: inf,
+        sum_p50_ms: rep.decode.p50_ms + rep.convert.p50_ms + inf,
+        pipelined_fps: rep.fps,
+    };
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "inference": r, "end_to_end": e2e })
+            )?
+        );
+    } else {
+        println!("{r}");
+        println!(
+            "end to end per frame ({} frames of {}): decode {:.2} + convert {:.2} + inference {:.2} = {:.2} ms (p50s); {:.0} frames/s pipelined",
+            e2e.frames, e2e.stream, e2e.decode_p50_ms, e2e.convert_p50_ms, e2e.inference_p50_ms, e2e.sum_p50_ms, e2e.pipelined_fps
+        );
+    }
+    Ok(())
+}
+
+/// `tello-yaw replay`.
+pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
+    let name = a
+        .file
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if name.ends_with(".jsonl") && !name.ends_with(".h264.jsonl") {
+        // A flight log: re-run the flight state machine on its inputs and compare decisions.
+        let r = crate::flightlog::rerun(&a.file)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        } else {
+            println!(
+                "{}: {} inputs re-run; {} decisions ({} rc, {} commands), {} identical to the flight's",
+                a.file.display(),
+                r.inputs,
+                r.decisions,
+                r.rc,
+                r.commands,
+                r.identical
+            );
+            if r.dropped_records > 0 {
+                println!(
+                    "  the flight's log writer lost {} records: a re-run may differ",
+                    r.dropped_records
+                );
+            }
+            if let Some(m) = &r.first_mismatch {
+                println!(
+                    "  first difference at {:.3} s, input {}:\n    logged {}\n    re-run {}",
+                    m.t_us as f64 / 1e6,
+                    m.input,
+                    m.logged,
+                    m.rerun
+                );
+            }
+        }
+        if r.identical != r.decisions {
+            bail!("the re-run differs from the flight");
+        }
+        return Ok(());
+    }
+    let model = (!a.no_model).then(|| resolve_model(&a.model.model));
+    if let Some(m) = &model {
+        // A recording is the Tello's camera: say when the model's views do not match it.
+        if let Ok((_, c)) = crate::model::contract::load(m) {
+            for w in c
+                .warnings
+                .iter()
+                .filter(|w| w.starts_with("camera mismatch"))
+            {
+                eprintln!("warning: {w}");
+            }
+        }
+    }
+    let cfg = crate::replay::ReplayConfig {
+        model,
+        file: a.file,
+        realtime: a.realtime,
+        rows: a.rows,
+        fast_decode: a.fast_decode,
+        scaler: a.scaler,
+        decode_threads: a
+            .decode_threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(4)))
+            .clamp(1, 16),
+    };
+    let r = crate::replay::replay(&cfg)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{}: {} access units, {} decoded, {} decode errors, {} skipped before the first IDR",
+            r.file, r.frames_read, r.frames_decoded, r.decode_errors, r.skipped_before_idr
+        );
+        println!(
+            "  {}x{}, decode p50 {:.2} ms p99 {:.2} ms, convert p50 {:.3} ms, to model input p50 \
+             {:.2} ms, {:.0} frames/s",
+            r.width,
+            r.height,
+            r.decode.p50_ms,
+            r.decode.p99_ms,
+            r.convert.p50_ms,
+            r.to_input.p50_ms,
+            r.fps
+        );
+        if let Some(i) = r.inference {
+            println!(
+                "  inference p50 {:.2} ms p99 {:.2} ms, {} predictions, mean heading {:.1}°{}",
+                i.p50_ms,
+                i.p99_ms,
+                r.predictions,
+                r.mean_heading_deg.unwrap_or(f64::NAN),
+                if r.model_trained == Some(false) {
+                    " (UNTRAINED model: meaningless)"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `tello-yaw make-stream`.
+pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
+    use crate::video::encode::{test_pattern, EncoderConfig, H264Encoder};
+    use std::io::Write;
+    if a.frames == 0 || a.frames > 100_000 {
+        usage!("--frames must be within 1..=100000");
+    }
+    let cfg = EncoderConfig {
+        preset: a.preset.clone(),
+        bitrate_kbps: a.bitrate,
+        ..EncoderConfig::default()
+    };
+    let (w, h) = (cfg.width, cfg.height);
+    let mut enc = H264Encoder::new(cfg).context("opening libx264")?;
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?,
+    );
+    let mut bytes = 0usize;
+    for i in 0..a.frames {
+        let au = enc.encode_rgb(&test_pattern(i, w, h), w, h)?;
+        bytes += au.len();
+        out.write_all(&au)?;
+    }
+    out.flush()?;
+    let kbps = bytes as f64 * 8.0 / (a.frames as f64 / 30.0) / 1000.0;
+    println!(
+        "{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps",
+        a.out.display(),
+        a.frames,
+        bytes,
+        kbps
+    );
+    Ok(())
+}
+
+/// `tello-yaw views`.
+pub fn views(a: crate::cli::ViewsArgs) -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    let back_mapping: crate::dataset::labels::BackMapping = a
+        .back_mapping
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--back-mapping: {e}"))?;
+    if a.yaws.is_empty() && a.sample.is_none() {
+        usage!("give at least one --yaw DEG or --sample N");
+    }
+    let args = crate::dataset::views::ViewsArgs {
+        inputs: a.inputs,
+        out: a.out,
+        yaws_deg: a.yaws,
+        sample: a.sample,
+        back: a.back,
+        back_mapping,
+        pitch_deg: a.pitch,
+        fov_deg: a.fov,
+        size: a.size,
+        resize: a.resize,
+        frame_step: a.frame_step,
+        max_frames: a.max_frames,
+        seed: a.seed,
+        ..crate::dataset::views::ViewsArgs::default()
+    };
+    let show = !a.json && std::io::stderr().is_terminal();
+    let mut progress = |p: &crate::dataset::views::ViewsProgress| {
+        if show {
+            let done = p.inputs_done as f64 / p.inputs_total.max(1) as f64;
+            let bar = "#".repeat((done * 30.0) as usize);
+            eprint!(
+                "\r[{bar:<30}] {}/{} inputs, {} frames, {} views",
+                p.inputs_done, p.inputs_total, p.frames, p.views
+            );
+        }
+    };
+    let r = crate::dataset::views::run_views_with_progress(&args, &mut progress)?;
+    if show {
+        eprintln!();
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{} views from {} frames of {}/{} inputs -> {} (labels: {})",
+            r.views,
+            r.frames,
+            r.inputs_ok,
+            r.inputs,
+            r.out_dir.display(),
+            r.labels_csv.display()
+        );
+        for s in &r.skipped {
+            println!("  skipped {}: {}", s.path.display(), s.reason);
+        }
+    }
+    if r.inputs_ok == 0 {
+        bail!("no input could be read");
+    }
+    Ok(())
+}
+
+/// `tello-yaw bench-views`: prints a JSON report.
+#[cfg(feature = "train")]
+pub(crate) fn bench_train(a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    // Candle's matrix products read this on every call; one thread each, so that --threads is
+    // the number of cores the step uses (what `train` does too).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    let threads = a.threads.map_or_else(
+        || std::thread::available_parallelism().map_or(1, usize::from),
+        usize::from,
+    );
+    crate::train::keep_freed_memory();
+    let r = crate::train::bench::bench_train(&crate::train::bench::TrainBenchConfig {
+        variant: a.variant.clone(),
+        batch: usize::from(a.batch),
+        threads,
+        steps: a.steps as usize,
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "train"))]
+pub(crate) fn bench_train(_a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    bail!("this build has no training (built without the `train` feature)")
+}
+
+pub fn bench_views(_a: crate::cli::BenchViewsArgs) -> anyhow::Result<()> {
+    let r = crate::dataset::bench::bench_views(&crate::dataset::bench::BenchConfig::default())?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
+    Ok(())
+}
