@@ -221,7 +221,11 @@ pub async fn fly_report(
     let trained = model.contract().contract.trained;
     let model_name = model.contract().onnx_path.display().to_string();
     let model_sha256 = model.contract().sha256.clone();
-    let model_warnings = model.contract().warnings.clone();
+    // Warnings about a model that does not steer (headings from elsewhere) are noise.
+    let model_warnings = match cfg.headings {
+        None => model.contract().warnings.clone(),
+        Some(_) => Vec::new(),
+    };
     for w in &model_warnings {
         tracing::warn!("model: {w}");
     }

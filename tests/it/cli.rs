@@ -400,3 +400,36 @@ fn forced_kernel_fallbacks_predict_the_same() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `sim-eval` flies `fly`'s own flight state machine in process, with the simulator's faults,
+/// and `--stack full` flies the whole UDP + H.264 path in real time; both report the same shape.
+#[test]
+fn sim_eval_flies_the_flight_core_in_process_with_faults_and_over_the_full_stack() {
+    let _one = crate::flight::ONE_AT_A_TIME.blocking_lock();
+    let dir = bare_dir("sim-eval-stack");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let common = [
+        "sim-eval", "--family", "hall", "--worlds", "1", "--seed", "7", "--policy", "oracle",
+        "--json",
+    ];
+    let plain = run_json(bin, &dir, &common);
+    let keys =
+        |v: &serde_json::Value| -> Vec<String> { v.as_object().unwrap().keys().cloned().collect() };
+    assert_eq!(plain["success_rate"], 1.0, "{plain}");
+    let mut lossy_args = common.to_vec();
+    lossy_args.extend(["--faults", "loss=0.2"]);
+    let lossy = run_json(bin, &dir, &lossy_args);
+    assert_eq!(keys(&lossy), keys(&plain));
+    assert_eq!(lossy["flights"], 1);
+    let mut full_args = common.to_vec();
+    full_args.extend(["--stack", "full"]);
+    let full = run_json(bin, &dir, &full_args);
+    assert_eq!(keys(&full), keys(&plain));
+    assert_eq!(full["success_rate"], 1.0, "{full}");
+    // Bad fault specs are a usage error.
+    let bad = Process::new(bin)
+        .args(["sim-eval", "--worlds", "1", "--faults", "nonsense=1"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+}
