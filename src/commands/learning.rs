@@ -325,8 +325,44 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
                 variant.name(),
                 recipe.describe_for(crate::closedloop::views::has_view_sets(&cfg.data))
             );
-            let s = crate::train::train(&cfg, &mut |line| eprintln!("{line}"))
-                .with_context(|| format!("training {} seed {seed}", variant.name()))?;
+            // In a terminal: a bar over the epochs, the step line as its message, each finished
+            // epoch and note above it. Otherwise (a log file, CI): the lines as they come.
+            let bar = progress_bar(cfg.recipe.epochs as u64, "epochs", false);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{prefix} [{bar:24}] {pos}/{len} {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+            let s = crate::train::train(&cfg, &mut |p| {
+                use crate::train::Progress;
+                if bar.is_hidden() {
+                    eprintln!("{p}");
+                    return;
+                }
+                match p {
+                    Progress::Step {
+                        epoch,
+                        step,
+                        samples_per_s,
+                        eta_s,
+                        loss,
+                        ..
+                    } => {
+                        bar.set_position(*epoch as u64);
+                        bar.set_message(format!(
+                            "step {step}, loss {loss:.4}, {samples_per_s:.0} samples/s{}",
+                            eta_s.map_or(String::new(), |e| format!(", {e:.0} s left"))
+                        ));
+                    }
+                    Progress::Epoch { epoch, .. } => {
+                        bar.set_position(*epoch as u64 + 1);
+                        bar.println(p.to_string());
+                    }
+                    Progress::Note(_) => bar.println(p.to_string()),
+                }
+            });
+            bar.finish_and_clear();
+            let s = s.with_context(|| format!("training {} seed {seed}", variant.name()))?;
             if let Some(t) = &s.test {
                 println!(
                     "seed {seed}: test RMSE {:.4} ({:.2}°) MAE {:.4} ({:.2}°) R² {:.4}",

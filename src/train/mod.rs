@@ -54,7 +54,7 @@ pub fn keep_freed_memory() -> bool {
         false
     }
 }
-pub use trainer::{grad_step, train, RunSummary, StepOutput, TrainConfig};
+pub use trainer::{grad_step, train, Progress, RunSummary, StepOutput, TrainConfig};
 
 /// Errors of the trainer.
 #[derive(Debug, thiserror::Error)]

@@ -313,16 +313,99 @@ fn evaluate_stream(
     Ok((preds, targets, skipped))
 }
 
+/// What a run reports while it trains (`Display`: the line a log shows).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Progress {
+    /// Something to say once (resuming, a skipped source).
+    Note(String),
+    /// Within an epoch, every ~2 s.
+    Step {
+        /// 0-based epoch.
+        epoch: usize,
+        /// Epochs in the run.
+        epochs: usize,
+        /// Steps so far in this epoch.
+        step: usize,
+        /// Mean training loss so far in this epoch.
+        loss: f64,
+        /// The last validation loss.
+        val: Option<f64>,
+        /// Training samples per second in this epoch.
+        samples_per_s: f64,
+        /// Seconds left in the run (known after the first epoch).
+        eta_s: Option<f64>,
+    },
+    /// An epoch finished.
+    Epoch {
+        /// 0-based epoch.
+        epoch: usize,
+        /// Epochs in the run.
+        epochs: usize,
+        /// Its mean training loss.
+        train_loss: f64,
+        /// Its validation loss, if there was validation data.
+        val_loss: Option<f64>,
+        /// The learning rate used.
+        lr: f32,
+        /// Samples trained.
+        samples: u64,
+        /// Samples per second.
+        samples_per_s: f64,
+        /// Seconds left in the run.
+        eta_s: f64,
+    },
+}
+
+impl std::fmt::Display for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Progress::Note(s) => f.write_str(s),
+            Progress::Step {
+                epoch,
+                epochs,
+                step,
+                loss,
+                val,
+                samples_per_s,
+                eta_s,
+            } => write!(
+                f,
+                "epoch {}/{epochs} step {step} loss {loss:.4} | val {} | {samples_per_s:.0} samples/s | ETA {}",
+                epoch + 1,
+                val.map_or("-".into(), |v| format!("{v:.4}")),
+                eta_s.map_or_else(|| "after epoch 1".into(), fmt_secs)
+            ),
+            Progress::Epoch {
+                epoch,
+                epochs,
+                train_loss,
+                val_loss,
+                lr,
+                samples,
+                samples_per_s,
+                eta_s,
+            } => write!(
+                f,
+                "epoch {}/{epochs} done: loss {train_loss:.4} val {} lr {lr:.2e} {samples} samples \
+                 {samples_per_s:.0}/s, ETA {}",
+                epoch + 1,
+                val_loss.map_or("- (no val data)".into(), |v| format!("{v:.4}")),
+                fmt_secs(*eta_s)
+            ),
+        }
+    }
+}
+
 /// Records newly skipped sources/frames and reports them.
-fn note_skipped(known: &mut Vec<Skipped>, new: &[Skipped], progress: &mut dyn FnMut(&str)) {
+fn note_skipped(known: &mut Vec<Skipped>, new: &[Skipped], progress: &mut dyn FnMut(&Progress)) {
     for s in new {
         if !known.contains(s) {
-            progress(&format!(
+            progress(&Progress::Note(format!(
                 "skipped {}{}: {}",
                 s.path.display(),
                 s.frame.map(|f| format!(" frame {f}")).unwrap_or_default(),
                 s.reason
-            ));
+            )));
             known.push(s.clone());
         }
     }
@@ -389,8 +472,11 @@ fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
     std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
 }
 
-/// Trains one run; `progress` receives human-readable lines (progress, skipped files, results).
-pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSummary, TrainError> {
+/// Trains one run; `progress` receives its progress, skipped files and notes.
+pub fn train(
+    cfg: &TrainConfig,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary, TrainError> {
     let r = &cfg.recipe;
     if r.batch == 0 || r.epochs == 0 || !(r.lr.is_finite() && r.lr > 0.0) {
         return Err(TrainError::Config(
@@ -466,11 +552,11 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             )));
         }
         net.load_state(&old.net)?;
-        progress(&format!(
+        progress(&Progress::Note(format!(
             "resuming {} after epoch {}",
             ckpt_path.display(),
             old.epochs_done
-        ));
+        )));
         ck = Checkpoint {
             recipe: r.clone(),
             ..old
@@ -553,18 +639,19 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
             if last_print.elapsed().as_secs_f64() >= 2.0 {
                 last_print = Instant::now();
                 let rate = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-                let eta = samples_per_epoch.map(|spe| {
+                let eta_s = samples_per_epoch.map(|spe| {
                     let left = spe.saturating_sub(seen) + spe * (r.epochs - epoch - 1) as u64;
-                    fmt_secs(left as f64 / rate.max(1e-9))
+                    left as f64 / rate.max(1e-9)
                 });
-                progress(&format!(
-                    "epoch {}/{} step {steps} loss {:.4} | val {} | {rate:.0} samples/s | ETA {}",
-                    epoch + 1,
-                    r.epochs,
-                    loss_sum / seen.max(1) as f64,
-                    last_val.map_or("-".into(), |v| format!("{v:.4}")),
-                    eta.unwrap_or_else(|| "after epoch 1".into())
-                ));
+                progress(&Progress::Step {
+                    epoch,
+                    epochs: r.epochs,
+                    step: steps,
+                    loss: loss_sum / seen.max(1) as f64,
+                    val: last_val,
+                    samples_per_s: rate,
+                    eta_s,
+                });
             }
         }
         drop(batches);
@@ -621,15 +708,16 @@ pub fn train(cfg: &TrainConfig, progress: &mut dyn FnMut(&str)) -> Result<RunSum
         ck.net = net.state()?;
         write_json(&ckpt_path, &ck)?;
         let left = (r.epochs - epoch - 1) as f64 * secs;
-        progress(&format!(
-            "epoch {}/{} done: loss {train_loss:.4} val {} lr {lr:.2e} {seen} samples {:.0}/s, \
-             ETA {}",
-            epoch + 1,
-            r.epochs,
-            val_loss.map_or("- (no val data)".into(), |v| format!("{v:.4}")),
-            seen as f64 / secs.max(1e-9),
-            fmt_secs(left)
-        ));
+        progress(&Progress::Epoch {
+            epoch,
+            epochs: r.epochs,
+            train_loss,
+            val_loss,
+            lr,
+            samples: seen,
+            samples_per_s: seen as f64 / secs.max(1e-9),
+            eta_s: left,
+        });
     }
     if !early_stopped {
         early_stopped = r.patience.is_some_and(|p| ck.bad_epochs >= p) && ck.epochs_done < r.epochs;

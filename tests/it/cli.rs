@@ -433,3 +433,48 @@ fn sim_eval_flies_the_flight_core_in_process_with_faults_and_over_the_full_stack
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
 }
+
+/// `train` draws a bar over its epochs in a terminal and writes plain lines to a pipe.
+#[test]
+fn train_shows_an_epoch_bar_in_a_terminal_and_lines_otherwise() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    let dir = bare_dir("train-progress");
+    let data = dir.join("data");
+    for (seed, split) in [("1", "train"), ("2", "val")] {
+        let st = Process::new(bin)
+            .args([
+                "world", "record", "--family", "tunnel", "--seed", seed, "--split", split,
+            ])
+            .arg("--out")
+            .arg(&data)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+    }
+    let cmd = format!(
+        "{bin} train --data {} --epochs 1 --out {}",
+        data.display(),
+        dir.join("tty").display()
+    );
+    let Some(tty) = in_pty(&cmd) else {
+        eprintln!("no `script` (util-linux) here: progress bar not checked");
+        return;
+    };
+    assert!(tty.contains("epochs ["), "{tty}");
+    let piped = Process::new(bin)
+        .args(["train", "--epochs", "1", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(dir.join("piped"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&piped.stderr);
+    assert!(piped.status.success(), "{err}");
+    assert!(!err.contains("epochs ["), "{err}");
+    assert!(err.contains("epoch 1/1 done"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+}
