@@ -404,10 +404,18 @@ pub fn eval(a: crate::cli::EvalArgs) -> anyhow::Result<()> {
     }
     let mut reports = Vec::new();
     for m in &a.models {
-        reports.push(
-            crate::eval::evaluate_model(m, &a.data, &cfg)
-                .with_context(|| format!("evaluating {}", m.display()))?,
+        let name = m.file_name().map_or_else(
+            || m.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
         );
+        let bar = progress_bar(0, &format!("{name}: pictures"), a.json);
+        let r = crate::eval::evaluate_model_with_progress(m, &a.data, &cfg, &|done, total| {
+            // A 360° dataset streams its test views: the count so far is all there is to show.
+            bar.set_length(total.unwrap_or(done));
+            bar.set_position(done);
+        });
+        bar.finish_and_clear();
+        reports.push(r.with_context(|| format!("evaluating {}", m.display()))?);
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);

@@ -348,7 +348,12 @@ fn write_scatter(
 /// Runs `model` over the test-split view sets in `data` (all sets when none is marked test):
 /// pictures at the flight geometry, labels from the visible target through the model's own
 /// contract (`y = -bearing / degrees_scale`, clipped to the output range).
-fn evaluate_views(model: &Path, data: &Path, cfg: &EvalConfig) -> Result<EvalReport, EvalError> {
+fn evaluate_views(
+    model: &Path,
+    data: &Path,
+    cfg: &EvalConfig,
+    progress: &dyn Fn(u64, Option<u64>),
+) -> Result<EvalReport, EvalError> {
     use crate::closedloop::views::{find_view_sets, ViewSet};
     let mut m = YawModel::load(model)?;
     let c = m.contract().contract.clone();
@@ -365,6 +370,8 @@ fn evaluate_views(model: &Path, data: &Path, cfg: &EvalConfig) -> Result<EvalRep
     let (mut pred, mut target) = (Vec::new(), Vec::new());
     let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
     let mut skipped = Vec::new();
+    let total: u64 = sets.iter().map(|(_, s)| s.len() as u64).sum();
+    let mut done = 0u64;
     for (path, s) in &sets {
         if (s.meta.view_fov_deg as f64 - c.view_fov_deg).abs() > 1.0 {
             skipped.push(Skipped {
@@ -392,6 +399,8 @@ fn evaluate_views(model: &Path, data: &Path, cfg: &EvalConfig) -> Result<EvalRep
             let e = by_scn.entry(scn.clone()).or_default();
             e.0.push(p);
             e.1.push(t);
+            done += 1;
+            progress(done, Some(total));
         }
     }
     if pred.is_empty() {
@@ -415,8 +424,18 @@ pub fn evaluate_model(
     data: &Path,
     cfg: &EvalConfig,
 ) -> Result<EvalReport, EvalError> {
+    evaluate_model_with_progress(model, data, cfg, &|_, _| {})
+}
+
+/// [`evaluate_model`], calling `progress(pictures done, total if known)` after each picture.
+pub fn evaluate_model_with_progress(
+    model: &Path,
+    data: &Path,
+    cfg: &EvalConfig,
+    progress: &dyn Fn(u64, Option<u64>),
+) -> Result<EvalReport, EvalError> {
     if crate::closedloop::views::has_view_sets(data) {
-        return evaluate_views(model, data, cfg);
+        return evaluate_views(model, data, cfg, progress);
     }
     let ds = Dataset::open(data)?;
     let mut m = YawModel::load(model)?;
@@ -441,6 +460,7 @@ pub fn evaluate_model(
         let e = by_scn.entry(s.scenario.to_string()).or_default();
         e.0.push(p);
         e.1.push(s.label_y);
+        progress(pred.len() as u64, None);
     }
     let skipped = stream.report().skipped;
     if pred.is_empty() {

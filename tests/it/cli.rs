@@ -434,9 +434,10 @@ fn sim_eval_flies_the_flight_core_in_process_with_faults_and_over_the_full_stack
     assert_eq!(bad.status.code(), Some(2));
 }
 
-/// `train` draws a bar over its epochs in a terminal and writes plain lines to a pipe.
+/// `train` draws a bar over its epochs in a terminal and writes plain lines to a pipe; `eval`
+/// a bar over the pictures.
 #[test]
-fn train_shows_an_epoch_bar_in_a_terminal_and_lines_otherwise() {
+fn train_and_eval_show_bars_in_a_terminal_and_lines_otherwise() {
     let bin = env!("CARGO_BIN_EXE_tello-yaw");
     let dir = bare_dir("train-progress");
     let data = dir.join("data");
@@ -476,5 +477,14 @@ fn train_shows_an_epoch_bar_in_a_terminal_and_lines_otherwise() {
     assert!(piped.status.success(), "{err}");
     assert!(!err.contains("epochs ["), "{err}");
     assert!(err.contains("epoch 1/1 done"), "{err}");
+    // `eval` counts the pictures of the test views.
+    let model = dir.join("piped/yaw.onnx");
+    let cmd = format!(
+        "{bin} eval --model {} --data {}",
+        model.display(),
+        data.display()
+    );
+    let tty = in_pty(&cmd).unwrap_or_default();
+    assert!(tty.contains("yaw.onnx: pictures ["), "{tty}");
     let _ = std::fs::remove_dir_all(dir);
 }
