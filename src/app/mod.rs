@@ -206,6 +206,16 @@ pub async fn fly_report(
     cfg: FlyConfig,
     cancel: CancellationToken,
 ) -> anyhow::Result<(FlightSummary, anyhow::Result<()>)> {
+    fly_report_with_keys(cfg, cancel, None).await
+}
+
+/// [`fly_report`] with the operator's keys from `keys` (scripted flights, tests) instead of
+/// the terminal's.
+pub async fn fly_report_with_keys(
+    cfg: FlyConfig,
+    cancel: CancellationToken,
+    keys: Option<mpsc::Receiver<Key>>,
+) -> anyhow::Result<(FlightSummary, anyhow::Result<()>)> {
     cfg.controller
         .validate()
         .map_err(anyhow::Error::msg)
@@ -379,6 +389,7 @@ pub async fn fly_report(
 
     let (status_tx, status_rx) = watch::channel(None::<Status>);
     let (key_tx, key_rx) = mpsc::channel::<Key>(64);
+    let key_rx = keys.unwrap_or(key_rx);
     let ui = if cfg.tui {
         Some(tui::spawn(
             tui::UiInputs {

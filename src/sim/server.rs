@@ -29,6 +29,11 @@ fn lock(d: &Mutex<SimDrone>) -> MutexGuard<'_, SimDrone> {
     d.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// tokio's clock (the real one, or the test's paused one), as the client's link uses.
+fn now() -> Instant {
+    tokio::time::Instant::now().into_std()
+}
+
 impl SimServer {
     /// Binds `bind` (use port 0 in tests) and starts serving. `video` makes the pictures sent after
     /// `streamon`; `None` streams nothing.
@@ -39,7 +44,7 @@ impl SimServer {
     ) -> std::io::Result<SimServer> {
         let sock = UdpSocket::bind(bind).await?;
         let addr = sock.local_addr()?;
-        let drone = Arc::new(Mutex::new(SimDrone::new(cfg, Instant::now())));
+        let drone = Arc::new(Mutex::new(SimDrone::new(cfg, now())));
         let cancel = CancellationToken::new();
         let task = tokio::spawn(serve(sock, drone.clone(), cancel.clone(), video));
         tracing::info!(%addr, "simulated Tello listening");
@@ -59,7 +64,7 @@ impl SimServer {
     /// The drone's state now.
     pub fn snapshot(&self) -> SimSnapshot {
         let mut d = lock(&self.drone);
-        d.step(Instant::now());
+        d.step(now());
         d.snapshot()
     }
 
@@ -106,7 +111,7 @@ async fn serve(
     loop {
         // Flush everything due.
         loop {
-            let out = lock(&drone).poll_output(Instant::now());
+            let out = lock(&drone).poll_output(now());
             let Some(out) = out else { break };
             match out {
                 Output::Reply { to, text } => {
@@ -140,14 +145,14 @@ async fn serve(
                 }
             }
         }
-        let deadline = lock(&drone).next_deadline(Instant::now());
+        let deadline = lock(&drone).next_deadline(now());
         tokio::select! {
             _ = cancel.cancelled() => break,
             r = sock.recv_from(&mut buf) => match r {
                 Ok((n, from)) => {
                     let data = buf.get(..n).unwrap_or_default();
                     tracing::debug!(%from, text = %String::from_utf8_lossy(data), "sim received");
-                    lock(&drone).handle(Instant::now(), from, data);
+                    lock(&drone).handle(now(), from, data);
                 }
                 // ICMP errors from a closed client port surface here on some systems: not fatal.
                 Err(e) => tracing::debug!(%e, "sim recv error"),

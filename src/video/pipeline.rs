@@ -85,8 +85,6 @@ pub struct DecodedFrame {
     pub snapshot: Option<Image>,
     /// Arrival of the access unit's last datagram.
     pub last_arrival: Instant,
-    /// When the frame was published.
-    pub published_at: Instant,
     /// Decode time.
     pub decode: Duration,
     /// Model conversion time.
@@ -561,7 +559,6 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
             preview,
             snapshot,
             last_arrival: au.last_arrival,
-            published_at: now,
             decode,
             convert,
             preview_convert: now - t_prev,
@@ -669,7 +666,6 @@ mod tests {
             );
             let p = f.preview.as_ref().unwrap();
             assert_eq!(p.data.len(), 160 * 120 * 3);
-            assert!(f.published_at >= f.last_arrival);
             if idx == 5 {
                 let snap = f.snapshot.as_ref().unwrap();
                 assert_eq!(

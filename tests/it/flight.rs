@@ -88,21 +88,11 @@ async fn headless_mission_flies_auto_and_lands() {
     assert!(summary.predicted_fraction >= 0.9, "{summary:?}");
     assert!(summary.auto_seconds >= 3.5, "{summary:?}");
 
-    // The log: versioned, complete, and rc at the configured rate within 10 %.
+    // The log: versioned and complete (the rc rate is checked under paused time, below).
     let lines = tello_yaw::flightlog::read(&log).unwrap();
     assert_eq!(lines[0]["type"], "header");
     assert_eq!(lines[0]["version"], 2);
     assert_eq!(lines.last().unwrap()["type"], "summary");
-    let t: Vec<f64> = lines
-        .iter()
-        .filter(|l| l["type"] == "control")
-        .map(|l| l["t_us"].as_f64().unwrap() / 1e6)
-        .collect();
-    let rate = (t.len() - 1) as f64 / (t[t.len() - 1] - t[0]);
-    assert!(
-        (27.0..=33.0).contains(&rate),
-        "rc rate {rate:.1} Hz vs 30 configured"
-    );
     let frames = lines.iter().filter(|l| l["type"] == "frame").count() as u64;
     assert!(frames * 10 >= summary.frames_decoded * 9);
     let auto_rows = lines
@@ -213,4 +203,84 @@ async fn direction_convention_end_to_end() {
         sim.shutdown().await;
     }
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A whole flight, `fly`'s own code against the UDP simulator, under tokio's paused clock: the
+/// link, the control loop, the flight state machine and the simulated drone all keep virtual
+/// time, so 25 s of flight take a fraction of that and the same decisions come out every run.
+/// Takeoff, Auto, a stick override, Auto again, a 3 s state blackout (hover, then back), land.
+/// No video (frame decoding runs in real time on its own threads): Auto holds for it, which is
+/// what the arbiter does in flight without pictures.
+#[tokio::test(start_paused = true)]
+async fn a_whole_flight_under_paused_time() {
+    use tello_yaw::ui::keymap::{Action as Key, Stick};
+    let faults = tello_yaw::sim::FaultSpec::parse("state-blackout=8s+3s").unwrap();
+    let sim = SimServer::spawn(
+        "127.0.0.1:0".parse().unwrap(),
+        SimConfig {
+            takeoff_time: Duration::from_secs(2),
+            land_time: Duration::from_secs(2),
+            faults,
+            ..SimConfig::default()
+        },
+        None,
+    )
+    .await
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("tello-yaw-paused-{}", std::process::id()));
+    let log = dir.join("flight.jsonl");
+    let mut cfg = config(&sim, Duration::from_secs(20), Some(log.clone()));
+    cfg.arbiter.land_after_no_video = None;
+    let (keys, rx) = tokio::sync::mpsc::channel(8);
+    let start = tokio::time::Instant::now();
+    let wall = std::time::Instant::now();
+    let flight = tokio::spawn(tello_yaw::app::fly_report_with_keys(
+        cfg,
+        CancellationToken::new(),
+        Some(rx),
+    ));
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    keys.send(Key::Manual(Stick::YawLeft)).await.unwrap();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    keys.send(Key::ToggleAuto).await.unwrap();
+    let (summary, result) = flight.await.unwrap().unwrap();
+    result.unwrap();
+    assert_eq!(summary.ended_by, "mission complete", "{summary:?}");
+    assert!(summary.landed);
+    assert_eq!(sim.snapshot().phase, Phase::Ground);
+    assert!(tokio::time::Instant::now() - start >= Duration::from_secs(22));
+    // Virtual time: far less wall time than flight time (a loose bound, not a rate).
+    assert!(
+        wall.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        wall.elapsed()
+    );
+    let lines = tello_yaw::flightlog::read(&log).unwrap();
+    let notes: Vec<&str> = lines
+        .iter()
+        .filter(|l| l["type"] == "note")
+        .filter_map(|l| l["text"].as_str())
+        .collect();
+    for want in [
+        "override",
+        "LINK LOST",
+        "link back",
+        "phase: Landing -> Grounded",
+    ] {
+        assert!(notes.iter().any(|n| n.contains(want)), "{want}: {notes:?}");
+    }
+    // Without pictures the rc goes out at the configured 30 Hz throughout; on virtual time the
+    // rate is exact up to the timer's millisecond.
+    let t: Vec<f64> = lines
+        .iter()
+        .filter(|l| l["type"] == "control")
+        .map(|l| l["t_us"].as_f64().unwrap() / 1e6)
+        .collect();
+    let rate = (t.len() - 1) as f64 / (t[t.len() - 1] - t[0]);
+    assert!((29.0..=31.0).contains(&rate), "rc rate {rate:.2} Hz vs 30");
+    let rerun = tello_yaw::flightlog::rerun(&log).unwrap();
+    assert!(rerun.decisions > 100, "{rerun:?}");
+    assert_eq!(rerun.identical, rerun.decisions, "{rerun:?}");
+    let _ = std::fs::remove_dir_all(dir);
+    sim.shutdown().await;
 }
