@@ -11,6 +11,7 @@ pub mod bench;
 pub mod net;
 pub mod ops;
 pub mod optim;
+pub mod progress;
 pub mod synth;
 pub mod trainer;
 pub mod views;

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::net::{nchw_to_nhwc, BnStats, Head, Net, NetState, Variant};
 pub use super::optim::OptState;
+pub use super::progress::Progress;
 use super::{Recipe, TrainError};
 use crate::dataset::{
     Augment, Batch, Dataset, GeneratorConfig, SampleStream, Skipped, SourceKind, Subset,
@@ -313,89 +314,6 @@ fn evaluate_stream(
     Ok((preds, targets, skipped))
 }
 
-/// What a run reports while it trains (`Display`: the line a log shows).
-#[derive(Debug, Clone, PartialEq)]
-pub enum Progress {
-    /// Something to say once (resuming, a skipped source).
-    Note(String),
-    /// Within an epoch, every ~2 s.
-    Step {
-        /// 0-based epoch.
-        epoch: usize,
-        /// Epochs in the run.
-        epochs: usize,
-        /// Steps so far in this epoch.
-        step: usize,
-        /// Mean training loss so far in this epoch.
-        loss: f64,
-        /// The last validation loss.
-        val: Option<f64>,
-        /// Training samples per second in this epoch.
-        samples_per_s: f64,
-        /// Seconds left in the run (known after the first epoch).
-        eta_s: Option<f64>,
-    },
-    /// An epoch finished.
-    Epoch {
-        /// 0-based epoch.
-        epoch: usize,
-        /// Epochs in the run.
-        epochs: usize,
-        /// Its mean training loss.
-        train_loss: f64,
-        /// Its validation loss, if there was validation data.
-        val_loss: Option<f64>,
-        /// The learning rate used.
-        lr: f32,
-        /// Samples trained.
-        samples: u64,
-        /// Samples per second.
-        samples_per_s: f64,
-        /// Seconds left in the run.
-        eta_s: f64,
-    },
-}
-
-impl std::fmt::Display for Progress {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Progress::Note(s) => f.write_str(s),
-            Progress::Step {
-                epoch,
-                epochs,
-                step,
-                loss,
-                val,
-                samples_per_s,
-                eta_s,
-            } => write!(
-                f,
-                "epoch {}/{epochs} step {step} loss {loss:.4} | val {} | {samples_per_s:.0} samples/s | ETA {}",
-                epoch + 1,
-                val.map_or("-".into(), |v| format!("{v:.4}")),
-                eta_s.map_or_else(|| "after epoch 1".into(), fmt_secs)
-            ),
-            Progress::Epoch {
-                epoch,
-                epochs,
-                train_loss,
-                val_loss,
-                lr,
-                samples,
-                samples_per_s,
-                eta_s,
-            } => write!(
-                f,
-                "epoch {}/{epochs} done: loss {train_loss:.4} val {} lr {lr:.2e} {samples} samples \
-                 {samples_per_s:.0}/s, ETA {}",
-                epoch + 1,
-                val_loss.map_or("- (no val data)".into(), |v| format!("{v:.4}")),
-                fmt_secs(*eta_s)
-            ),
-        }
-    }
-}
-
 /// Records newly skipped sources/frames and reports them.
 fn note_skipped(known: &mut Vec<Skipped>, new: &[Skipped], progress: &mut dyn FnMut(&Progress)) {
     for s in new {
@@ -453,15 +371,6 @@ fn rev_parse(dir: Option<&str>) -> Option<String> {
         .success()
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
         .filter(|s| !s.is_empty())
-}
-
-fn fmt_secs(s: f64) -> String {
-    let s = s.max(0.0) as u64;
-    if s >= 3600 {
-        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
-    } else {
-        format!("{}m{:02}s", s / 60, s % 60)
-    }
 }
 
 fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
