@@ -88,6 +88,10 @@ pub enum Cmd {
     /// Evaluate models on a dataset's test split (paper metrics, confusion matrix, scatter plot,
     /// Table II for several models).
     Eval(EvalArgs),
+    /// Draw plots from files other commands wrote: training curves of a run, success rates of
+    /// sim-eval reports.
+    #[command(subcommand)]
+    Plot(PlotCmd),
     /// Print a shell completion script: `tello-yaw completions bash > ~/.local/share/bash-completion/completions/tello-yaw`.
     Completions {
         /// The shell.
@@ -101,6 +105,33 @@ pub enum Cmd {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+}
+
+/// `tello-yaw plot ...`.
+#[derive(Debug, Subcommand)]
+pub enum PlotCmd {
+    /// Training and validation loss by epoch, from a run directory of `train` (its
+    /// `summary.json`, or `checkpoint.json` while it runs) or one of those files.
+    Curves {
+        /// The run directory or its summary.json / checkpoint.json.
+        run: PathBuf,
+        /// The PNG to write (default: RUN/curves.png).
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+    },
+    /// Success rate with its 95 % interval per report, from `sim-eval --json` outputs (one bar
+    /// per file, labelled family (condition), policy).
+    Success {
+        /// sim-eval JSON reports.
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        /// The PNG to write.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// The plot's title.
+        #[arg(long, default_value = "sim-eval: success per family")]
+        title: String,
     },
 }
 

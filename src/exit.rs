@@ -77,7 +77,8 @@ fn class(e: &(dyn std::error::Error + 'static)) -> Option<u8> {
         || e.is::<crate::flightlog::RerunError>()
         || e.is::<crate::world::WorldError>()
         || e.is::<crate::pano::PanoError>()
-        || e.is::<crate::eval::EvalError>();
+        || e.is::<crate::eval::EvalError>()
+        || e.is::<crate::plot::PlotError>();
     data.then_some(DATA)
 }
 

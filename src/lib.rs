@@ -39,6 +39,7 @@ pub mod link;
 pub mod model;
 pub mod numeric;
 pub mod pano;
+pub mod plot;
 pub mod replay;
 pub mod settings;
 pub mod sim;

@@ -72,6 +72,7 @@ fn main() -> ExitCode {
         Cmd::SimEval(a) => tello_yaw::commands::sim_eval(a),
         Cmd::Train(a) => tello_yaw::commands::train(a),
         Cmd::Eval(a) => tello_yaw::commands::eval(a),
+        Cmd::Plot(c) => tello_yaw::commands::plot(c),
         Cmd::Completions { shell } => tello_yaw::commands::completions(shell),
         Cmd::Manpage => tello_yaw::commands::manpage(),
         Cmd::Config { json } => tello_yaw::commands::config(cli.config.as_deref(), json),

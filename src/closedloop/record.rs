@@ -5,12 +5,12 @@
 
 use std::path::{Path as FsPath, PathBuf};
 
-use image::{Rgb, RgbImage};
+use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::world::{render, Camera, Cell, World, WorldError, CELL_CM};
+use crate::world::{render, Camera, World, WorldError};
 
 /// Errors of recording and plotting.
 #[derive(Debug, thiserror::Error)]
@@ -272,8 +272,11 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     let mpath = cfg.out.join("manifest.json");
     update_manifest(&mpath, &sources)?;
     if let Some(p) = &cfg.preview {
-        let img = trajectory_plot(&world, &[], 4);
-        img.save(p).map_err(|e| RecordError::Image {
+        let img = map_plot(&world, &[], 4, "").map_err(|e| RecordError::Image {
+            path: p.display().to_string(),
+            err: e.to_string(),
+        })?;
+        crate::plot::save(&img, p).map_err(|e| RecordError::Image {
             path: p.display().to_string(),
             err: e.to_string(),
         })?;
@@ -313,82 +316,16 @@ pub fn update_manifest(path: &FsPath, add: &[ManifestSource]) -> Result<Manifest
     Ok(m)
 }
 
-fn dot(img: &mut RgbImage, x: i64, y: i64, r: i64, c: [u8; 3]) {
-    for dy in -r..=r {
-        for dx in -r..=r {
-            if dx * dx + dy * dy <= r * r {
-                let (px, py) = (x + dx, y + dy);
-                if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
-                    img.put_pixel(px as u32, py as u32, Rgb(c));
-                }
-            }
-        }
-    }
-}
-
-fn polyline(img: &mut RgbImage, pts: &[[f32; 2]], px: f32, h: u32, r: i64, c: [u8; 3]) {
-    let to = |p: [f32; 2]| (p[0] / CELL_CM * px, h as f32 - p[1] / CELL_CM * px);
-    for w in pts.windows(2) {
-        let (a, b) = (to(w[0]), to(w[1]));
-        let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
-        for k in 0..=n {
-            let t = k as f32 / n as f32;
-            dot(
-                img,
-                (a.0 + (b.0 - a.0) * t) as i64,
-                (a.1 + (b.1 - a.1) * t) as i64,
-                r,
-                c,
-            );
-        }
-    }
-}
-
-/// A top-down map (`px` pixels per 25 cm cell, north up): walls dark, floor light, exits green,
-/// the recovery path blue, the start a blue dot; each trajectory in red with a black cross where
-/// it ended in a collision (`(points, crashed)`).
-pub fn trajectory_plot(world: &World, flights: &[(Vec<[f32; 2]>, bool)], px: u32) -> RgbImage {
-    let g = &world.grid;
-    let (w, h) = (g.w as u32 * px, g.h as u32 * px);
-    let mut img = RgbImage::new(w, h);
-    for j in 0..g.h {
-        for i in 0..g.w {
-            let c = match g.get(i as i64, j as i64) {
-                Some(Cell::Wall(_)) => [60, 60, 70],
-                Some(Cell::Exit) => [90, 200, 90],
-                _ => [235, 232, 225],
-            };
-            for y in 0..px {
-                for x in 0..px {
-                    img.put_pixel(i as u32 * px + x, h - 1 - (j as u32 * px + y), Rgb(c));
-                }
-            }
-        }
-    }
-    polyline(&mut img, &world.path.points, px as f32, h, 1, [60, 90, 220]);
-    let to = |p: [f32; 2]| {
-        (
-            (p[0] / CELL_CM * px as f32) as i64,
-            (h as f32 - p[1] / CELL_CM * px as f32) as i64,
-        )
-    };
-    let (sx, sy) = to([world.start.x, world.start.y]);
-    dot(&mut img, sx, sy, 3, [60, 90, 220]);
-    for (traj, crashed) in flights {
-        polyline(&mut img, traj, px as f32, h, 0, [220, 40, 40]);
-        if let Some(&first) = traj.first() {
-            let (x, y) = to(first);
-            dot(&mut img, x, y, 2, [220, 40, 40]);
-        }
-        if let (true, Some(&last)) = (*crashed, traj.last()) {
-            let (x, y) = to(last);
-            for d in -4i64..=4 {
-                dot(&mut img, x + d, y + d, 0, [0, 0, 0]);
-                dot(&mut img, x + d, y - d, 0, [0, 0, 0]);
-            }
-        }
-    }
-    img
+/// The map of `world` with `flights` over it, titled with the world's seed and family (see
+/// [`crate::plot::trajectories`]).
+pub fn map_plot(
+    world: &World,
+    flights: &[crate::plot::Track],
+    px: u32,
+    what: &str,
+) -> Result<RgbImage, crate::plot::PlotError> {
+    let title = format!("world {} ({}){what}", world.seed, world.family);
+    crate::plot::trajectories(&title, world, flights, px)
 }
 
 #[cfg(test)]

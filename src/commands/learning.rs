@@ -128,9 +128,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                     record::save_png(&out, &img, fw, fh)?;
                 }
                 RenderKind::Map => {
-                    record::trajectory_plot(&w, &[], 4)
-                        .save(&out)
-                        .with_context(|| format!("writing {}", out.display()))?;
+                    crate::plot::save(&record::map_plot(&w, &[], 4, "")?, &out)?;
                 }
             }
             println!("{}", out.display());
@@ -212,9 +210,14 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
                 .collect();
             let w = crate::world::World::generate_in(a.family, a.condition, seed)?;
             let path = dir.join(format!("world-{seed}-{}.png", r.policy));
-            crate::closedloop::record::trajectory_plot(&w, &flights, 3)
-                .save(&path)
-                .with_context(|| format!("writing {}", path.display()))?;
+            let crashes = flights.iter().filter(|f| f.1).count();
+            let what = format!(
+                ": {}, {} flights, {crashes} collisions",
+                r.policy,
+                flights.len()
+            );
+            let img = crate::closedloop::record::map_plot(&w, &flights, 3, &what)?;
+            crate::plot::save(&img, &path)?;
         }
     }
     if a.json {

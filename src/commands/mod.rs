@@ -24,10 +24,12 @@ mod flight;
 mod full_stack;
 mod learning;
 mod network;
+mod plots;
 
 pub use flight::*;
 pub use learning::*;
 pub use network::*;
+pub use plots::plot;
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()

@@ -26,7 +26,10 @@ pub enum EvalError {
     /// Nothing to evaluate.
     #[error("{0}")]
     Empty(String),
-    /// Writing a plot failed.
+    /// Drawing or writing a plot failed.
+    #[error(transparent)]
+    Plot(#[from] crate::plot::PlotError),
+    /// Creating the plot directory failed.
     #[error("cannot write {path}: {reason}")]
     Write {
         /// The file.
@@ -167,63 +170,35 @@ pub fn class_metrics(pred: &[f32], target: &[f32], beta_deg: f64) -> ClassMetric
     ClassMetrics::from_classes(&p, &t, beta_deg)
 }
 
-/// Writes a predicted-vs-target scatter plot (both in degrees, 30..150, with the diagonal and the
-/// ±β band edges) as a PNG, drawn pixel by pixel.
+/// Writes the predicted-vs-target scatter plot (degrees, 30..150, the diagonal and the straight
+/// band 90 ± β on both axes) as a PNG.
 pub fn scatter_png(
     path: &Path,
+    title: &str,
     pred: &[f32],
     target: &[f32],
     beta_deg: f64,
 ) -> Result<(), EvalError> {
-    let (size, margin) = (520u32, 40u32);
-    let mut img = image::RgbImage::from_pixel(size, size, image::Rgb([255, 255, 255]));
-    let plot = size - 2 * margin;
-    let to_px = |deg: f64| -> f64 { (deg - 30.0) / 120.0 * f64::from(plot) };
-    let put = |img: &mut image::RgbImage, x: f64, y: f64, c: [u8; 3]| {
-        let (px, py) = (f64::from(margin) + x, f64::from(size - margin) - y);
-        if px >= 0.0 && py >= 0.0 && px < f64::from(size) && py < f64::from(size) {
-            img.put_pixel(px as u32, py as u32, image::Rgb(c));
-        }
+    let deg = |v: &[f32]| -> Vec<f64> {
+        v.iter()
+            .map(|&y| 90.0 + DEG_PER_UNIT * f64::from(y.clamp(-1.0, 1.0)))
+            .collect()
     };
-    // Frame, grid every 30°, diagonal, β lines.
-    for i in 0..=plot {
-        let f = f64::from(i);
-        for g in [30.0, 60.0, 90.0, 120.0, 150.0] {
-            let c = if g == 30.0 || g == 150.0 {
-                [0, 0, 0]
-            } else {
-                [220, 220, 220]
-            };
-            put(&mut img, to_px(g), f, c);
-            put(&mut img, f, to_px(g), c);
-        }
-        put(&mut img, f, f, [120, 120, 120]);
-        for b in [90.0 - beta_deg, 90.0 + beta_deg] {
-            put(&mut img, to_px(b), f, [250, 200, 120]);
-            put(&mut img, f, to_px(b), [250, 200, 120]);
-        }
-    }
-    for (&p, &t) in pred.iter().zip(target) {
-        let (x, y) = (
-            to_px(90.0 + DEG_PER_UNIT * f64::from(t)),
-            to_px(90.0 + DEG_PER_UNIT * f64::from(p.clamp(-1.0, 1.0))),
-        );
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                put(
-                    &mut img,
-                    x + f64::from(dx),
-                    y + f64::from(dy),
-                    [30, 90, 200],
-                );
-            }
-        }
-    }
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| EvalError::Write {
-            path: path.into(),
-            reason: e.to_string(),
-        })
+    let img = crate::plot::scatter(title, &deg(pred), &deg(target), beta_deg)?;
+    Ok(crate::plot::save(&img, path)?)
+}
+
+/// Writes the three-class confusion matrix of `m` as a PNG.
+pub fn confusion_png(path: &Path, title: &str, m: &ClassMetrics) -> Result<(), EvalError> {
+    let img = crate::plot::confusion(
+        &format!(
+            "{title}: 3-class (β {}°), accuracy {:.3}",
+            m.beta_deg, m.accuracy
+        ),
+        &m.confusion,
+        CLASSES,
+    )?;
+    Ok(crate::plot::save(&img, path)?)
 }
 
 /// Evaluation settings.
@@ -272,6 +247,8 @@ pub struct EvalReport {
     pub per_scenario: BTreeMap<String, RegressionMetrics>,
     /// The scatter plot, if written.
     pub scatter: Option<PathBuf>,
+    /// The three-class confusion matrix plot, if written.
+    pub confusion: Option<PathBuf>,
     /// Sources or frames the generator skipped.
     pub skipped: Vec<Skipped>,
 }
@@ -308,41 +285,48 @@ impl Scored {
         data: &Path,
         architecture: Option<String>,
     ) -> Result<EvalReport, EvalError> {
-        let scatter = write_scatter(cfg, model, &self.pred, &self.target)?;
+        let class3 = class_metrics(&self.pred, &self.target, cfg.beta_deg);
+        let (scatter, confusion) = write_plots(cfg, model, &self.pred, &self.target, &class3)?;
         Ok(EvalReport {
             model: model.to_path_buf(),
             architecture,
             data: data.to_path_buf(),
             overall: regression_metrics(&self.pred, &self.target),
-            class3: class_metrics(&self.pred, &self.target, cfg.beta_deg),
+            class3,
             per_scenario: self
                 .by_scn
                 .into_iter()
                 .map(|(k, (p, t))| (k, regression_metrics(&p, &t)))
                 .collect(),
             scatter,
+            confusion,
             skipped: self.skipped,
         })
     }
 }
 
-/// The scatter plot of `cfg.plots`, if asked for.
-fn write_scatter(
+/// The scatter plot and the confusion matrix of `cfg.plots`, if asked for.
+fn write_plots(
     cfg: &EvalConfig,
     model: &Path,
     pred: &[f32],
     target: &[f32],
-) -> Result<Option<PathBuf>, EvalError> {
+    class3: &ClassMetrics,
+) -> Result<(Option<PathBuf>, Option<PathBuf>), EvalError> {
     let Some(dir) = &cfg.plots else {
-        return Ok(None);
+        return Ok((None, None));
     };
     std::fs::create_dir_all(dir).map_err(|e| EvalError::Write {
         path: dir.clone(),
         reason: e.to_string(),
     })?;
-    let p = dir.join(format!("{}-scatter.png", plot_name(model)));
-    scatter_png(&p, pred, target, cfg.beta_deg)?;
-    Ok(Some(p))
+    let name = plot_name(model);
+    let scatter = dir.join(format!("{name}-scatter.png"));
+    let title = format!("{name}: predicted vs target");
+    scatter_png(&scatter, &title, pred, target, cfg.beta_deg)?;
+    let confusion = dir.join(format!("{name}-confusion.png"));
+    confusion_png(&confusion, &name, class3)?;
+    Ok((Some(scatter), Some(confusion)))
 }
 
 /// Runs `model` over the test-split view sets in `data` (all sets when none is marked test):
@@ -564,11 +548,18 @@ mod tests {
     }
 
     #[test]
-    fn scatter_is_a_png() {
+    fn scatter_and_confusion_are_pngs() {
         let p = std::env::temp_dir().join(format!("tello-yaw-scatter-{}.png", std::process::id()));
-        scatter_png(&p, &[0.1, -0.4], &[0.0, -0.5], 15.0).unwrap();
+        scatter_png(&p, "t", &[0.1, -0.4], &[0.0, -0.5], 15.0).unwrap();
         let img = image::open(&p).unwrap();
-        assert_eq!(img.width(), 520);
+        assert_eq!(img.width(), 640);
+        let c = class_metrics(&[0.1, -0.4], &[0.0, -0.5], 15.0);
+        confusion_png(&p, "t", &c).unwrap();
+        assert_eq!(image::open(&p).unwrap().width(), 560);
         let _ = std::fs::remove_file(&p);
+        // A directory that cannot be written names the file.
+        let bad = Path::new("/proc/tello-yaw-no/x.png");
+        let e = scatter_png(bad, "t", &[0.0], &[0.0], 15.0).unwrap_err();
+        assert!(e.to_string().contains("/proc/tello-yaw-no/x.png"), "{e}");
     }
 }

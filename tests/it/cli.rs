@@ -486,5 +486,78 @@ fn train_and_eval_show_bars_in_a_terminal_and_lines_otherwise() {
     );
     let tty = in_pty(&cmd).unwrap_or_default();
     assert!(tty.contains("yaw.onnx: pictures ["), "{tty}");
+    plots_come_from_the_run_and_the_reports(bin, &dir, &data);
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The plots of a finished run: `train`'s own curves, `plot curves` from its summary, `eval
+/// --plots` (scatter and confusion matrix), `plot success` from sim-eval reports; a file that is
+/// not a report is a data error (exit 5) naming the file.
+fn plots_come_from_the_run_and_the_reports(bin: &str, dir: &Path, data: &Path) {
+    let size =
+        |p: &Path| image::image_dimensions(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    assert_eq!(size(&dir.join("piped/curves.png")), (720, 480));
+    let run = |args: &[&str]| {
+        let out = Process::new(bin).args(args).output().unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let again = dir.join("again.png");
+    let (c, _, err) = run(&[
+        "plot",
+        "curves",
+        dir.join("piped").to_str().unwrap(),
+        "-o",
+        again.to_str().unwrap(),
+    ]);
+    assert_eq!(c, Some(0), "{err}");
+    assert_eq!(size(&again), (720, 480));
+    let plots = dir.join("plots");
+    let model = dir.join("piped/yaw.onnx");
+    let (c, _, err) = run(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--plots",
+        plots.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(c, Some(0), "{err}");
+    assert_eq!(size(&plots.join("piped-yaw-scatter.png")), (640, 600));
+    assert_eq!(size(&plots.join("piped-yaw-confusion.png")), (560, 520));
+    let (c, text, err) = run(&[
+        "sim-eval", "--family", "hall", "--worlds", "2", "--seed", "7", "--policy", "oracle",
+        "--json",
+    ]);
+    assert_eq!(c, Some(0), "{err}");
+    let report = dir.join("hall.json");
+    std::fs::write(&report, text.trim()).unwrap();
+    let bars = dir.join("success.png");
+    let (c, _, err) = run(&[
+        "plot",
+        "success",
+        report.to_str().unwrap(),
+        report.to_str().unwrap(),
+        "-o",
+        bars.to_str().unwrap(),
+    ]);
+    assert_eq!(c, Some(0), "{err}");
+    assert_eq!(size(&bars).1, 480);
+    let (c, text, err) = run(&[
+        "plot",
+        "success",
+        model.with_extension("json").to_str().unwrap(),
+        "-o",
+        bars.to_str().unwrap(),
+    ]);
+    assert_eq!(c, Some(5), "{err}");
+    assert!(
+        err.contains("yaw.json is not a sim-eval --json report") && text.is_empty(),
+        "{err}"
+    );
 }
