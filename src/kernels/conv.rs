@@ -21,6 +21,21 @@ const OB: usize = 4;
 /// Points per register block of the AVX2 kernel (2 vectors of 8).
 #[cfg(target_arch = "x86_64")]
 const PB: usize = 16;
+/// Output channels per block of the channel-vectorised AVX2 kernel (2 vectors of 8).
+const CB: usize = 16;
+/// Points per block of the channel-vectorised AVX2 kernel.
+#[cfg(target_arch = "x86_64")]
+const CP: usize = 4;
+/// Terms per pass of the channel-vectorised AVX2 kernel over the points: the weights of one
+/// pass (16 channels x 128 terms, 8 KB) stay in L1 while every point block of the range runs
+/// through them; the accumulators go to memory between passes (which changes no value).
+#[cfg(target_arch = "x86_64")]
+const TILE: usize = 128;
+/// Terms per output (`c * taps`) from which the channel-vectorised kernel is used: below it
+/// the scattered stores of its results and its passes over the points cost more than the
+/// wrapped columns it saves (conv1, 48 terms and 3 % wrapped: an early form of this kernel took
+/// 1.0 ms per pass there against the point kernel's 0.40 ms).
+const CHANNEL_KERNEL_MIN_TERMS: usize = 128;
 
 /// A convolution's geometry and its weights packed for the kernels.
 #[derive(Debug, Clone)]
@@ -37,6 +52,12 @@ pub struct FlatConv {
     bias: Vec<f32>,
     /// The original `[o][c][taps]` weights (for the scalar path and equality).
     weights: Vec<f32>,
+    /// `(stride, valid)` from [`FlatConv::with_rows`]: point `p` is computed only when
+    /// `p % stride < valid`; every other point is written as 0 by every path.
+    rows: Option<(usize, usize)>,
+    /// `[o / CB][c][taps][CB]` for the channel-vectorised AVX2 kernel (empty unless `rows` is
+    /// set, `o` is a multiple of `CB` and `c * taps >= CHANNEL_KERNEL_MIN_TERMS`).
+    packed_cb: Vec<f32>,
 }
 
 /// Why a geometry cannot be built.
@@ -99,7 +120,48 @@ impl FlatConv {
             packed,
             bias: bias.to_vec(),
             weights: weights.to_vec(),
+            rows: None,
+            packed_cb: Vec::new(),
         })
+    }
+
+    /// Only the points `p` with `p % stride < valid` are wanted (for a 2-D image of width
+    /// `stride` and a kernel `kw` wide, `valid = stride - kw + 1`: the rest are the columns that
+    /// wrap into the next row). Every path then writes 0 at the others, and with a multiple of 16
+    /// output channels and at least 128 terms per output the AVX2 path vectorises over channels instead of points, so that it
+    /// computes no unwanted point at all (the point-vectorised kernel computes whole vectors of
+    /// points, wrapped columns included: 6 % of the model's conv2, 13 % of conv3, 30 % of conv4).
+    pub fn with_rows(mut self, stride: usize, valid: usize) -> Result<Self, GeometryError> {
+        if valid == 0 || valid > stride {
+            return Err(GeometryError(format!(
+                "rows of {valid} valid points every {stride}"
+            )));
+        }
+        self.rows = Some((stride, valid));
+        let taps = self.offsets.len();
+        if self.channel_kernel_applies() {
+            let mut packed = vec![0.0f32; self.o * self.c * taps];
+            for oc in 0..self.o {
+                let (b, j) = (oc / CB, oc % CB);
+                for k in 0..self.c * taps {
+                    packed[(b * self.c * taps + k) * CB + j] = self.weights[oc * self.c * taps + k];
+                }
+            }
+            self.packed_cb = packed;
+        }
+        Ok(self)
+    }
+
+    /// Whether [`Self::with_rows`] would switch the AVX2 path to the channel-vectorised kernel
+    /// (a multiple of 16 output channels, at least `CHANNEL_KERNEL_MIN_TERMS` terms per output);
+    /// otherwise rows only add the zeroing of the unwanted points.
+    pub fn channel_kernel_applies(&self) -> bool {
+        self.o.is_multiple_of(CB) && self.c * self.offsets.len() >= CHANNEL_KERNEL_MIN_TERMS
+    }
+
+    /// Whether point `p` is wanted (see [`Self::with_rows`]).
+    fn wanted(&self, p: usize) -> bool {
+        self.rows.is_none_or(|(stride, valid)| p % stride < valid)
     }
 
     /// Input length needed: `c * lin`.
@@ -148,15 +210,40 @@ impl FlatConv {
         }
         match isa.min(Isa::detected()) {
             #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 if !self.packed_cb.is_empty() => {
+                // SAFETY: as below; `packed_cb` is non-empty only when `o` is a multiple of CB
+                // (see `avx2_channels` for the reads and writes it makes).
+                unsafe { self.avx2_channels(x, y, range.start, range.end) };
+            }
             Isa::Avx2 => {
                 // SAFETY: the CPU has AVX2 and FMA (`Isa::detected`), the only requirement of
                 // the `target_feature` function; the lengths and the range were checked above
                 // and the geometry in `new` (see `avx2` for the reads and writes it makes).
                 unsafe { self.avx2(x, y, range.start, range.end) };
+                self.zero_unwanted(y, range.start, range.end);
             }
             _ => self.scalar(x, y, range.start, range.end),
         }
         Ok(())
+    }
+
+    /// Writes 0 at the points of `start..end` that [`Self::with_rows`] does not want.
+    fn zero_unwanted(&self, y: &mut [f32], start: usize, end: usize) {
+        let Some((stride, valid)) = self.rows else {
+            return;
+        };
+        let len = end - start;
+        for plane in y.chunks_exact_mut(len) {
+            // The unwanted run of each row: columns valid..stride.
+            let mut row = start - start % stride;
+            while row < end {
+                let (a, b) = ((row + valid).max(start), (row + stride).min(end));
+                if a < b {
+                    plane[a - start..b - start].fill(0.0);
+                }
+                row += stride;
+            }
+        }
     }
 
     /// The reference: one fused multiply-add per term, in the kernels' order.
@@ -167,6 +254,10 @@ impl FlatConv {
             let w = &self.weights[oc * self.c * taps..][..self.c * taps];
             for (i, out) in y[oc * len..][..len].iter_mut().enumerate() {
                 let p = start + i;
+                if !self.wanted(p) {
+                    *out = 0.0;
+                    continue;
+                }
                 let mut acc = 0.0f32;
                 for ic in 0..self.c {
                     let plane = &x[ic * self.lin..][..self.lin];
@@ -290,6 +381,107 @@ impl FlatConv {
             }
         }
     }
+
+    /// AVX2 + FMA over channels: blocks of 16 output channels (2 vectors) x 4 wanted points,
+    /// each input value broadcast once for 16 channels, the terms in passes of `TILE`; the
+    /// points the last block lacks repeat its last point and are not stored. Unwanted points are
+    /// written as 0.
+    ///
+    /// # Safety
+    /// As [`Self::avx2`], and `o` a multiple of CB with `packed_cb` holding `o * c * taps`
+    /// weights (`with_rows`). Every value loaded is `x[ic*lin + p + off]` for a point
+    /// `start <= p < end`, inside plane `ic`; every value stored is `y[oc*(end-start) + p -
+    /// start]` with `oc < o` and `start <= p < end`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2_channels(&self, x: &[f32], y: &mut [f32], start: usize, end: usize) {
+        use std::arch::x86_64::*;
+        self.zero_unwanted(y, start, end);
+        let (stride, valid) = self.rows.unwrap_or((usize::MAX, usize::MAX));
+        let mut pts = Vec::with_capacity(end - start + CP);
+        let mut col = start % stride;
+        for p in start..end {
+            if col < valid {
+                pts.push(p);
+            }
+            col += 1;
+            if col == stride {
+                col = 0;
+            }
+        }
+        let Some(&last) = pts.last() else {
+            return;
+        };
+        let n = pts.len();
+        pts.resize(n.div_ceil(CP) * CP, last);
+        let k = self.reads.len();
+        let len = end - start;
+        // 2*CP accumulators (8 floats each) per point block, between passes.
+        let mut acc = vec![0.0f32; pts.len() / CP * 2 * CP * 8];
+        let xp = x.as_ptr();
+        for b in 0..self.o / CB {
+            let mut t0 = 0;
+            while t0 < k {
+                let t1 = (t0 + TILE).min(k);
+                let reads = &self.reads[t0..t1];
+                for (group, saved) in pts.chunks_exact(CP).zip(acc.chunks_exact_mut(2 * CP * 8)) {
+                    let (x0, x1, x2, x3) = (
+                        xp.wrapping_add(group[0]),
+                        xp.wrapping_add(group[1]),
+                        xp.wrapping_add(group[2]),
+                        xp.wrapping_add(group[3]),
+                    );
+                    let sp = saved.as_mut_ptr();
+                    // SAFETY: `saved` holds 2*CP*8 floats: 8 vectors.
+                    let mut a: [__m256; 2 * CP] = if t0 == 0 {
+                        [_mm256_setzero_ps(); 2 * CP]
+                    } else {
+                        std::array::from_fn(|i| unsafe { _mm256_loadu_ps(sp.add(8 * i)) })
+                    };
+                    let mut wp = self.packed_cb.as_ptr().wrapping_add((b * k + t0) * CB);
+                    for &read in reads {
+                        // SAFETY: `packed_cb` holds k*CB weights for block b, walked in
+                        // order from term t0; the inputs are `x[p + read]` for points p < end,
+                        // inside plane ic. 8 accumulators, 2 weights, 1 input: 11 registers.
+                        unsafe {
+                            let w0 = _mm256_loadu_ps(wp);
+                            let w1 = _mm256_loadu_ps(wp.add(8));
+                            let v = _mm256_broadcast_ss(&*x0.wrapping_add(read));
+                            a[0] = _mm256_fmadd_ps(w0, v, a[0]);
+                            a[1] = _mm256_fmadd_ps(w1, v, a[1]);
+                            let v = _mm256_broadcast_ss(&*x1.wrapping_add(read));
+                            a[2] = _mm256_fmadd_ps(w0, v, a[2]);
+                            a[3] = _mm256_fmadd_ps(w1, v, a[3]);
+                            let v = _mm256_broadcast_ss(&*x2.wrapping_add(read));
+                            a[4] = _mm256_fmadd_ps(w0, v, a[4]);
+                            a[5] = _mm256_fmadd_ps(w1, v, a[5]);
+                            let v = _mm256_broadcast_ss(&*x3.wrapping_add(read));
+                            a[6] = _mm256_fmadd_ps(w0, v, a[6]);
+                            a[7] = _mm256_fmadd_ps(w1, v, a[7]);
+                        }
+                        wp = wp.wrapping_add(CB);
+                    }
+                    for (i, v) in a.iter().enumerate() {
+                        // SAFETY: `saved` holds 8 vectors.
+                        unsafe { _mm256_storeu_ps(sp.add(8 * i), *v) };
+                    }
+                }
+                t0 = t1;
+            }
+            // Bias and the scattered stores of the wanted points.
+            for (group, saved) in pts.chunks_exact(CP).zip(acc.chunks_exact(2 * CP * 8)) {
+                for (i, &p) in group.iter().enumerate() {
+                    if i > 0 && p == group[i - 1] {
+                        break;
+                    }
+                    for j in 0..CB {
+                        y[(b * CB + j) * len + p - start] =
+                            saved[16 * i + j] + self.bias[b * CB + j];
+                    }
+                }
+            }
+        }
+    }
 }
 
 impl PartialEq for FlatConv {
@@ -299,6 +491,7 @@ impl PartialEq for FlatConv {
             && self.offsets == other.offsets
             && bits(&self.weights) == bits(&other.weights)
             && bits(&self.bias) == bits(&other.bias)
+            && self.rows == other.rows
     }
 }
 
@@ -311,6 +504,23 @@ mod tests {
 
     fn random(rng: &mut rand::rngs::StdRng, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
+    }
+
+    /// Random input, weights and bias of a `k` x `k` valid convolution of `c` planes of `h` x `wd`
+    /// into `o`, and its flat form.
+    fn case(
+        rng: &mut rand::rngs::StdRng,
+        (c, h, wd, o, k): (usize, usize, usize, usize, usize),
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, FlatConv) {
+        let x = random(rng, c * h * wd);
+        let w = random(rng, o * c * k * k);
+        let b = random(rng, o);
+        let offsets: Vec<usize> = (0..k)
+            .flat_map(|ky| (0..k).map(move |kx| ky * wd + kx))
+            .collect();
+        let lout = (h - k + 1) * wd - (k - 1);
+        let conv = FlatConv::new(&w, &b, (c, h * wd), (o, lout), &offsets).unwrap();
+        (x, w, b, conv)
     }
 
     /// A 2-D valid convolution computed the plain way, for the geometry test.
@@ -367,14 +577,8 @@ mod tests {
             ));
         }
         for (c, h, wd, o, k) in shapes {
-            let x = random(&mut rng, c * h * wd);
-            let w = random(&mut rng, o * c * k * k);
-            let b = random(&mut rng, o);
-            let offsets: Vec<usize> = (0..k)
-                .flat_map(|ky| (0..k).map(move |kx| ky * wd + kx))
-                .collect();
-            let lout = (h - k + 1) * wd - (k - 1);
-            let conv = FlatConv::new(&w, &b, (c, h * wd), (o, lout), &offsets).unwrap();
+            let (x, w, b, conv) = case(&mut rng, (c, h, wd, o, k));
+            let lout = conv.lout;
             let mut reference = vec![f32::NAN; o * lout];
             conv.run_with(Isa::Scalar, &x, &mut reference).unwrap();
             // The flat form is the 2-D convolution on the valid columns.
@@ -404,6 +608,77 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// With rows: the wanted points equal the plain path's, the others are 0, and the channel
+    /// kernel (o a multiple of 16) and the point kernel (other o) agree with the scalar
+    /// reference bit for bit, on the whole output and on bands of it.
+    #[test]
+    fn wanted_rows_match_the_reference_on_every_path() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let mut shapes = vec![
+            (3, 101, 101, 32, 4),
+            (32, 49, 49, 32, 4),
+            (32, 23, 23, 32, 4),
+            (32, 10, 10, 32, 4),
+        ];
+        for _ in 0..30 {
+            shapes.push((
+                [3, 8, 16, 33][rng.gen_range(0..4)],
+                rng.gen_range(4..30),
+                rng.gen_range(4..30),
+                [16, 32, 48, 8, 12][rng.gen_range(0..5)],
+                rng.gen_range(1..5),
+            ));
+        }
+        for (c, h, wd, o, k) in shapes {
+            let (x, _, _, full) = case(&mut rng, (c, h, wd, o, k));
+            let lout = full.lout;
+            let mut all = vec![f32::NAN; o * lout];
+            full.run_with(Isa::Scalar, &x, &mut all).unwrap();
+            let conv = full.clone().with_rows(wd, wd - k + 1).unwrap();
+            assert_eq!(
+                conv.packed_cb.is_empty(),
+                o % CB != 0 || c * k * k < CHANNEL_KERNEL_MIN_TERMS
+            );
+            let mut reference = vec![f32::NAN; o * lout];
+            conv.run_with(Isa::Scalar, &x, &mut reference).unwrap();
+            for (i, (&r, &a)) in reference.iter().zip(&all).enumerate() {
+                let want = if (i % lout) % wd < wd - k + 1 { a } else { 0.0 };
+                assert_eq!(
+                    r.to_bits(),
+                    want.to_bits(),
+                    "c={c} h={h} w={wd} o={o} k={k} at {i}"
+                );
+            }
+            let bands = [
+                0..lout,
+                0..lout.min(wd * 2 + 3),
+                lout / 3..lout,
+                lout - 1..lout,
+            ];
+            for isa in [Isa::Avx2, Isa::detected()] {
+                for band in bands.clone() {
+                    let len = band.len();
+                    let mut y = vec![f32::NAN; o * len];
+                    conv.run_points(isa, &x, &mut y, band.clone()).unwrap();
+                    for oc in 0..o {
+                        for i in 0..len {
+                            let (a, e) = (y[oc * len + i], reference[oc * lout + band.start + i]);
+                            assert_eq!(
+                                a.to_bits(),
+                                e.to_bits(),
+                                "{isa:?} c={c} h={h} w={wd} o={o} k={k} band {band:?} at {oc},{i}: {a} vs {e}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        let w = vec![0.0; 2 * 4];
+        let conv = FlatConv::new(&w, &[0.0; 2], (1, 10), (2, 5), &[0, 1, 4, 5]).unwrap();
+        assert!(conv.clone().with_rows(4, 0).is_err());
+        assert!(conv.with_rows(4, 5).is_err());
     }
 
     #[test]

@@ -637,7 +637,13 @@ fn own_flat_conv(
     let offsets: Vec<usize> = (0..kh)
         .flat_map(|ky| (0..kw).map(move |kx| ky * w + kx))
         .collect();
-    let conv = FlatConv::new(weights, &bias, (c, lin), (o, lout), &offsets).ok()?;
+    // Rows (the wrapped columns skipped) where the channel-vectorised kernel then runs.
+    let conv = FlatConv::new(weights, &bias, (c, lin), (o, lout), &offsets)
+        .and_then(|conv| match conv.channel_kernel_applies() {
+            true => conv.with_rows(w, (w + 1).saturating_sub(kw)),
+            false => Ok(conv),
+        })
+        .ok()?;
     Some(FlatConvOp {
         conv: std::sync::Arc::new(conv),
         rows: None,
