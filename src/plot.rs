@@ -100,6 +100,8 @@ pub fn scatter(
             .y_desc("predicted heading (°)")
             .x_labels(9)
             .y_labels(9)
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}"))
             .label_style((FONT, 13))
             .axis_desc_style((FONT, 15))
             .draw()?;
@@ -140,12 +142,12 @@ pub fn scatter(
 /// The three-class confusion matrix (`m[target][predicted]`, classes in `names` order), each
 /// cell shaded by its share of its row and labelled with its count and that share.
 pub fn confusion(title: &str, m: &[[u64; 3]; 3], names: [&str; 3]) -> Result<RgbImage, PlotError> {
-    render(560, 520, |root| {
-        let (x0, y0, cell) = (150i32, 80i32, 120i32);
+    render(560, 540, |root| {
+        let (x0, y0, cell) = (150i32, 100i32, 120i32);
         root.draw(&Text::new(title.to_string(), (20, 18), (FONT, 20)))?;
         root.draw(&Text::new(
             "predicted",
-            (x0 + cell * 3 / 2 - 32, y0 - 48),
+            (x0 + cell * 3 / 2 - 32, y0 - 50),
             (FONT, 16),
         ))?;
         let ylab = (
@@ -508,8 +510,8 @@ mod tests {
         .unwrap();
         // The 90 % cell is darker than the 10 % one of the same row; an empty row stays white.
         let at = |x: u32, y: u32| img.get_pixel(x, y).0[0];
-        assert!(at(150 + 100, 80 + 5) < at(150 + 120 + 100, 80 + 5));
-        assert_eq!(at(150 + 100, 80 + 240 + 5), 255);
+        assert!(at(150 + 100, 100 + 5) < at(150 + 120 + 100, 100 + 5));
+        assert_eq!(at(150 + 100, 100 + 240 + 5), 255);
     }
 
     #[test]

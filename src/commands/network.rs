@@ -248,19 +248,20 @@ pub fn make_stream(a: crate::cli::MakeStreamArgs) -> anyhow::Result<()> {
     }
     out.flush()?;
     let kbps = bytes as f64 * 8.0 / (a.frames as f64 / 30.0) / 1000.0;
-    println!(
-        "{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps",
-        a.out.display(),
-        a.frames,
-        bytes,
-        kbps
-    );
+    if !a.quiet {
+        println!(
+            "{}: {} frames, {} bytes, {:.0} kbit/s at 30 fps",
+            a.out.display(),
+            a.frames,
+            bytes,
+            kbps
+        );
+    }
     Ok(())
 }
 
 /// `tello-yaw views`.
 pub fn views(a: crate::cli::ViewsArgs) -> anyhow::Result<()> {
-    use std::io::IsTerminal;
     let back_mapping: crate::dataset::labels::BackMapping = a
         .back_mapping
         .parse()
@@ -284,21 +285,15 @@ pub fn views(a: crate::cli::ViewsArgs) -> anyhow::Result<()> {
         seed: a.seed,
         ..crate::dataset::views::ViewsArgs::default()
     };
-    let show = !a.json && std::io::stderr().is_terminal();
+    let bar = super::progress_bar(0, "inputs", a.json);
     let mut progress = |p: &crate::dataset::views::ViewsProgress| {
-        if show {
-            let done = p.inputs_done as f64 / p.inputs_total.max(1) as f64;
-            let bar = "#".repeat((done * 30.0) as usize);
-            eprint!(
-                "\r[{bar:<30}] {}/{} inputs, {} frames, {} views",
-                p.inputs_done, p.inputs_total, p.frames, p.views
-            );
-        }
+        bar.set_length(p.inputs_total as u64);
+        bar.set_position(p.inputs_done as u64);
+        bar.set_message(format!("{} frames, {} views", p.frames, p.views));
     };
-    let r = crate::dataset::views::run_views_with_progress(&args, &mut progress)?;
-    if show {
-        eprintln!();
-    }
+    let r = crate::dataset::views::run_views_with_progress(&args, &mut progress);
+    bar.finish_and_clear();
+    let r = r?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

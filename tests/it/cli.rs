@@ -265,6 +265,30 @@ fn long_commands_show_progress_in_a_terminal_only() {
     assert!(!String::from_utf8_lossy(&piped.stderr).contains("flights ["));
 }
 
+/// `bench --json` prints one JSON document on stdout and nothing else (the test stream it
+/// encodes for the end-to-end figure says nothing there).
+#[test]
+fn bench_json_is_one_json_document() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    let out = Process::new(bin)
+        .args(["bench", "--runs", "20", "--json", "--model", "built-in"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    assert!(
+        v["inference"]["p50_ms"].as_f64().is_some_and(|p| p > 0.0),
+        "{v}"
+    );
+    assert_eq!(v["end_to_end"]["frames"], 90, "{v}");
+}
+
 #[test]
 fn settings_come_from_flags_then_environment_then_file() {
     let dir = bare_dir("settings");
@@ -529,7 +553,7 @@ fn plots_come_from_the_run_and_the_reports(bin: &str, dir: &Path, data: &Path) {
     ]);
     assert_eq!(c, Some(0), "{err}");
     assert_eq!(size(&plots.join("piped-yaw-scatter.png")), (640, 600));
-    assert_eq!(size(&plots.join("piped-yaw-confusion.png")), (560, 520));
+    assert_eq!(size(&plots.join("piped-yaw-confusion.png")), (560, 540));
     let (c, text, err) = run(&[
         "sim-eval", "--family", "hall", "--worlds", "2", "--seed", "7", "--policy", "oracle",
         "--json",
