@@ -492,10 +492,9 @@ mod tests {
         // Caption and the x axis description are drawn (text is dark ink).
         assert!(ink_in_rows(&img, 0..30) > 50, "no caption");
         assert!(ink_in_rows(&img, 560..600) > 50, "no x axis description");
-        assert!(
-            count(&img, BLUE_PT) > 100
-                || img.pixels().filter(|q| q[2] > 150 && q[0] < 150).count() > 200
-        );
+        // The points (blue over white) and the band (orange at 15 % over white: 253, 237, 223).
+        assert!(img.pixels().filter(|q| q[2] > 150 && q[0] < 150).count() > 200);
+        assert!(count(&img, RGBColor(253, 237, 223)) > 5000);
         // An empty scatter draws too.
         scatter("empty", &[], &[], 15.0).unwrap();
     }
