@@ -2,7 +2,8 @@
 # Runs every cargo-fuzz target (or the ones named) for a fixed number of executions, one after
 # the other on one core, keeping each target's corpus in fuzz/corpus/TARGET, and prints a Markdown
 # row per target from libFuzzer's final statistics. Outside CI: it needs a nightly toolchain and
-# `cargo install cargo-fuzz`; 10^7 executions per target take about 45 minutes on one core.
+# `cargo install cargo-fuzz`; 10^7 executions of every target took an hour on one core of the
+# 2-core development VM (docs/SAFETY.md).
 #
 #   scripts/fuzz.sh [RUNS] [TARGET...]      # RUNS default 10000000
 #
@@ -22,17 +23,16 @@ echo "|---|---|---|---|---|---|---|"
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t"
   log=../target/fuzz-logs/$t.log
-  start=$(date +%s)
   cargo +nightly fuzz run --sanitizer none -O "$t" "corpus/$t" -- \
     -runs="$runs" -print_final_stats=1 -rss_limit_mb=2048 > "$log" 2>&1
   rc=$?
-  secs=$(( $(date +%s) - start ))
+  secs=$(sed -n 's/^Done [0-9]* runs in \([0-9]*\) second.*/\1/p' "$log" | tail -1)
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$log" | tail -1)
   cov=$(grep -o 'cov: [0-9]*' "$log" | tail -1 | cut -d' ' -f2)
   corpus=$(ls "corpus/$t" | wc -l)
   crashes=0
   if [ $rc -ne 0 ]; then crashes=1; status=1; fi
-  echo "| $t | ${execs:-?} | $secs | ${rate:-?} | ${cov:-?} | $corpus | $crashes |"
+  echo "| $t | ${execs:-?} | ${secs:-?} | ${rate:-?} | ${cov:-?} | $corpus | $crashes |"
 done
 exit $status
