@@ -203,6 +203,26 @@ pub fn confusion(title: &str, m: &[[u64; 3]; 3], names: [&str; 3]) -> Result<Rgb
     })
 }
 
+/// Writes the loss curves of a `variant`'s run to `path` from `(0-based epoch, training loss,
+/// validation loss)` rows: what `train` redraws after every epoch and `plot curves` draws from a
+/// run's files.
+pub fn write_training_curves(
+    path: &Path,
+    variant: &str,
+    epochs: impl IntoIterator<Item = (usize, f64, Option<f64>)>,
+) -> Result<(), PlotError> {
+    let epochs: Vec<EpochLoss> = epochs
+        .into_iter()
+        .map(|(epoch, train, val)| EpochLoss {
+            epoch: epoch + 1,
+            train,
+            val,
+        })
+        .collect();
+    let img = training_curves(&format!("training {variant}: loss by epoch"), &epochs)?;
+    save(&img, path)
+}
+
 /// One epoch of a training run, for [`training_curves`].
 #[derive(Debug, Clone, Copy)]
 pub struct EpochLoss {

@@ -272,14 +272,12 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     let mpath = cfg.out.join("manifest.json");
     update_manifest(&mpath, &sources)?;
     if let Some(p) = &cfg.preview {
-        let img = map_plot(&world, &[], 4, "").map_err(|e| RecordError::Image {
-            path: p.display().to_string(),
-            err: e.to_string(),
-        })?;
-        crate::plot::save(&img, p).map_err(|e| RecordError::Image {
-            path: p.display().to_string(),
-            err: e.to_string(),
-        })?;
+        map_plot(&world, &[], 4, "")
+            .and_then(|img| crate::plot::save(&img, p))
+            .map_err(|e| RecordError::Image {
+                path: p.display().to_string(),
+                err: e.to_string(),
+            })?;
     }
     Ok(RecordReport {
         sources,

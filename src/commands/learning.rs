@@ -211,10 +211,13 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
             let w = crate::world::World::generate_in(a.family, a.condition, seed)?;
             let path = dir.join(format!("world-{seed}-{}.png", r.policy));
             let crashes = flights.iter().filter(|f| f.1).count();
+            let plural =
+                |n: usize, what: &str| format!("{n} {what}{}", if n == 1 { "" } else { "s" });
             let what = format!(
-                ": {}, {} flights, {crashes} collisions",
+                ": {}, {}, {}",
                 r.policy,
-                flights.len()
+                plural(flights.len(), "flight"),
+                plural(crashes, "collision")
             );
             let img = crate::closedloop::record::map_plot(&w, &flights, 3, &what)?;
             crate::plot::save(&img, &path)?;

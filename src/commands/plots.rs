@@ -74,21 +74,14 @@ pub fn plot(c: PlotCmd) -> anyhow::Result<()> {
                     .unwrap_or("run")
                     .to_string(),
             };
-            let epochs: Vec<crate::plot::EpochLoss> = r
-                .history
-                .iter()
-                .map(|e| crate::plot::EpochLoss {
-                    epoch: e.epoch + 1,
-                    train: e.train_loss,
-                    val: e.val_loss,
-                })
-                .collect();
-            let img = crate::plot::training_curves(
-                &format!("training {variant}: loss by epoch"),
-                &epochs,
-            )?;
             let out = out.unwrap_or_else(|| dir.join("curves.png"));
-            crate::plot::save(&img, &out)?;
+            crate::plot::write_training_curves(
+                &out,
+                &variant,
+                r.history
+                    .iter()
+                    .map(|e| (e.epoch, e.train_loss, e.val_loss)),
+            )?;
             out
         }
         PlotCmd::Success {

@@ -616,10 +616,12 @@ pub fn train(
         ck.epochs_done = epoch + 1;
         ck.net = net.state()?;
         write_json(&ckpt_path, &ck)?;
-        if let Err(e) = write_curves(
+        if let Err(e) = crate::plot::write_training_curves(
             &cfg.out.join("curves.png"),
             &net.variant.name(),
-            &ck.history,
+            ck.history
+                .iter()
+                .map(|h| (h.epoch, h.train_loss, h.val_loss)),
         ) {
             progress(&Progress::Note(format!("training curves not drawn: {e}")));
         }
@@ -788,23 +790,4 @@ pub fn train(
         .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
     std::fs::write(&sum_path, text + "\n").map_err(|e| TrainError::io(&sum_path, e))?;
     Ok(summary)
-}
-
-/// Training and validation loss by epoch of `history` as a PNG (`train` redraws it after every
-/// epoch; `tello-yaw plot curves` draws it from a run's files).
-pub fn write_curves(
-    path: &std::path::Path,
-    variant: &str,
-    history: &[EpochRecord],
-) -> Result<(), crate::plot::PlotError> {
-    let epochs: Vec<crate::plot::EpochLoss> = history
-        .iter()
-        .map(|h| crate::plot::EpochLoss {
-            epoch: h.epoch + 1,
-            train: h.train_loss,
-            val: h.val_loss,
-        })
-        .collect();
-    let img = crate::plot::training_curves(&format!("training {variant}: loss by epoch"), &epochs)?;
-    crate::plot::save(&img, path)
 }
