@@ -63,7 +63,7 @@ fn class(e: &(dyn std::error::Error + 'static)) -> Option<u8> {
     if let Some(m) = e.downcast_ref::<ModelError>() {
         return Some(match m {
             ModelError::Io { .. } => DATA,
-            ModelError::BadInput(_) => USAGE,
+            ModelError::BadInput(_) | ModelError::BadArch(_) => USAGE,
             _ => MODEL,
         });
     }

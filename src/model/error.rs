@@ -59,6 +59,9 @@ pub enum ModelError {
         /// What is supported.
         expected: String,
     },
+    /// A network description (`Arch`) that does not fit together.
+    #[error("bad architecture: {0}")]
+    BadArch(String),
     /// An image or tensor buffer has the wrong size or geometry.
     #[error("bad input: {0}")]
     BadInput(String),

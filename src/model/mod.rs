@@ -11,6 +11,7 @@
 //!
 //! Nothing here panics on any input: every failure is a [`ModelError`].
 
+pub mod arch;
 pub mod commands;
 pub mod contract;
 mod error;
