@@ -157,6 +157,11 @@ pub enum WorldCmd {
         /// `flight` for the other families.
         #[arg(long)]
         geometry: Option<String>,
+        /// `--geometry flight`: the architecture (preset name or Arch JSON file) whose input
+        /// geometry the pictures are made at (`tello-yaw model presets`); default: the default
+        /// model's.
+        #[arg(long)]
+        arch: Option<String>,
         /// `--geometry flight`: poses per 25 cm station along the route.
         #[arg(long, default_value_t = 2)]
         per_station: usize,
@@ -282,6 +287,16 @@ pub struct SimEvalArgs {
     /// (DAgger: `train --data` reads it beside the recordings).
     #[arg(long, value_name = "DIR")]
     pub collect: Option<PathBuf>,
+    /// Keep a confident turn's side through one-frame flips (see `fly --commit-turns`).
+    #[arg(long)]
+    pub commit_turns: bool,
+    /// Confidence gate (see `fly --gate`).
+    #[arg(long, value_name = "P")]
+    pub gate: Option<f32>,
+    /// DAgger's β with `--policy model`: the share of control steps the network flies, the
+    /// oracle the others (every picture is labelled by the oracle either way).
+    #[arg(long, value_name = "BETA", default_value_t = 1.0)]
+    pub network_share: f64,
     /// The flight stack: `in-process` (the flight state machine and command session against the
     /// simulated drone in virtual time, fast) or `full` (the simulator over UDP with H.264 video of
     /// the world, decoded and cropped as in flight, in real time: what a real flight sees; one
@@ -301,10 +316,14 @@ pub struct TrainArgs {
     /// --geometry flight`, `sim-eval --collect`); repeat for several view-set directories.
     #[arg(long, required = true)]
     pub data: Vec<PathBuf>,
-    /// Variant: tanh, relu, relu-dropout0.2/0.3/0.5, relu-bn, leaky0.01/0.05/0.1; append
-    /// -class3 for the 3-class head.
-    #[arg(long, default_value = "leaky0.05")]
-    pub variant: String,
+    /// The paper's variant: tanh, relu, relu-dropout0.2/0.3/0.5, relu-bn, leaky0.01/0.05/0.1;
+    /// append -class3 for the 3-class head (default leaky0.05). Not with --arch.
+    #[arg(long, conflicts_with = "arch")]
+    pub variant: Option<String>,
+    /// The network: a preset name (`tello-yaw model presets`) or an Arch JSON file. Not with
+    /// --variant.
+    #[arg(long)]
+    pub arch: Option<String>,
     /// Recipe: paper (SGD 5e-3 x0.95, batch 3, 100 epochs) or fast (Adam 1e-3, batch 16, early stop).
     #[arg(long, default_value = "fast")]
     pub recipe: String,
@@ -385,6 +404,12 @@ pub enum ModelCmd {
         /// model `fly` would use (see `--model`).
         path: Option<PathBuf>,
         /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the network presets (`train --arch NAME`): input geometry, layers, head.
+    Presets {
+        /// Print JSON (each preset's whole `Arch` description).
         #[arg(long)]
         json: bool,
     },
@@ -536,9 +561,12 @@ pub struct BenchArgs {
     /// With --train: timed steps (after two warm-up steps).
     #[arg(long, requires = "train", default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
     pub steps: u32,
-    /// With --train: the variant.
-    #[arg(long, requires = "train", default_value = "leaky0.05")]
-    pub variant: String,
+    /// With --train: the paper's variant (default leaky0.05). Not with --arch.
+    #[arg(long, requires = "train", conflicts_with = "arch")]
+    pub variant: Option<String>,
+    /// With --train: the network, a preset name or an Arch JSON file.
+    #[arg(long, requires = "train")]
+    pub arch: Option<String>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -550,6 +578,14 @@ pub struct FlightArgs {
     /// The model.
     #[command(flatten)]
     pub model: ModelArg,
+    /// Keep a confident turn's side through one-frame flips until the heading error comes
+    /// back near zero or the confidence drops (binned heads).
+    #[arg(long)]
+    pub commit_turns: bool,
+    /// Below this confidence (0..1; binned heads), stop forward motion and turn toward the
+    /// likelier side until it returns.
+    #[arg(long, value_name = "P")]
+    pub gate: Option<f32>,
     /// Constant forward stick in Auto (0..=100).
     #[arg(long, env = "TELLO_YAW_SPEED", default_value_t = 20)]
     pub speed: i8,

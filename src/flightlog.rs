@@ -64,6 +64,9 @@ pub enum Record {
         y: f32,
         /// Heading, degrees.
         degrees: f32,
+        /// The probability mass behind the heading (softmax heads); none for regression.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        confidence: Option<f32>,
     },
     /// One control tick.
     Control {

@@ -66,6 +66,7 @@ fn main() -> ExitCode {
         Cmd::Model(ModelCmd::Check { path, json }) => {
             tello_yaw::commands::model_check(path, json, cli.config.as_deref())
         }
+        Cmd::Model(ModelCmd::Presets { json }) => tello_yaw::commands::model_presets(json),
         Cmd::Predict(a) => tello_yaw::commands::predict(a),
         Cmd::Bench(a) => tello_yaw::commands::bench(a),
         Cmd::World(c) => tello_yaw::commands::world(c),

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::model::preprocess::resized_to_tensor;
+use crate::model::preprocess::rgb_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
 use crate::video::decode::{H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
@@ -176,6 +176,11 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let norm = model
         .as_ref()
         .map(|m| m.contract().contract.input.normalisation);
+    // The picture the model takes (the default model's geometry when decoding alone).
+    let geometry = model.as_ref().map_or_else(
+        || crate::model::arch::InputGeometry::centre_square(101),
+        |m| m.contract().arch.input,
+    );
     let mut rows = match &cfg.rows {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
             |source| ReplayError::Rows {
@@ -241,11 +246,17 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                                 d.decode_us = t.as_micros() as u64;
                                 if let Some((fw, fh)) = dec.frame_size() {
                                     (w, h) = (fw, fh);
+                                    let (x, y, cw, ch) = geometry.camera_region(fw, fh);
                                     let target = Target {
-                                        width: 101,
-                                        height: 101,
+                                        width: geometry.width as u32,
+                                        height: geometry.height as u32,
                                         format: PixelFormat::Rgb24,
-                                        crop: Some(Rect::centre_square(fw, fh)),
+                                        crop: Some(Rect {
+                                            x,
+                                            y,
+                                            width: cw,
+                                            height: ch,
+                                        }),
                                     };
                                     match dec.convert(&target) {
                                         Ok((img, t)) => {
@@ -298,12 +309,15 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             serde_json::json!({"i": d.index, "decode_us": d.decode_us, "convert_us": convert_us});
         if let (Some(m), Some(norm)) = (model.as_mut(), norm) {
             let t = Instant::now();
-            if let Ok(p) = resized_to_tensor(&rgb, norm).and_then(|x| m.predict(x.as_slice())) {
+            if let Ok(p) = rgb_to_tensor(&rgb, geometry.width, geometry.height, norm)
+                .and_then(|x| m.predict(x.as_slice()))
+            {
                 inf_us.push(t.elapsed().as_micros() as u64);
                 report.predictions += 1;
                 heading_sum += p.degrees;
                 row["y"] = serde_json::json!(p.y);
                 row["degrees"] = serde_json::json!(p.degrees);
+                row["confidence"] = serde_json::json!(p.confidence);
             }
         }
         if let (Some(w), Some(p)) = (rows.as_mut(), cfg.rows.as_ref()) {

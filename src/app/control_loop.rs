@@ -225,12 +225,14 @@ impl ControlLoop {
                         infer_us: p.infer_us,
                         y: p.y,
                         degrees: p.degrees,
+                        confidence: p.confidence,
                     });
                     Input::Prediction {
                         seq: p.seq,
                         arrival_us: micros(self.t0, p.arrival),
                         y: p.y,
                         degrees: p.degrees,
+                        confidence: p.confidence,
                     }
                 },
                 _ = tokio::time::sleep_until(tokio::time::Instant::from_std(wake)) => Input::Tick,

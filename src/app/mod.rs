@@ -34,7 +34,7 @@ pub use crate::control::flight::{Mission, Phase};
 use crate::control::{Action, ArbiterConfig, ControllerConfig};
 use crate::flightlog::{FlightLog, LogWriter, Record};
 use crate::link::{Link, LinkConfig, LinkError, VideoSink};
-use crate::model::preprocess::resized_to_tensor;
+use crate::model::preprocess::rgb_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::tello::command::Command;
 use crate::tello::Rc;
@@ -56,6 +56,8 @@ pub struct FlyConfig {
     pub arbiter: ArbiterConfig,
     /// Fixed `rc` rate, Hz.
     pub rc_hz: f64,
+    /// Turn commitment and confidence gating (`--commit-turns`, `--gate`).
+    pub steering: crate::control::flight::Steering,
     /// Flight log path (JSONL), if any.
     pub log_path: Option<PathBuf>,
     /// Headless scripted mission; `None` with `tui` = interactive.
@@ -127,6 +129,11 @@ pub struct FlightSummary {
     pub frames_damaged: u64,
     /// The model flown (`built-in:yaw.onnx` for the one compiled into the binary).
     pub model: String,
+    /// Mean confidence of the predictions (softmax heads); `None` for a regression head,
+    /// which gives none.
+    pub mean_confidence: Option<f64>,
+    /// Predictions whose confidence was below 0.5.
+    pub low_confidence_frames: u64,
     /// Its sha256.
     pub model_sha256: String,
     /// Video datagrams the kernel dropped for a full receive buffer on our video socket
@@ -148,6 +155,7 @@ impl FlyConfig {
             arbiter: self.arbiter,
             rc_hz: self.rc_hz,
             mission: self.mission,
+            steering: self.steering,
         }
     }
 }
@@ -159,6 +167,7 @@ struct PredSample {
     arrival: Instant,
     y: f32,
     degrees: f32,
+    confidence: Option<f32>,
     decode_us: u64,
     convert_us: u64,
     infer_us: u64,
@@ -167,6 +176,10 @@ struct PredSample {
 #[derive(Default)]
 struct Shared {
     predicted: AtomicU64,
+    /// Sum of the predictions' confidences, in millionths, and how many had one.
+    confidence_micros: AtomicU64,
+    confident_count: AtomicU64,
+    low_confidence: AtomicU64,
     airborne: AtomicBool,
 }
 
@@ -212,7 +225,7 @@ pub async fn fly_report(
 /// [`fly_report`] with the operator's keys from `keys` (scripted flights, tests) instead of
 /// the terminal's.
 pub async fn fly_report_with_keys(
-    cfg: FlyConfig,
+    mut cfg: FlyConfig,
     cancel: CancellationToken,
     keys: Option<mpsc::Receiver<Key>>,
 ) -> anyhow::Result<(FlightSummary, anyhow::Result<()>)> {
@@ -240,6 +253,11 @@ pub async fn fly_report_with_keys(
         tracing::warn!("model: {w}");
     }
     let norm = model.contract().contract.input.normalisation;
+    let geometry = model.contract().arch.input;
+    let heading_map = model.heading_map();
+    // The controller clamps headings to what the model's head can express.
+    let (lo, hi) = heading_map.heading_range();
+    cfg.controller.heading_range_deg = ((hi - lo) / 2.0) as f32;
     let t0 = now();
 
     let (log, writer): (FlightLog, Option<LogWriter>) = match &cfg.log_path {
@@ -274,6 +292,7 @@ pub async fn fly_report_with_keys(
         publish_damaged: true,
         ..PipelineConfig::default()
     };
+    pipeline.set_model_input(&geometry);
     if cfg.fast_decode {
         pipeline.algorithm = crate::video::decode::ScaleAlgorithm::FastBilinear;
     }
@@ -333,22 +352,32 @@ pub async fn fly_report_with_keys(
                     let pred = match &headings {
                         Some(h) => {
                             let degrees = (h.0)();
-                            Ok(((degrees - 90.0) / 60.0, degrees))
+                            let y = heading_map.regression_target(f64::from(degrees));
+                            Ok((y, degrees, None))
                         }
-                        None => resized_to_tensor(&f.model.data, norm)
+                        None => rgb_to_tensor(&f.model.data, geometry.width, geometry.height, norm)
                             .and_then(|t| model.predict(t.as_slice()))
-                            .map(|p| (p.y, p.degrees as f32)),
+                            .map(|p| (p.y, p.degrees as f32, p.confidence.map(|c| c as f32))),
                     };
                     let infer = started.elapsed();
                     match pred {
-                        Ok((y, degrees)) => {
+                        Ok((y, degrees, confidence)) => {
                             shared.predicted.fetch_add(1, Ordering::Relaxed);
+                            if let Some(c) = confidence {
+                                let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
+                                shared.confidence_micros.fetch_add(micros, Ordering::Relaxed);
+                                shared.confident_count.fetch_add(1, Ordering::Relaxed);
+                                if c < 0.5 {
+                                    shared.low_confidence.fetch_add(1, Ordering::Relaxed);
+                                }
+                            }
                             // Full only if the control loop is stuck: drop, never block.
                             let _ = pred_tx.try_send(PredSample {
                                 seq: f.seq,
                                 arrival: f.last_arrival,
                                 y,
                                 degrees,
+                                confidence,
                                 decode_us: f.decode.as_micros() as u64,
                                 convert_us: f.convert.as_micros() as u64,
                                 infer_us: infer.as_micros() as u64,
@@ -503,6 +532,11 @@ pub async fn fly_report_with_keys(
     summary.frames_damaged = vstats.damaged;
     summary.error = result.as_ref().err().map(|e| format!("{e:#}"));
     summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
+    let confident = shared.confident_count.load(Ordering::Relaxed);
+    summary.mean_confidence = (confident > 0).then(|| {
+        shared.confidence_micros.load(Ordering::Relaxed) as f64 / 1e6 / confident as f64
+    });
+    summary.low_confidence_frames = shared.low_confidence.load(Ordering::Relaxed);
     summary.predicted_fraction = if vstats.frames > 0 {
         summary.frames_predicted as f64 / vstats.frames as f64
     } else {

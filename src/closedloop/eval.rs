@@ -26,7 +26,8 @@ use super::stack::Stack;
 use super::views::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
 use crate::control::flight::{FlightConfig, Input, Mission};
 use crate::control::{ArbiterConfig, ControllerConfig};
-use crate::model::preprocess::resized_to_tensor;
+use crate::model::arch::InputGeometry;
+use crate::model::preprocess::rgb_to_tensor;
 use crate::model::{ModelError, YawModel};
 use crate::sim::{FaultSpec, Phase, Pose, SimConfig, SimDrone};
 use crate::world::{render, wrap_deg, Condition, Family, World, WorldError};
@@ -73,6 +74,14 @@ pub struct EvalConfig {
     pub hz: f64,
     /// Camera horizontal FOV, degrees.
     pub hfov_deg: f32,
+    /// Turn commitment and confidence gating of the predictions.
+    pub steering: crate::control::flight::Steering,
+    /// DAgger's β: the share of control steps the network flies (the oracle the others),
+    /// 1 = the network alone. Only with a model policy.
+    pub network_share: f64,
+    /// The pictures' geometry when no model names one (oracle and other policies collecting
+    /// views with `--collect`).
+    pub geometry: InputGeometry,
     /// Oracle look-ahead along the path, cm.
     pub lookahead_cm: f32,
     /// Drone radius for collisions, cm.
@@ -115,6 +124,9 @@ impl Default for EvalConfig {
             },
             hz: 30.0,
             hfov_deg: crate::world::TELLO_HFOV_DEG,
+            geometry: InputGeometry::centre_square(101),
+            network_share: 1.0,
+            steering: Default::default(),
             lookahead_cm: 100.0,
             radius_cm: super::DRONE_RADIUS_CM,
             keep_trajectories: false,
@@ -374,14 +386,30 @@ fn fly_one(
     // Time limit: 2.5x the path at the commanded speed, plus 20 s.
     let speed = f64::from(cfg.controller.forward.max(5));
     let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
+    let (norm, scale, geometry) = match model.as_ref() {
+        Some(m) => {
+            let c = m.contract();
+            let (lo, hi) = c.arch.heading_map().heading_range();
+            (
+                Some(c.contract.input.normalisation),
+                ((hi - lo) / 2.0) as f32,
+                c.arch.input,
+            )
+        }
+        None => (None, 60.0, cfg.geometry),
+    };
     // The flight's own mission: take off, Auto until well past the limit (the world ends it).
     let flight_cfg = FlightConfig {
-        controller: cfg.controller,
+        controller: ControllerConfig {
+            heading_range_deg: scale,
+            ..cfg.controller
+        },
         arbiter: cfg.arbiter,
         rc_hz: cfg.hz,
         mission: Some(Mission {
             auto_for: limit + Duration::from_secs(60),
         }),
+        steering: cfg.steering,
     };
     let mut stack = Stack::new(flight_cfg, t0);
     stack.flush(&mut drone, t0);
@@ -392,18 +420,12 @@ fn fly_one(
     let mut traj = Vec::new();
     let mut last = [p[0], p[1]];
     let mut step = 0u64;
-    let (norm, scale) = match model.as_ref() {
-        Some(m) => {
-            let c = &m.contract().contract;
-            (Some(c.input.normalisation), c.output.degrees_scale as f32)
-        }
-        None => (None, 60.0),
-    };
     // Frames on their way from the camera to the flight: (arrival, seq, heading).
-    let mut pipe: std::collections::VecDeque<(Instant, u64, f32)> =
+    let mut pipe: std::collections::VecDeque<(Instant, u64, f32, Option<f32>)> =
         std::collections::VecDeque::new();
     let mut seq = 0u64;
     let mut video_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0x51DE0);
+    let mut mix_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0xDA66E5);
     let mut policy_steps = 0usize;
     let mut bump_points = Vec::new();
     let mut first_bump_cm: Option<f64> = None;
@@ -469,30 +491,35 @@ fn fly_one(
         if !cfg.faults.video_stalled(ft) && !lost {
             seq += 1;
             let mut heading = 90.0;
+            let mut confidence = None;
             if auto && flying {
                 let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
                 let needs_picture = matches!(cfg.policy, Policy::Model(_)) || collect.is_some();
-                let rgb = needs_picture.then(|| {
-                    render::model_view(
-                        world,
-                        &super::camera(pose),
-                        cfg.hfov_deg,
-                        crate::model::INPUT_SIDE,
-                        2,
-                    )
-                });
+                let rgb = needs_picture
+                    .then(|| render::input_view(world, &super::camera(pose), &geometry, 2));
                 heading = match &cfg.policy {
                     Policy::Oracle => oracle.unwrap_or(90.0),
                     Policy::Straight => 90.0,
                     Policy::Random => rng.gen_range(30.0..150.0),
                     Policy::Model(_) => match (model.as_mut(), norm, rgb.as_ref()) {
                         (Some(m), Some(norm), Some(rgb)) => {
-                            let x = resized_to_tensor(rgb, norm)?;
-                            m.predict(x.as_slice())?.degrees as f32
+                            let x = rgb_to_tensor(rgb, geometry.width, geometry.height, norm)?;
+                            let p = m.predict(x.as_slice())?;
+                            confidence = p.confidence.map(|c| c as f32);
+                            p.degrees as f32
                         }
                         _ => 90.0,
                     },
                 };
+                // DAgger's mixture: the network flies this step with probability β (its
+                // share), the oracle otherwise; the heading error is the network's either way.
+                let measured = heading;
+                if cfg.network_share < 1.0 && !mix_rng.gen_bool(cfg.network_share.clamp(0.0, 1.0)) {
+                    if let Some(o) = oracle {
+                        heading = o;
+                        confidence = None;
+                    }
+                }
                 if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
                     if policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
                         set.push(
@@ -509,16 +536,16 @@ fn fly_one(
                 }
                 policy_steps += 1;
                 if let Some(o) = oracle {
-                    herr += f64::from((heading - o).abs());
+                    herr += f64::from((measured - o).abs());
                     if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
                         yerr += f64::from(wrap_deg(pose.yaw - b).abs());
                     }
                     n += 1;
                 }
             }
-            pipe.push_back((t + latency, seq, heading));
+            pipe.push_back((t + latency, seq, heading, confidence));
         }
-        while let Some(&(at, seq, heading)) = pipe.front() {
+        while let Some(&(at, seq, heading, confidence)) = pipe.front() {
             if at > t {
                 break;
             }
@@ -532,6 +559,7 @@ fn fly_one(
                     arrival_us,
                     y: (heading - 90.0) / scale,
                     degrees: heading,
+                    confidence,
                 },
             );
         }
@@ -622,8 +650,10 @@ pub fn run_with_progress(
             Policy::Model(p) => Some(YawModel::load(p)?),
             _ => None,
         };
+        let geometry = model.as_ref().map_or(cfg.geometry, |m| m.contract().arch.input);
         let mut collect = cfg.collect.as_ref().map(|_| {
             ViewSet::new(
+                geometry,
                 "train",
                 "collect",
                 cfg.family.name(),

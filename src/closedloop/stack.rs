@@ -236,6 +236,7 @@ mod tests {
             arbiter: ArbiterConfig::default(),
             rc_hz: 20.0,
             mission: None,
+            steering: Default::default(),
         };
         let mut stack = Stack::new(cfg, t0);
         stack.flush(&mut drone, t0);
@@ -269,6 +270,7 @@ mod tests {
                         arrival_us,
                         y: -0.5,
                         degrees: 60.0,
+                        confidence: None,
                     },
                 );
             }

@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::record::{split_of, RecordError};
-use crate::model::INPUT_SIDE;
+use crate::model::arch::InputGeometry;
 use crate::world::{render, wrap_deg, Camera, Condition, Family, World, TELLO_HFOV_DEG};
 
 /// Format marker of `views.json`.
@@ -49,10 +49,14 @@ pub struct ViewRecord {
 pub struct ViewsMeta {
     /// Always [`VIEWS_FORMAT`].
     pub format: String,
-    /// Picture side, px (101).
+    /// Picture width, px (sets written before input geometries: the side of a square).
     pub side: usize,
-    /// Horizontal FOV of the picture, degrees (the centre square of the camera).
+    /// Horizontal FOV of the picture, degrees.
     pub view_fov_deg: f32,
+    /// The input geometry the pictures were made for (absent in sets written before it: the
+    /// centre square at `side` x `side`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<InputGeometry>,
     /// Camera horizontal FOV the pictures were made for, degrees.
     pub camera_hfov_deg: f32,
     /// `train`, `val` or `test`.
@@ -67,6 +71,23 @@ pub struct ViewsMeta {
     pub records: Vec<ViewRecord>,
 }
 
+impl ViewsMeta {
+    /// The pictures' geometry (sets written before geometries: the centre square of the
+    /// camera at `side` x `side`, with their FOV).
+    pub fn geometry(&self) -> InputGeometry {
+        self.geometry.unwrap_or(InputGeometry {
+            view_fov_deg: f64::from(self.view_fov_deg),
+            ..InputGeometry::centre_square(self.side)
+        })
+    }
+
+    /// Bytes of one picture.
+    pub fn picture_len(&self) -> usize {
+        let g = self.geometry();
+        g.width * g.height * 3
+    }
+}
+
 /// A view set in memory.
 #[derive(Debug, Clone)]
 pub struct ViewSet {
@@ -77,13 +98,20 @@ pub struct ViewSet {
 }
 
 impl ViewSet {
-    /// An empty set.
-    pub fn new(split: &str, origin: &str, family: &str, condition: &str) -> ViewSet {
+    /// An empty set of pictures of geometry `g`.
+    pub fn new(
+        g: InputGeometry,
+        split: &str,
+        origin: &str,
+        family: &str,
+        condition: &str,
+    ) -> ViewSet {
         ViewSet {
             meta: ViewsMeta {
                 format: VIEWS_FORMAT.into(),
-                side: INPUT_SIDE,
-                view_fov_deg: render::centre_square_fov(TELLO_HFOV_DEG, 960.0, 720.0),
+                side: g.width,
+                view_fov_deg: g.view_fov_deg as f32,
+                geometry: Some(g),
                 camera_hfov_deg: TELLO_HFOV_DEG,
                 split: split.into(),
                 origin: origin.into(),
@@ -97,7 +125,7 @@ impl ViewSet {
 
     /// Bytes of one picture.
     pub fn picture_len(&self) -> usize {
-        self.meta.side * self.meta.side * 3
+        self.meta.picture_len()
     }
 
     /// Number of pictures.
@@ -120,10 +148,9 @@ impl ViewSet {
     pub fn push(&mut self, rec: ViewRecord, rgb: &[u8]) -> Result<(), RecordError> {
         if rgb.len() != self.picture_len() {
             return Err(RecordError::Bad(format!(
-                "picture of {} bytes, the set holds {}x{} RGB",
+                "picture of {} bytes, the set holds {} RGB",
                 rgb.len(),
-                self.meta.side,
-                self.meta.side
+                self.meta.geometry().describe()
             )));
         }
         self.meta.records.push(rec);
@@ -161,14 +188,15 @@ impl ViewSet {
         };
         let meta: ViewsMeta = serde_json::from_slice(&read("views.json")?)
             .map_err(|e| RecordError::Bad(format!("{}: {e}", dir.join("views.json").display())))?;
-        if meta.format != VIEWS_FORMAT || meta.side != INPUT_SIDE {
+        let g = meta.geometry();
+        if meta.format != VIEWS_FORMAT || g.width == 0 || g.height == 0 || g.width > 4096 || g.height > 4096 {
             return Err(RecordError::Bad(format!(
-                "{}: not a {VIEWS_FORMAT} set of {INPUT_SIDE}x{INPUT_SIDE} pictures",
+                "{}: not a {VIEWS_FORMAT} set",
                 dir.display()
             )));
         }
         let pixels = read("views.rgb")?;
-        if pixels.len() != meta.records.len() * meta.side * meta.side * 3 {
+        if pixels.len() != meta.records.len() * meta.picture_len() {
             return Err(RecordError::Bad(format!(
                 "{}: views.rgb holds {} bytes for {} pictures",
                 dir.display(),
@@ -222,6 +250,8 @@ pub struct ViewRecordConfig {
     pub max_yaw_off_deg: f32,
     /// Keep this far from the walls, cm.
     pub wall_margin_cm: f32,
+    /// The pictures' geometry (the model's input).
+    pub geometry: InputGeometry,
 }
 
 impl Default for ViewRecordConfig {
@@ -236,19 +266,14 @@ impl Default for ViewRecordConfig {
             per_station: 2,
             max_yaw_off_deg: 45.0,
             wall_margin_cm: 25.0,
+            geometry: InputGeometry::centre_square(101),
         }
     }
 }
 
-/// The flight camera's picture at a pose: the centre square of the 70° camera at 101x101.
-pub fn flight_picture(world: &World, x: f32, y: f32, z: f32, yaw: f32) -> Vec<u8> {
-    render::model_view(
-        world,
-        &Camera { x, y, z, yaw },
-        TELLO_HFOV_DEG,
-        INPUT_SIDE,
-        2,
-    )
+/// The flight camera's picture at a pose, as a model of geometry `g` gets it.
+pub fn flight_picture(g: &InputGeometry, world: &World, x: f32, y: f32, z: f32, yaw: f32) -> Vec<u8> {
+    render::input_view(world, &Camera { x, y, z, yaw }, g, 2)
 }
 
 /// Poses along the world's route, across the corridor and yawed off it, with visible-target
@@ -276,7 +301,7 @@ pub fn record_views_with_progress(
     let cond = cfg.condition.map_or("default".to_owned(), |c| {
         c.resolve(cfg.seed).name().to_owned()
     });
-    let mut set = ViewSet::new(&split, "record", world.family.name(), &cond);
+    let mut set = ViewSet::new(cfg.geometry, &split, "record", world.family.name(), &cond);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0F1E_57A7);
     let len = world.path.length();
     let mut s = 0.0;
@@ -310,7 +335,7 @@ pub fn record_views_with_progress(
                 continue;
             };
             let z = rng.gen_range(70.0..95.0f32);
-            let rgb = flight_picture(&world, x, y, z, yaw);
+            let rgb = flight_picture(&cfg.geometry, &world, x, y, z, yaw);
             set.push(
                 ViewRecord {
                     world: cfg.seed,
@@ -362,8 +387,10 @@ impl FlightAugment {
         photometric: false,
     };
 
-    /// Augments one `side` x `side` RGB picture in place; returns the new bearing.
-    pub fn apply<R: Rng>(&self, rgb: &mut [u8], side: usize, bearing_deg: f32, r: &mut R) -> f32 {
+    /// Augments one RGB picture `width` pixels wide in place; returns the new bearing.
+    pub fn apply<R: Rng>(&self, rgb: &mut [u8], width: usize, bearing_deg: f32, r: &mut R) -> f32 {
+        let side = width.max(1);
+        let height = rgb.len() / (3 * side);
         let mut b = bearing_deg;
         if self.mirror && r.gen_bool(0.5) {
             for row in rgb.chunks_exact_mut(side * 3) {
@@ -388,7 +415,7 @@ impl FlightAugment {
             let glare = r.gen_bool(0.15).then(|| {
                 (
                     r.gen_range(0.0..side as f32),
-                    r.gen_range(0.0..side as f32),
+                    r.gen_range(0.0..height.max(1) as f32),
                     r.gen_range(8.0..30.0f32),
                     r.gen_range(80.0..220.0f32),
                 )
@@ -411,23 +438,23 @@ impl FlightAugment {
                 *v = x.clamp(0.0, 255.0) as u8;
             }
             if r.gen_bool(0.2) {
-                box_blur3(rgb, side);
+                box_blur3(rgb, side, height);
             }
         }
         b
     }
 }
 
-fn box_blur3(rgb: &mut [u8], side: usize) {
+fn box_blur3(rgb: &mut [u8], side: usize, height: usize) {
     let src = rgb.to_vec();
-    for y in 0..side {
+    for y in 0..height {
         for x in 0..side {
             for c in 0..3 {
                 let (mut s, mut n) = (0u32, 0u32);
                 for dy in -1i64..=1 {
                     for dx in -1i64..=1 {
                         let (xx, yy) = (x as i64 + dx, y as i64 + dy);
-                        if xx >= 0 && yy >= 0 && (xx as usize) < side && (yy as usize) < side {
+                        if xx >= 0 && yy >= 0 && (xx as usize) < side && (yy as usize) < height {
                             s += u32::from(src[(yy as usize * side + xx as usize) * 3 + c]);
                             n += 1;
                         }

@@ -105,6 +105,7 @@ async fn fly_world(world: &Arc<World>, cfg: &EvalConfig, seed: u64) -> anyhow::R
         controller: cfg.controller,
         arbiter: cfg.arbiter,
         rc_hz: cfg.hz,
+        steering: cfg.steering,
         log_path: None,
         mission: Some(Mission {
             auto_for: limit + std::time::Duration::from_secs(60),

@@ -2,6 +2,12 @@
 
 use super::*;
 
+/// The default model's input geometry (the built-in model's, whatever `--model` says).
+fn default_geometry() -> anyhow::Result<crate::model::arch::InputGeometry> {
+    let (_, c) = crate::model::contract::load(&crate::model::contract::built_in_path())?;
+    Ok(c.arch.input)
+}
+
 /// `tello-yaw world ...`.
 pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
     use crate::cli::WorldCmd;
@@ -13,6 +19,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             family,
             condition,
             geometry,
+            arch,
             per_station,
             out,
             frames,
@@ -31,6 +38,10 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             });
             if geometry == "flight" {
                 use crate::closedloop::views;
+                let input = match &arch {
+                    Some(a) => crate::model::arch::Arch::from_name_or_file(a)?.input,
+                    None => default_geometry()?,
+                };
                 let t0 = std::time::Instant::now();
                 let bar = progress_bar(0, "route cm", false);
                 let set = views::record_views_with_progress(
@@ -41,6 +52,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                         out: out.clone(),
                         split,
                         per_station,
+                        geometry: input,
                         ..views::ViewRecordConfig::default()
                     },
                     &|done, total| {
@@ -53,10 +65,10 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 let dir = out.join(views::set_dir_name(family.resolve(seed), seed));
                 set.save(&dir)?;
                 println!(
-                    "{}: {} views at {:.1}° ({} / {}, {} {}), {:.1} s",
+                    "{}: {} views at {} ({} / {}, {} {}), {:.1} s",
                     dir.display(),
                     set.len(),
-                    set.meta.view_fov_deg,
+                    set.meta.geometry().describe(),
                     set.meta.origin,
                     set.meta.split,
                     set.meta.family,
@@ -151,6 +163,9 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         PolicyKind::Oracle => Policy::Oracle,
         PolicyKind::Random => Policy::Random,
     };
+    if !(0.0..=1.0).contains(&a.network_share) {
+        usage!("--network-share must be within [0, 1], got {}", a.network_share);
+    }
     if !(a.hfov > 10.0 && a.hfov < 170.0) {
         usage!("--hfov must be within (10, 170) degrees, got {}", a.hfov);
     }
@@ -167,12 +182,18 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         drift_cm_s: a.drift,
         threads: a.threads,
         collect: a.collect.clone(),
+        network_share: a.network_share,
+        steering: steering(a.commit_turns, a.gate)?,
         continue_after_bump: a.continue_after_bump,
         faults: faults(&a.faults)?,
         ..EvalConfig::default()
     };
     cfg.controller.forward = a.speed;
     cfg.controller.gain = a.gain;
+    if !matches!(cfg.policy, Policy::Model(_)) {
+        // Collected views (--collect) are made for the default model's input.
+        cfg.geometry = default_geometry()?;
+    }
     if let Policy::Model(p) = &cfg.policy {
         let (_, c) = crate::model::contract::load(p)
             .with_context(|| format!("loading model {}", p.display()))?;
@@ -276,9 +297,9 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
     }
     #[cfg(feature = "train")]
     {
-        use crate::train::{Recipe, TrainConfig, Variant};
+        use crate::train::{Recipe, TrainConfig};
         crate::train::keep_freed_memory();
-        let variant = Variant::parse(&a.variant)?;
+        let arch = resolve_arch(a.variant.as_deref(), a.arch.as_deref())?;
         let mut recipe = Recipe::by_name(&a.recipe)?;
         if let Some(e) = a.epochs {
             recipe.epochs = e;
@@ -311,7 +332,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
                 a.out.clone()
             };
             let first = a.data.first().cloned().context("--data is required")?;
-            let mut cfg = TrainConfig::new(first, variant, recipe.clone(), seed, out);
+            let mut cfg = TrainConfig::new(first, arch.clone(), recipe.clone(), seed, out);
             cfg.extra_data = a.data.iter().skip(1).cloned().collect();
             cfg.resume = a.resume;
             cfg.threads = a.threads.max(1);
@@ -328,7 +349,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
             }
             eprintln!(
                 "training {} seed {seed}: {}",
-                variant.name(),
+                arch.summary(),
                 recipe.describe_for(crate::closedloop::views::has_view_sets(&cfg.data))
             );
             // In a terminal: a bar over the epochs, the step line as its message, each finished
@@ -368,7 +389,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
                 }
             });
             bar.finish_and_clear();
-            let s = s.with_context(|| format!("training {} seed {seed}", variant.name()))?;
+            let s = s.with_context(|| format!("training {} seed {seed}", arch.name))?;
             if let Some(t) = &s.test {
                 println!(
                     "seed {seed}: test RMSE {:.4} ({:.2}°) MAE {:.4} ({:.2}°) R² {:.4}",

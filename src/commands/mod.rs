@@ -26,6 +26,33 @@ mod learning;
 mod network;
 mod plots;
 
+/// The network a command trains or measures: `--arch NAME|FILE.json`, or the paper's
+/// `--variant V` (the preset trailnet-V), default the paper's best, leaky0.05.
+pub fn resolve_arch(
+    variant: Option<&str>,
+    arch: Option<&str>,
+) -> anyhow::Result<crate::model::arch::Arch> {
+    use crate::model::arch::{Arch, InputGeometry};
+    Ok(match (variant, arch) {
+        (Some(_), Some(_)) => usage!("--variant and --arch exclude each other"),
+        (_, Some(a)) => Arch::from_name_or_file(a)?,
+        (v, None) => Arch::paper(v.unwrap_or("leaky0.05"), InputGeometry::centre_square(101))?,
+    })
+}
+
+/// Turn commitment and confidence gating from the flags of `fly`, `demo` and `sim-eval`.
+pub fn steering(commit: bool, gate: Option<f32>) -> anyhow::Result<crate::control::flight::Steering> {
+    if let Some(g) = gate {
+        if !(g.is_finite() && (0.0..1.0).contains(&g)) {
+            usage!("--gate must be within [0, 1), got {g}");
+        }
+    }
+    Ok(crate::control::flight::Steering {
+        commit: commit.then(crate::control::commit::CommitConfig::default),
+        gate,
+    })
+}
+
 pub use flight::*;
 pub use learning::*;
 pub use network::*;

@@ -52,6 +52,33 @@ pub(crate) struct EndToEnd {
 
 /// `tello-yaw bench`: the paper's protocol on the model, then decode + preprocess + inference per
 /// frame on a stream (`--stream`, or 90 generated frames shaped like the drone's).
+/// `tello-yaw model presets [--json]`.
+pub fn model_presets(json: bool) -> anyhow::Result<()> {
+    use crate::model::arch::Arch;
+    let presets = Arch::preset_names()
+        .iter()
+        .map(|n| Arch::preset(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&presets)?);
+        return Ok(());
+    }
+    for a in &presets {
+        println!(
+            "{:<28} {:<34} {:>8} params  {}",
+            a.name,
+            a.input.describe(),
+            a.param_count()?,
+            crate::model::commands::head_text(&a.head)
+        );
+    }
+    println!(
+        "\n`--variant V` (train, bench) is the paper preset trailnet-V; `train --arch NAME|FILE.json` \
+         takes any of these or an Arch description (`model presets --json` prints them)."
+    );
+    Ok(())
+}
+
 pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
     if a.train {
         return bench_train(&a);
@@ -330,7 +357,7 @@ pub(crate) fn bench_train(a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     );
     crate::train::keep_freed_memory();
     let r = crate::train::bench::bench_train(&crate::train::bench::TrainBenchConfig {
-        variant: a.variant.clone(),
+        arch: resolve_arch(a.variant.as_deref(), a.arch.as_deref())?,
         batch: usize::from(a.batch),
         threads,
         steps: a.steps as usize,

@@ -38,6 +38,14 @@ pub struct ControllerConfig {
     pub max_yaw: i8,
     /// Constant forward stick in Auto.
     pub forward: i8,
+    /// Largest heading offset from straight ahead the model can express, degrees: headings
+    /// are clamped to 90 ± this (the model contract's heading range; 60 for the paper).
+    #[serde(default = "default_heading_range")]
+    pub heading_range_deg: f32,
+}
+
+fn default_heading_range() -> f32 {
+    60.0
 }
 
 impl Default for ControllerConfig {
@@ -49,6 +57,7 @@ impl Default for ControllerConfig {
             max_rate: 300.0,
             max_yaw: 60,
             forward: 20,
+            heading_range_deg: default_heading_range(),
         }
     }
 }
@@ -141,7 +150,8 @@ impl Controller {
     /// One prediction (heading in degrees, its frame's time) -> `rc` and the terms.
     pub fn update(&mut self, heading_deg: f32, frame_time: Instant) -> (Rc, ControlTerms) {
         let t = if heading_deg.is_finite() {
-            heading_deg.clamp(30.0, 150.0)
+            let r = self.cfg.heading_range_deg.clamp(0.0, 180.0);
+            heading_deg.clamp(90.0 - r, 90.0 + r)
         } else {
             90.0
         };
@@ -206,6 +216,38 @@ mod tests {
         assert_eq!((rc.a.get(), rc.c.get()), (0, 0));
         let mut c = Controller::new(ControllerConfig::default());
         assert_eq!(run(&mut c, 130.0, 30).d.get(), -40);
+    }
+
+    #[test]
+    fn a_target_left_of_the_picture_steers_a_bins_model_left() {
+        use crate::model::arch::{HeadingMap, BINS25};
+        let map = HeadingMap::new(BINS25);
+        // The way on 30° left of the picture's centre (bearing -30°, + = right): the label
+        // heading is 90 - (-30) = 120°, and a network that learned it puts its mass there.
+        let probs = map.target(90.0 - (-30.0));
+        let h = map.decode(&probs).unwrap();
+        assert!(h.heading_deg > 115.0, "{h:?}");
+        let mut c = Controller::new(ControllerConfig {
+            heading_range_deg: 60.0,
+            ..ControllerConfig::default()
+        });
+        assert!(run(&mut c, h.heading_deg as f32, 30).d.get() < 0, "turn left");
+        // And to the right, the other way.
+        let h = map.decode(&map.target(90.0 - 30.0)).unwrap();
+        let mut c = Controller::new(ControllerConfig::default());
+        assert!(run(&mut c, h.heading_deg as f32, 30).d.get() > 0, "turn right");
+    }
+
+    #[test]
+    fn a_wider_head_is_not_clipped_at_60_degrees() {
+        let mut c = Controller::new(ControllerConfig {
+            heading_range_deg: 80.0,
+            gain: 1.0,
+            max_yaw: 100,
+            ..ControllerConfig::default()
+        });
+        // 80° to the right: with the paper's ±60° clamp this would read as 60°.
+        assert_eq!(run(&mut c, 10.0, 60).d.get(), 80);
     }
 
     #[test]

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use super::arbiter::LandCause;
+use super::commit::{gate, CommitConfig, TurnCommit};
 use super::{
     Action, Arbiter, ArbiterConfig, ControlTerms, Controller, ControllerConfig, HoldReason, Inputs,
     Mode, Request,
@@ -63,7 +64,23 @@ pub struct FlightConfig {
     pub rc_hz: f64,
     /// Headless scripted mission; `None` = the operator flies.
     pub mission: Option<Mission>,
+    /// Turn commitment and confidence gating of the predictions (off: memoryless).
+    #[serde(default)]
+    pub steering: Steering,
 }
+
+/// What happens to a prediction before the controller steers by it
+/// ([`crate::control::commit`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Steering {
+    /// Keep a confident turn's side through one-frame flips; `None`: memoryless.
+    pub commit: Option<CommitConfig>,
+    /// Below this confidence, stop and turn toward the likelier side; `None`: never.
+    pub gate: Option<f32>,
+}
+
+/// How far from straight ahead a gated search turns, degrees.
+pub const GATE_SEARCH_DEG: f32 = 30.0;
 
 /// Flight phase as the client knows it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -115,8 +132,8 @@ pub struct FlightStatus {
     pub forward: i8,
     /// Manual stick speed.
     pub manual_speed: i8,
-    /// The newest prediction: (y, degrees, its frame's arrival µs).
-    pub prediction: Option<(f32, f32, u64)>,
+    /// The newest prediction: (y, degrees, its frame's arrival µs, confidence).
+    pub prediction: Option<(f32, f32, u64, Option<f32>)>,
     /// Frame -> rc latency over the last 60 decisions, p50, ms.
     pub latency_p50_ms: Option<f32>,
     /// The first `!` was pressed and a second cuts the motors.
@@ -125,6 +142,10 @@ pub struct FlightStatus {
     pub show_help: bool,
     /// The log pane's lines, oldest first.
     pub log: Vec<(LogLevel, String)>,
+    /// Predictions the confidence gate held the forward speed for.
+    pub gated: u64,
+    /// Predictions turn commitment overruled.
+    pub overruled: u64,
 }
 
 /// The flight state machine.
@@ -135,6 +156,8 @@ pub struct Flight {
     base: Instant,
     controller: Controller,
     arbiter: Arbiter,
+    commit: TurnCommit,
+    gated: u64,
     period_us: u64,
     phase: Phase,
     airborne_since: Option<u64>,
@@ -151,7 +174,7 @@ pub struct Flight {
     last_reconnect: Option<u64>,
     state: Option<StateLine>,
     last_frame: Option<u64>,
-    prediction: Option<(f32, f32, u64)>,
+    prediction: Option<(f32, f32, u64, Option<f32>)>,
     auto_rc: Option<(Rc, u64)>,
     terms: Option<ControlTerms>,
     last_rc: Rc,
@@ -176,6 +199,8 @@ impl Flight {
             base,
             controller: Controller::new(cfg.controller),
             arbiter: Arbiter::new(cfg.arbiter),
+            commit: TurnCommit::new(cfg.steering.commit),
+            gated: 0,
             period_us,
             phase: Phase::Grounded,
             airborne_since: None,
@@ -275,7 +300,21 @@ impl Flight {
             emergency_armed: self.armed(now_us),
             show_help: self.show_help,
             log: self.lines.clone(),
+            gated: self.gated,
+            overruled: self.commit.overruled(),
         }
+    }
+
+    /// The rc for a prediction: turn commitment, the confidence gate, then the controller.
+    fn steer(&mut self, degrees: f32, confidence: Option<f32>, arrival: u64) -> (Rc, ControlTerms) {
+        let h = self.commit.update(degrees, confidence);
+        let g = gate(h, confidence, self.cfg.steering.gate, GATE_SEARCH_DEG);
+        let (mut rc, tm) = self.controller.update(g.heading_deg, self.at(arrival));
+        if g.hold_forward {
+            self.gated += 1;
+            rc.b = crate::tello::Stick::saturating(0);
+        }
+        (rc, tm)
     }
 
     fn at(&self, us: u64) -> Instant {
@@ -458,8 +497,8 @@ impl Flight {
         if !self.arbiter.auto_engaged() || self.auto_rc.is_some() {
             return;
         }
-        if let Some((_, degrees, arrival)) = self.prediction {
-            let (rc, tm) = self.controller.update(degrees, self.at(arrival));
+        if let Some((_, degrees, arrival, confidence)) = self.prediction {
+            let (rc, tm) = self.steer(degrees, confidence, arrival);
             self.auto_rc = Some((rc, arrival));
             self.terms = Some(tm);
         }
@@ -587,11 +626,12 @@ impl Flight {
                 arrival_us,
                 y,
                 degrees,
+                confidence,
             } => {
                 self.last_frame = Some(self.last_frame.map_or(arrival_us, |t| t.max(arrival_us)));
-                self.prediction = Some((y, degrees, arrival_us));
+                self.prediction = Some((y, degrees, arrival_us, confidence));
                 if self.arbiter.auto_engaged() {
-                    let (rc, tm) = self.controller.update(degrees, self.at(arrival_us));
+                    let (rc, tm) = self.steer(degrees, confidence, arrival_us);
                     self.auto_rc = Some((rc, arrival_us));
                     self.terms = Some(tm);
                     answered = Some((seq, arrival_us));

@@ -5,6 +5,7 @@
 //! arming, land retries), fed typed inputs on one clock by `app`, `sim-eval` and `replay`.
 
 pub mod arbiter;
+pub mod commit;
 pub mod controller;
 pub mod flight;
 

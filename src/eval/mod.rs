@@ -26,6 +26,16 @@ pub enum EvalError {
     /// Nothing to evaluate.
     #[error("{0}")]
     Empty(String),
+    /// View sets made for another input geometry than the model's.
+    #[error("{path}: pictures at {sets} but the model takes {model}; record view sets for it with `world record --geometry flight --arch ...`")]
+    Geometry {
+        /// The view set.
+        path: PathBuf,
+        /// The set's geometry.
+        sets: String,
+        /// The model's.
+        model: String,
+    },
     /// Drawing or writing a plot failed.
     #[error(transparent)]
     Plot(#[from] crate::plot::PlotError),
@@ -251,6 +261,58 @@ pub struct EvalReport {
     pub confusion: Option<PathBuf>,
     /// Sources or frames the generator skipped.
     pub skipped: Vec<Skipped>,
+    /// View sets only: the pictures whose target lies inside the picture (|bearing| <= half
+    /// the view's FOV).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub inside: Option<RegressionMetrics>,
+    /// View sets only: the pictures whose target lies beyond the picture's edge.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beyond_edge: Option<BeyondEdge>,
+}
+
+/// How a model does where the way on lies beyond the picture's edge: what matters there is
+/// the side it turns to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BeyondEdge {
+    /// Pictures.
+    pub n: usize,
+    /// Share of them where the predicted heading lies on the target's side of straight ahead.
+    pub side_accuracy: f64,
+    /// The regression metrics of these pictures.
+    pub metrics: RegressionMetrics,
+}
+
+/// Splits predictions by whether the target lies inside the picture (`inside[i]`): the
+/// metrics inside, and beyond the edge the metrics and the share with the right side.
+pub fn visibility_split(
+    pred: &[f32],
+    target: &[f32],
+    inside: &[bool],
+) -> (Option<RegressionMetrics>, Option<BeyondEdge>) {
+    let pick = |want: bool| -> (Vec<f32>, Vec<f32>) {
+        pred.iter()
+            .zip(target)
+            .zip(inside)
+            .filter(|(_, &i)| i == want)
+            .map(|((p, t), _)| (*p, *t))
+            .unzip()
+    };
+    let (pi, ti) = pick(true);
+    let (pb, tb) = pick(false);
+    let inside_m = (!pi.is_empty()).then(|| regression_metrics(&pi, &ti));
+    let beyond = (!pb.is_empty()).then(|| {
+        let right = pb
+            .iter()
+            .zip(&tb)
+            .filter(|(p, t)| (**p > 0.0) == (**t > 0.0) && **t != 0.0)
+            .count();
+        BeyondEdge {
+            n: pb.len(),
+            side_accuracy: right as f64 / pb.len() as f64,
+            metrics: regression_metrics(&pb, &tb),
+        }
+    });
+    (inside_m, beyond)
 }
 
 /// `<parent directory>-<stem>` of a model path (just the stem without a parent), for plot names.
@@ -274,6 +336,8 @@ struct Scored {
     target: Vec<f32>,
     by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)>,
     skipped: Vec<Skipped>,
+    /// View sets: whether each picture's target lies inside it.
+    inside: Option<Vec<bool>>,
 }
 
 impl Scored {
@@ -287,6 +351,10 @@ impl Scored {
     ) -> Result<EvalReport, EvalError> {
         let class3 = class_metrics(&self.pred, &self.target, cfg.beta_deg);
         let (scatter, confusion) = write_plots(cfg, model, &self.pred, &self.target, &class3)?;
+        let (inside, beyond_edge) = match &self.inside {
+            Some(v) => visibility_split(&self.pred, &self.target, v),
+            None => (None, None),
+        };
         Ok(EvalReport {
             model: model.to_path_buf(),
             architecture,
@@ -301,6 +369,8 @@ impl Scored {
             scatter,
             confusion,
             skipped: self.skipped,
+            inside,
+            beyond_edge,
         })
     }
 }
@@ -341,8 +411,8 @@ fn evaluate_views(
     use crate::closedloop::views::{find_view_sets, ViewSet};
     let mut m = YawModel::load(model)?;
     let c = m.contract().contract.clone();
-    let scale = c.output.degrees_scale as f32;
-    let [lo, hi] = c.output.range;
+    let arch = m.contract().arch.clone();
+    let map = arch.heading_map();
     let mut sets = Vec::new();
     for p in find_view_sets(data) {
         let s = ViewSet::load(&p).map_err(|e| EvalError::Empty(e.to_string()))?;
@@ -352,21 +422,19 @@ fn evaluate_views(
         sets.retain(|(_, s)| s.meta.split == "test");
     }
     let (mut pred, mut target) = (Vec::new(), Vec::new());
+    let mut inside = Vec::new();
     let mut by_scn: BTreeMap<String, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
-    let mut skipped = Vec::new();
+    let skipped = Vec::new();
     let total: u64 = sets.iter().map(|(_, s)| s.len() as u64).sum();
     let mut done = 0u64;
     for (path, s) in &sets {
-        if (s.meta.view_fov_deg as f64 - c.view_fov_deg).abs() > 1.0 {
-            skipped.push(Skipped {
+        let g = s.meta.geometry();
+        if !g.same_picture(&arch.input) {
+            return Err(EvalError::Geometry {
                 path: path.clone(),
-                frame: None,
-                reason: format!(
-                    "pictures at {:.1}° but the model was trained at {:.1}°",
-                    s.meta.view_fov_deg, c.view_fov_deg
-                ),
+                sets: g.describe(),
+                model: arch.input.describe(),
             });
-            continue;
         }
         let scn = format!(
             "{}-{}",
@@ -375,9 +443,11 @@ fn evaluate_views(
         );
         for (k, rec) in s.meta.records.iter().enumerate() {
             let Some(px) = s.picture(k) else { continue };
-            let x = crate::model::preprocess::resized_to_tensor(px, c.input.normalisation)?;
-            let p = m.predict(x.as_slice())?.y_raw;
-            let t = (-rec.bearing_deg / scale).clamp(lo, hi);
+            let x =
+                crate::model::preprocess::rgb_to_tensor(px, g.width, g.height, c.input.normalisation)?;
+            let p = m.predict(x.as_slice())?.y;
+            let t = map.regression_target(90.0 - f64::from(rec.bearing_deg));
+            inside.push(f64::from(rec.bearing_deg.abs()) <= g.view_fov_deg / 2.0);
             pred.push(p);
             target.push(t);
             let e = by_scn.entry(scn.clone()).or_default();
@@ -398,8 +468,9 @@ fn evaluate_views(
         target,
         by_scn,
         skipped,
+        inside: Some(inside),
     };
-    scored.report(cfg, model, data, c.architecture.clone())
+    scored.report(cfg, model, data, Some(arch.name.clone()))
 }
 
 /// Runs `model` over the test split of `data`.
@@ -459,8 +530,9 @@ pub fn evaluate_model_with_progress(
         target,
         by_scn,
         skipped,
+        inside: None,
     };
-    scored.report(cfg, model, data, m.contract().contract.architecture.clone())
+    scored.report(cfg, model, data, Some(m.contract().arch.name.clone()))
 }
 
 /// One model's report as Markdown.
@@ -493,6 +565,20 @@ pub fn report_markdown(r: &EvalReport) -> String {
             m.rmse_deg,
             m.mae_deg,
             m.r2
+        ));
+    }
+    if let Some(m) = &r.inside {
+        s.push_str(&format!(
+            "\nTarget inside the picture: {} pictures, RMSE {:.2}°, R² {:.4}\n",
+            m.n, m.rmse_deg, m.r2
+        ));
+    }
+    if let Some(b) = &r.beyond_edge {
+        s.push_str(&format!(
+            "Target beyond the picture's edge: {} pictures, side right {:.1} %, RMSE {:.2}°\n",
+            b.n,
+            100.0 * b.side_accuracy,
+            b.metrics.rmse_deg
         ));
     }
     if let Some(p) = &r.scatter {
@@ -531,6 +617,24 @@ pub fn table_ii(reports: &[EvalReport]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_visibility_split_scores_inside_and_the_side_beyond_the_edge() {
+        // Two pictures inside (one exact, one off by 0.1), three beyond the edge: two on the
+        // right side, one on the wrong one.
+        let pred = [0.2, -0.3, 0.9, -0.8, 0.4];
+        let target = [0.2, -0.2, 1.0, -1.0, -0.9];
+        let inside = [true, true, false, false, false];
+        let (i, b) = visibility_split(&pred, &target, &inside);
+        let i = i.unwrap();
+        assert_eq!(i.n, 2);
+        assert!((i.rmse - (0.01f64 / 2.0).sqrt()).abs() < 1e-6, "{i:?}");
+        let b = b.unwrap();
+        assert_eq!(b.n, 3);
+        assert!((b.side_accuracy - 2.0 / 3.0).abs() < 1e-12);
+        let (none, _) = visibility_split(&pred, &target, &[false; 5]);
+        assert!(none.is_none());
+    }
 
     #[test]
     fn metrics_match_hand_computation() {

@@ -145,6 +145,19 @@ impl InputGeometry {
         )
     }
 
+    /// The region of a `frame_w` x `frame_h` camera frame this geometry takes, `(x, y, w, h)`
+    /// in pixels: the centre square, or the whole frame. A pano model flies on the centre
+    /// square (with a camera-mismatch warning: its views were 90°).
+    pub fn camera_region(&self, frame_w: u32, frame_h: u32) -> (u32, u32, u32, u32) {
+        match self.crop {
+            CropKind::FullFrame => (0, 0, frame_w, frame_h),
+            CropKind::CentreSquare | CropKind::Pano => {
+                let side = frame_w.min(frame_h);
+                ((frame_w - side) / 2, (frame_h - side) / 2, side, side)
+            }
+        }
+    }
+
     /// Number of f32 values of one NCHW input tensor.
     pub fn input_len(&self) -> usize {
         3 * self.width * self.height
@@ -298,6 +311,9 @@ pub const PAPER_VARIANTS: [&str; 9] = [
     "leaky0.05",
     "leaky0.1",
 ];
+
+/// The paper's label range: headings 90 ± 60°.
+pub const PAPER_RANGE_DEG: f64 = 60.0;
 
 /// The presets that are not paper variants.
 pub const NEW_PRESETS: [&str; 3] = [
@@ -532,24 +548,28 @@ impl Arch {
     pub fn validate(&self) -> Result<(), ModelError> {
         self.shapes()?;
         let g = &self.input;
-        if !(g.view_fov_deg.is_finite() && g.view_fov_deg > 0.0 && g.view_fov_deg < 180.0) {
+        let open_range = |v: f64, hi: f64| v.is_finite() && v > 0.0 && v < hi;
+        if !open_range(g.view_fov_deg, 180.0) {
             return Err(ModelError::BadArch(format!(
                 "view_fov_deg {} (0 < fov < 180)",
                 g.view_fov_deg
             )));
         }
         match self.head {
-            Head::Regression { range_deg } if !(range_deg > 0.0 && range_deg <= 180.0) => Err(
+            Head::Regression { range_deg } if !open_range(range_deg, 180.000_001) => Err(
                 ModelError::BadArch(format!("regression range {range_deg}° (0 < r <= 180)")),
             ),
-            Head::Class3 { beta_deg } if !(beta_deg > 0.0 && beta_deg < 90.0) => Err(
+            Head::Class3 { beta_deg } if !open_range(beta_deg, 90.0) => Err(
                 ModelError::BadArch(format!("class3 beta {beta_deg}° (0 < beta < 90)")),
             ),
             Head::Bins {
                 n,
                 range_deg,
                 sigma_deg,
-            } if n < 3 || n > 361 || !(range_deg > 0.0 && range_deg <= 180.0) || !(sigma_deg > 0.0) => {
+            } if !(3..=361).contains(&n)
+                || !open_range(range_deg, 180.000_001)
+                || !open_range(sigma_deg, f64::INFINITY) =>
+            {
                 Err(ModelError::BadArch(format!(
                     "bins n {n} range {range_deg}° sigma {sigma_deg}° (3 <= n <= 361, 0 < range <= 180, sigma > 0)"
                 )))
@@ -700,7 +720,8 @@ impl HeadingMap {
     pub fn heading_range(&self) -> (f64, f64) {
         let r = match self.head {
             Head::Regression { range_deg } => range_deg,
-            Head::Class3 { beta_deg } => 2.0 * beta_deg,
+            // The classes are read from the paper's labels, 30..150°.
+            Head::Class3 { .. } => PAPER_RANGE_DEG,
             Head::Bins { range_deg, .. } => range_deg,
         };
         (90.0 - r, 90.0 + r)
@@ -773,6 +794,13 @@ impl HeadingMap {
         let (lo, hi) = self.heading_range();
         let r = (hi - lo) / 2.0;
         (((heading_deg - 90.0) / r).clamp(-1.0, 1.0)) as f32
+    }
+
+    /// The heading of a regression target (the inverse of [`Self::regression_target`] inside
+    /// the range): `90 + range * y`.
+    pub fn heading_of_target(&self, y: f32) -> f64 {
+        let (lo, hi) = self.heading_range();
+        90.0 + (hi - lo) / 2.0 * f64::from(y.clamp(-1.0, 1.0))
     }
 
     /// The class of a label heading for the 3-class head: 0 for t < 90 - β, 1 straight,
@@ -902,8 +930,11 @@ mod tests {
         assert_eq!(m.target(60.0), vec![1.0, 0.0, 0.0]);
         assert_eq!(m.target(95.0), vec![0.0, 1.0, 0.0]);
         assert_eq!(m.target(120.0), vec![0.0, 0.0, 1.0]);
+        // Class 2: the way on beyond 90 + β (to the left).
         let h = m.decode(&[0.1, 0.2, 0.7]).unwrap();
-        assert!(h.heading_deg < 90.0);
+        assert_eq!(h.heading_deg, 120.0);
+        assert!((h.confidence.unwrap() - 0.7).abs() < 1e-6);
+        assert_eq!(m.decode(&[0.8, 0.1, 0.1]).unwrap().heading_deg, 60.0);
     }
 
     #[test]

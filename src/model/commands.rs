@@ -8,7 +8,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::contract::{self, LoadedContract};
-use super::preprocess::{frame_to_tensor, Crop};
+use super::preprocess::{frame_to_input, frame_to_tensor, Crop};
 use super::runtime::{Prediction, YawModel};
 use super::{onnx, ModelError};
 
@@ -36,7 +36,8 @@ pub struct CheckReport {
 /// Validates a model: contract, sha, shapes, then one forward pass in the flight runtime.
 pub fn model_check(args: &CheckArgs) -> Result<CheckReport, ModelError> {
     let mut model = YawModel::load(&args.model)?;
-    let p = model.predict(&vec![0.0; super::INPUT_LEN])?;
+    let len = model.contract().arch.input.input_len();
+    let p = model.predict(&vec![0.0; len])?;
     Ok(CheckReport {
         loaded: model.contract().clone(),
         runs: true,
@@ -74,9 +75,9 @@ impl fmt::Display for CheckReport {
             "trained    {}",
             if c.trained { "yes" } else { "NO (UNTRAINED)" }
         )?;
-        if let Some(a) = &c.architecture {
-            writeln!(f, "arch       {a}")?;
-        }
+        writeln!(f, "arch       {}", l.arch.summary())?;
+        writeln!(f, "input geom {}", l.arch.input.describe())?;
+        writeln!(f, "head       {}", head_text(&l.arch.head))?;
         writeln!(
             f,
             "input      {} {:?} {} {}, x/{} - {}",
@@ -87,16 +88,23 @@ impl fmt::Display for CheckReport {
             c.input.normalisation.divisor,
             c.input.normalisation.offset
         )?;
-        writeln!(
-            f,
-            "output     {} {:?} in [{}, {}], degrees = {} + {}*y",
-            l.graph.output_name,
-            l.graph.output_shape,
-            c.output.range[0],
-            c.output.range[1],
-            c.output.degrees_offset,
-            c.output.degrees_scale
-        )?;
+        match l.arch.head {
+            super::arch::Head::Regression { .. } => writeln!(
+                f,
+                "output     {} {:?} in [{}, {}], degrees = {} + {}*y",
+                l.graph.output_name,
+                l.graph.output_shape,
+                c.output.range[0],
+                c.output.range[1],
+                c.output.degrees_offset,
+                c.output.degrees_scale
+            )?,
+            _ => writeln!(
+                f,
+                "output     {} {:?}: probabilities (softmax), headings within 90 ± {}°",
+                l.graph.output_name, l.graph.output_shape, c.output.degrees_scale
+            )?,
+        }
         writeln!(f, "view fov   {}°", c.view_fov_deg)?;
         writeln!(
             f,
@@ -128,6 +136,25 @@ impl fmt::Display for CheckReport {
             writeln!(f, "WARNING    {w}")?;
         }
         Ok(())
+    }
+}
+
+/// A head in words.
+pub fn head_text(h: &super::arch::Head) -> String {
+    use super::arch::Head;
+    match *h {
+        Head::Regression { range_deg } => {
+            format!("regression (tanh, heading = 90 + {range_deg}*y, no confidence)")
+        }
+        Head::Class3 { beta_deg } => format!("class3 (softmax, straight within ±{beta_deg}°)"),
+        Head::Bins {
+            n,
+            range_deg,
+            sigma_deg,
+        } => format!(
+            "bins: {n} over ±{range_deg}° (softmax, soft labels σ {sigma_deg}°; heading and \
+             confidence from the bins around the most likely)"
+        ),
     }
 }
 
@@ -179,6 +206,8 @@ pub struct ImagePrediction {
     /// The network's answer.
     #[serde(flatten)]
     pub prediction: Prediction,
+    /// The raw network outputs (the tanh value, or the softmax probabilities).
+    pub outputs: Vec<f32>,
     /// Which way to turn.
     pub turn: Turn,
 }
@@ -226,12 +255,27 @@ pub fn predict(args: &PredictArgs) -> Result<PredictReport, ModelError> {
     let mut predictions = Vec::with_capacity(args.images.len());
     for path in &args.images {
         let (rgb, w, h) = read_rgb(path)?;
-        let t = frame_to_tensor(&rgb, w as usize, h as usize, args.crop, norm)?;
+        let g = model.contract().arch.input;
+        let t = match args.crop {
+            // The flight's own picture: the model's crop of the frame (a picture of exactly the
+            // model's input size is used as it is).
+            Crop::CentreSquare => frame_to_input(&rgb, w as usize, h as usize, &g, norm)?,
+            Crop::MatchFov { .. } if (g.width, g.height) == (101, 101) => {
+                frame_to_tensor(&rgb, w as usize, h as usize, args.crop, norm)?
+            }
+            Crop::MatchFov { .. } => {
+                return Err(ModelError::BadInput(format!(
+                    "a FOV-matching crop needs a 101x101 model; this one takes {}",
+                    g.describe()
+                )))
+            }
+        };
         let prediction = model.predict_tensor(&t)?;
         predictions.push(ImagePrediction {
             image: path.clone(),
             width: w,
             height: h,
+            outputs: model.last_outputs().to_vec(),
             turn: Turn::from_error(prediction.yaw_error_deg),
             prediction,
         });
@@ -258,13 +302,16 @@ impl fmt::Display for PredictReport {
             };
             writeln!(
                 f,
-                "{} ({}x{}): y = {:+.4}, heading {:.1}°, yaw error {:+.1}° -> {turn}",
+                "{} ({}x{}): y = {:+.4}, heading {:.1}°, yaw error {:+.1}°{} -> {turn}",
                 p.image.display(),
                 p.width,
                 p.height,
                 p.prediction.y,
                 p.prediction.degrees,
-                p.prediction.yaw_error_deg
+                p.prediction.yaw_error_deg,
+                p.prediction
+                    .confidence
+                    .map_or(String::new(), |c| format!(", confidence {c:.2}"))
             )?;
         }
         Ok(())
@@ -318,6 +365,11 @@ pub struct BenchReport {
     pub hz: f64,
     /// Threads used.
     pub threads: usize,
+    /// The network (`Arch` summary).
+    pub arch: String,
+    /// The load-time rewrites that matched, one per layer they took (the project's own
+    /// kernels or tract's): which path each convolution runs on.
+    pub rewrites: Vec<String>,
 }
 
 /// Statistics over samples in milliseconds (first one excluded by the caller).
@@ -341,7 +393,13 @@ pub fn bench(args: &BenchArgs) -> Result<BenchReport, ModelError> {
         )));
     }
     let mut model = YawModel::load_with(&args.model, args.mode, Default::default())?;
-    let input = onnx::golden_input();
+    let len = model.contract().arch.input.input_len();
+    let input = if len == super::INPUT_LEN {
+        onnx::golden_input()
+    } else {
+        // A fixed, non-trivial picture of the model's size.
+        (0..len).map(|i| ((i * 37 % 255) as f32 / 127.5) - 1.0).collect()
+    };
     let mut ms = Vec::with_capacity(args.runs);
     for _ in 0..args.runs {
         let t = Instant::now();
@@ -363,6 +421,8 @@ pub fn bench(args: &BenchArgs) -> Result<BenchReport, ModelError> {
         min_ms,
         hz: if mean_ms > 0.0 { 1e3 / mean_ms } else { 0.0 },
         threads: 1,
+        arch: model.contract().arch.summary(),
+        rewrites: model.applied_rewrites().to_vec(),
     })
 }
 

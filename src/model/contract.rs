@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use super::arch::{Arch, HeadingMap, InputGeometry};
 use super::{onnx, ModelError, INPUT_SHAPE, OUTPUT_SHAPE};
 
 /// The `format` value of every sidecar.
@@ -103,9 +104,11 @@ pub struct ModelContract {
     pub view_fov_deg: f64,
     /// Whether the weights were trained. `false` means the output is noise.
     pub trained: bool,
-    /// Network variant, e.g. `trailnet-leaky0.05`.
+    /// The network: a full [`Arch`] description, or (sidecars written before it) a variant
+    /// name such as `trailnet-leaky0.05`, read as that TrailNet preset at the crop
+    /// `view_fov_deg` names.
     #[serde(default)]
-    pub architecture: Option<String>,
+    pub architecture: Option<ArchitectureField>,
     /// Where the weights came from.
     #[serde(default)]
     pub provenance: Provenance,
@@ -119,7 +122,70 @@ pub struct ModelContract {
     pub warning: Option<String>,
 }
 
+/// The sidecar's `architecture`: a description, or the name older sidecars hold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ArchitectureField {
+    /// The whole network.
+    Described(Box<Arch>),
+    /// A TrailNet variant name (sidecars written before `Arch`).
+    Named(String),
+}
+
 impl ModelContract {
+    /// The contract of a network described by `arch`: input and output shapes, the heading
+    /// map's degrees and FOV follow from it.
+    pub fn for_arch(arch: &Arch, sha256: impl Into<String>) -> Self {
+        let mut c = Self::paper_defaults(sha256);
+        c.input.shape = arch.input_shape().iter().map(|&d| d as i64).collect();
+        c.output.shape = arch.output_shape().iter().map(|&d| d as i64).collect();
+        let (lo, hi) = arch.heading_map().heading_range();
+        c.output.degrees_scale = (hi - lo) / 2.0;
+        c.output.range = match arch.head {
+            super::arch::Head::Regression { .. } => [-1.0, 1.0],
+            _ => [0.0, 1.0],
+        };
+        c.output.meaning = match arch.head {
+            super::arch::Head::Regression { .. } => c.output.meaning.clone(),
+            super::arch::Head::Class3 { .. } => {
+                "softmax over heading classes: t < 90 - beta, straight, t > 90 + beta; yaw error \
+                 = 90 - t"
+                    .into()
+            }
+            super::arch::Head::Bins { .. } => {
+                "softmax over heading bins: bin i at bearing -range + 2 range i/(n-1) (+ = \
+                 right), heading t = 90 - bearing; yaw error = 90 - t"
+                    .into()
+            }
+        };
+        c.view_fov_deg = arch.input.view_fov_deg;
+        c.architecture = Some(ArchitectureField::Described(Box::new(arch.clone())));
+        c
+    }
+
+    /// The network this contract describes. Older sidecars name a TrailNet variant: it reads
+    /// as that preset at the 101x101 crop `view_fov_deg` names, with the output's degrees.
+    pub fn arch(&self) -> Result<Arch, ModelError> {
+        let legacy = |name: &str| -> Result<Arch, ModelError> {
+            let v = name.strip_prefix("trailnet-").unwrap_or(name);
+            let mut a = Arch::paper(v, InputGeometry::legacy(self.view_fov_deg))?;
+            if let super::arch::Head::Regression { range_deg } = &mut a.head {
+                *range_deg = self.output.degrees_scale;
+            }
+            Ok(a)
+        };
+        match &self.architecture {
+            Some(ArchitectureField::Described(a)) => Ok((**a).clone()),
+            Some(ArchitectureField::Named(n)) => legacy(n),
+            None => legacy("leaky0.05"),
+        }
+    }
+
+    /// The heading map of this contract's head.
+    pub fn heading_map(&self) -> Result<HeadingMap, ModelError> {
+        Ok(self.arch()?.heading_map())
+    }
+
     /// The paper's contract for an ONNX file of the given hash, untrained and without provenance.
     pub fn paper_defaults(sha256: impl Into<String>) -> Self {
         Self {
@@ -176,12 +242,23 @@ impl ModelContract {
         if self.version != VERSION {
             return unsupported("version", self.version.to_string(), &VERSION.to_string());
         }
-        let want_in: Vec<i64> = INPUT_SHAPE.iter().map(|&d| d as i64).collect();
+        let arch = self.arch()?;
+        arch.validate()?;
+        if let super::arch::Head::Regression { .. } = arch.head {
+            if (self.output.degrees_offset - 90.0).abs() > 1e-9 {
+                return unsupported(
+                    "output.degrees_offset",
+                    self.output.degrees_offset.to_string(),
+                    "90",
+                );
+            }
+        }
+        let want_in: Vec<i64> = arch.input_shape().iter().map(|&d| d as i64).collect();
         if self.input.shape != want_in {
             return unsupported(
                 "input.shape",
                 format!("{:?}", self.input.shape),
-                "[1, 3, 101, 101]",
+                &format!("{want_in:?} (the architecture's input)"),
             );
         }
         if !self.input.layout.eq_ignore_ascii_case("NCHW") {
@@ -202,9 +279,13 @@ impl ModelContract {
                 "a finite positive divisor and a finite offset",
             );
         }
-        let want_out: Vec<i64> = OUTPUT_SHAPE.iter().map(|&d| d as i64).collect();
+        let want_out: Vec<i64> = arch.output_shape().iter().map(|&d| d as i64).collect();
         if self.output.shape != want_out {
-            return unsupported("output.shape", format!("{:?}", self.output.shape), "[1, 1]");
+            return unsupported(
+                "output.shape",
+                format!("{:?}", self.output.shape),
+                &format!("{want_out:?} (the architecture's head)"),
+            );
         }
         if !(self.output.degrees_offset.is_finite() && self.output.degrees_scale.is_finite()) {
             return unsupported(
@@ -282,6 +363,8 @@ pub struct LoadedContract {
     pub sha256: String,
     /// Input and output shapes as declared in the ONNX graph.
     pub graph: onnx::GraphSummary,
+    /// The network (input geometry, layers, head), from the sidecar.
+    pub arch: Arch,
     /// Things the user should know (missing sidecar, untrained weights...).
     pub warnings: Vec<String>,
 }
@@ -364,6 +447,7 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
     if let Some(w) = &contract.warning {
         warnings.push(w.clone());
     }
+    let arch = contract.arch()?;
     let loaded = LoadedContract {
         source: if built_in {
             ModelSource::BuiltIn
@@ -375,6 +459,7 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
         contract,
         sha256: sha,
         graph,
+        arch,
         warnings,
     };
     Ok((bytes, loaded))
@@ -392,16 +477,24 @@ pub fn flight_view_fov_deg(camera_hfov_deg: f64) -> f64 {
 /// feature at bearing `a` lands at `f tan(a)` from the centre, so a different FOV scales every
 /// angle the network sees.
 pub fn camera_mismatch(c: &ModelContract, camera_hfov_deg: f64) -> Option<String> {
-    let fly = flight_view_fov_deg(camera_hfov_deg);
+    let full = matches!(
+        c.arch().map(|a| a.input.crop),
+        Ok(super::arch::CropKind::FullFrame)
+    );
+    let fly = if full {
+        camera_hfov_deg
+    } else {
+        flight_view_fov_deg(camera_hfov_deg)
+    };
     if (c.view_fov_deg - fly).abs() <= 2.0 {
         return None;
     }
     let k = (fly.to_radians() / 2.0).tan() / (c.view_fov_deg.to_radians() / 2.0).tan();
     Some(format!(
-        "camera mismatch: the model was trained on {:.1}° views but the flight input (centre \
-         square of a {camera_hfov_deg:.0}° camera) spans {fly:.1}°: every angle looks {:.2}x \
-         {} to it",
+        "camera mismatch: the model was trained on {:.1}° views but the flight input ({} of a \
+         {camera_hfov_deg:.0}° camera) spans {fly:.1}°: every angle looks {:.2}x {} to it",
         c.view_fov_deg,
+        if full { "whole frame" } else { "centre square" },
         1.0 / k,
         if k < 1.0 { "larger" } else { "smaller" }
     ))
@@ -570,6 +663,56 @@ mod tests {
         std::fs::write(dir.join("yaw.json"), "{\"format\": \"tello-yaw-model\"}").unwrap();
         let e = load(&p).unwrap_err();
         assert!(e.to_string().contains("missing field"), "{e}");
+    }
+
+    #[test]
+    fn a_sidecar_from_before_arch_loads_as_the_trailnet_preset_and_predicts_as_before() {
+        use crate::model::arch::{Arch, CropKind, Head};
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+        let model = dir.join("legacy-trailnet-v1.onnx");
+        let (_, c) = load(&model).unwrap();
+        assert!(matches!(
+            c.contract.architecture,
+            Some(ArchitectureField::Named(_))
+        ));
+        let preset = Arch::preset("trailnet-leaky0.05").unwrap();
+        assert_eq!(c.arch.name, preset.name);
+        assert_eq!(c.arch.layers, preset.layers);
+        assert_eq!(c.arch.head, Head::Regression { range_deg: 60.0 });
+        assert_eq!(c.arch.input.crop, CropKind::CentreSquare);
+        assert_eq!((c.arch.input.width, c.arch.input.height), (101, 101));
+        assert!((c.arch.input.view_fov_deg - 55.412_929_534_912_11).abs() < 1e-9);
+        // The outputs onnxruntime gave for this file (scripts/golden-default-model.py).
+        let golden: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("legacy-trailnet-v1.golden.json")).unwrap(),
+        )
+        .unwrap();
+        let mut m = crate::model::YawModel::load(&model).unwrap();
+        let n = 3 * 101 * 101;
+        let inputs: [(&str, Vec<f32>); 3] = [
+            ("zeros", vec![0.0; n]),
+            (
+                "pattern37",
+                (0..n).map(|i| ((i * 37 % 255) as f64 / 127.5 - 1.0) as f32).collect(),
+            ),
+            (
+                "pattern11",
+                (0..n)
+                    .map(|i| (((i * 11 + 5) % 251) as f64 / 125.5 - 1.0) as f32)
+                    .collect(),
+            ),
+        ];
+        for (name, x) in inputs {
+            let want = golden["outputs"][name][0].as_f64().unwrap();
+            let p = m.predict(&x).unwrap();
+            assert!(
+                (f64::from(p.y_raw) - want).abs() < 1e-5,
+                "{name}: {} vs onnxruntime {want}",
+                p.y_raw
+            );
+            assert!((p.degrees - (90.0 + 60.0 * want)).abs() < 1e-3);
+            assert_eq!(p.confidence, None);
+        }
     }
 
     #[test]

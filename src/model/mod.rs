@@ -12,6 +12,7 @@
 //! Nothing here panics on any input: every failure is a [`ModelError`].
 
 pub mod arch;
+pub mod arch_onnx;
 pub mod commands;
 pub mod contract;
 mod error;

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::contract::Normalisation;
-use super::{ModelError, INPUT_CHANNELS, INPUT_LEN, INPUT_SIDE};
+use super::{ModelError, INPUT_CHANNELS, INPUT_SIDE};
 
 /// Raw pixel value of the padding outside the frame: mid-grey, 0.0 once normalised to [-1, 1].
 pub const PAD_VALUE: f32 = 127.5;
@@ -101,22 +101,35 @@ impl Crop {
     }
 }
 
-/// A 1x3x101x101 NCHW f32 tensor, ready for the network.
+/// A 1x3xHxW NCHW f32 tensor, ready for the network (101x101 unless made for another
+/// input geometry).
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputTensor {
     data: Vec<f32>,
+    width: usize,
+    height: usize,
 }
 
 impl InputTensor {
-    /// Wraps a buffer of exactly [`INPUT_LEN`] values (NCHW, RGB, normalised).
+    /// Wraps a buffer of exactly [`INPUT_LEN`] values (NCHW, RGB, normalised, 101x101).
     pub fn from_vec(data: Vec<f32>) -> Result<Self, ModelError> {
-        if data.len() != INPUT_LEN {
+        Self::from_vec_sized(data, INPUT_SIDE, INPUT_SIDE)
+    }
+
+    /// Wraps a buffer of `3 * width * height` values (NCHW, RGB, normalised).
+    pub fn from_vec_sized(data: Vec<f32>, width: usize, height: usize) -> Result<Self, ModelError> {
+        let want = INPUT_CHANNELS * width * height;
+        if data.len() != want || want == 0 {
             return Err(ModelError::BadInput(format!(
-                "input tensor needs {INPUT_LEN} values (1x3x101x101), got {}",
+                "input tensor needs {want} values (1x3x{height}x{width}), got {}",
                 data.len()
             )));
         }
-        Ok(Self { data })
+        Ok(Self {
+            data,
+            width,
+            height,
+        })
     }
 
     /// The values, NCHW.
@@ -124,13 +137,18 @@ impl InputTensor {
         &self.data
     }
 
+    /// Width and height.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
     /// The value at channel `c`, row `y`, column `x`.
     pub fn at(&self, c: usize, y: usize, x: usize) -> Option<f32> {
-        if c >= INPUT_CHANNELS || y >= INPUT_SIDE || x >= INPUT_SIDE {
+        if c >= INPUT_CHANNELS || y >= self.height || x >= self.width {
             return None;
         }
         self.data
-            .get((c * INPUT_SIDE + y) * INPUT_SIDE + x)
+            .get((c * self.height + y) * self.width + x)
             .copied()
     }
 
@@ -157,15 +175,25 @@ fn check_rgb(rgb: &[u8], width: usize, height: usize) -> Result<(), ModelError> 
 /// Takes a buffer that is already 101x101 RGB24 (the video decoder's swscale output) to the
 /// tensor: no resampling, only normalisation and the HWC -> CHW transpose.
 pub fn resized_to_tensor(rgb: &[u8], norm: Normalisation) -> Result<InputTensor, ModelError> {
-    check_rgb(rgb, INPUT_SIDE, INPUT_SIDE)?;
-    let plane = INPUT_SIDE * INPUT_SIDE;
-    let mut data = vec![0.0f32; INPUT_LEN];
+    rgb_to_tensor(rgb, INPUT_SIDE, INPUT_SIDE, norm)
+}
+
+/// [`resized_to_tensor`] for a `width` x `height` picture that already has the model's size.
+pub fn rgb_to_tensor(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    norm: Normalisation,
+) -> Result<InputTensor, ModelError> {
+    check_rgb(rgb, width, height)?;
+    let plane = width * height;
+    let mut data = vec![0.0f32; INPUT_CHANNELS * plane];
     for (i, px) in rgb.chunks_exact(3).enumerate() {
         for (c, &v) in px.iter().enumerate() {
             data[c * plane + i] = norm.apply(f32::from(v));
         }
     }
-    InputTensor::from_vec(data)
+    InputTensor::from_vec_sized(data, width, height)
 }
 
 /// For each output index along one axis: the source indices it covers and their weights
@@ -220,8 +248,42 @@ pub fn frame_to_tensor(
             rect.side
         )));
     }
-    let xs = box_weights(rect.x, rect.side, width, INPUT_SIDE);
-    let ys = box_weights(rect.y, rect.side, height, INPUT_SIDE);
+    let region = [rect.x, rect.y, rect.side, rect.side];
+    area_to_tensor(rgb, width, height, region, (INPUT_SIDE, INPUT_SIDE), norm)
+}
+
+/// Any-size RGB24 frame -> the input of a model of geometry `g`: the region its crop names
+/// (the whole frame, or the centre square), area-resized to its width x height, normalised.
+/// A picture of exactly the model's size is used as it is.
+pub fn frame_to_input(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    g: &super::arch::InputGeometry,
+    norm: Normalisation,
+) -> Result<InputTensor, ModelError> {
+    check_rgb(rgb, width, height)?;
+    if (width, height) == (g.width, g.height) {
+        return rgb_to_tensor(rgb, width, height, norm);
+    }
+    let (x, y, w, h) = g.camera_region(width as u32, height as u32);
+    let region = [f64::from(x), f64::from(y), f64::from(w), f64::from(h)];
+    area_to_tensor(rgb, width, height, region, (g.width, g.height), norm)
+}
+
+/// Area resize of `region` (`[x, y, w, h]`, may extend past the frame: padded mid-grey) of a
+/// `width` x `height` RGB24 frame to `out_w` x `out_h`, normalised, NCHW.
+fn area_to_tensor(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    region: [f64; 4],
+    (out_w, out_h): (usize, usize),
+    norm: Normalisation,
+) -> Result<InputTensor, ModelError> {
+    let [rx, ry, rw, rh] = region;
+    let xs = box_weights(rx, rw, width, out_w);
+    let ys = box_weights(ry, rh, height, out_h);
     // The source rows the crop touches, horizontally resampled first: [row][x][c].
     let row_lo = ys.iter().flatten().filter_map(|t| t.0).min().unwrap_or(0);
     let row_hi = ys
@@ -230,10 +292,10 @@ pub fn frame_to_tensor(
         .filter_map(|t| t.0)
         .max()
         .map_or(0, |r| r + 1);
-    let mut rows = vec![0.0f32; (row_hi.saturating_sub(row_lo)) * INPUT_SIDE * 3];
+    let mut rows = vec![0.0f32; (row_hi.saturating_sub(row_lo)) * out_w * 3];
     for r in row_lo..row_hi {
         let src = &rgb[r * width * 3..(r + 1) * width * 3];
-        let dst = &mut rows[(r - row_lo) * INPUT_SIDE * 3..(r - row_lo + 1) * INPUT_SIDE * 3];
+        let dst = &mut rows[(r - row_lo) * out_w * 3..(r - row_lo + 1) * out_w * 3];
         for (ox, taps) in xs.iter().enumerate() {
             let mut acc = [0.0f32; 3];
             for &(ix, w) in taps {
@@ -249,15 +311,15 @@ pub fn frame_to_tensor(
             dst[ox * 3..ox * 3 + 3].copy_from_slice(&acc);
         }
     }
-    let plane = INPUT_SIDE * INPUT_SIDE;
-    let mut data = vec![0.0f32; INPUT_LEN];
+    let plane = out_w * out_h;
+    let mut data = vec![0.0f32; INPUT_CHANNELS * plane];
     for (oy, taps) in ys.iter().enumerate() {
-        for ox in 0..INPUT_SIDE {
+        for ox in 0..out_w {
             let mut acc = [0.0f32; 3];
             for &(iy, w) in taps {
                 match iy {
                     Some(iy) => {
-                        let base = ((iy - row_lo) * INPUT_SIDE + ox) * 3;
+                        let base = ((iy - row_lo) * out_w + ox) * 3;
                         for (c, a) in acc.iter_mut().enumerate() {
                             *a += w * rows[base + c];
                         }
@@ -266,11 +328,11 @@ pub fn frame_to_tensor(
                 }
             }
             for (c, a) in acc.iter().enumerate() {
-                data[c * plane + oy * INPUT_SIDE + ox] = norm.apply(*a);
+                data[c * plane + oy * out_w + ox] = norm.apply(*a);
             }
         }
     }
-    InputTensor::from_vec(data)
+    InputTensor::from_vec_sized(data, out_w, out_h)
 }
 
 #[cfg(test)]

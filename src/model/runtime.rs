@@ -11,6 +11,7 @@ use std::time::Instant;
 use serde::Serialize;
 use tract_onnx::prelude::*;
 
+use super::arch::HeadingMap;
 use super::contract::{self, LoadedContract};
 use super::rewrites::apply_rewrites;
 use super::{InputTensor, ModelError, INPUT_LEN, INPUT_SHAPE};
@@ -71,14 +72,18 @@ impl Default for Rewrites {
 /// One forward pass's result.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Prediction {
-    /// The network output as computed.
+    /// The network's first output as computed (the tanh output of a regression head; the
+    /// first probability of a softmax head). `predict --json` shows all of them.
     pub y_raw: f32,
-    /// `y_raw` clipped to [-1, 1].
+    /// The heading as a normalised offset, `(degrees - 90) / range`, in [-1, 1].
     pub y: f32,
-    /// The heading the network points at: `90 + 60*y` for the paper's contract.
+    /// The heading the network points at (the heading map of the contract's head).
     pub degrees: f64,
     /// `90 - degrees`: positive means turn clockwise (the way out is right of centre).
     pub yaw_error_deg: f64,
+    /// The probability mass behind the heading (softmax heads); `None` for a regression head,
+    /// which gives no confidence.
+    pub confidence: Option<f64>,
 }
 
 /// A loaded, optimised model.
@@ -88,6 +93,9 @@ pub struct YawModel {
     contract: LoadedContract,
     mode: RuntimeMode,
     applied: Vec<String>,
+    heading: HeadingMap,
+    input_shape: [usize; 4],
+    outputs: Vec<f32>,
 }
 
 impl std::fmt::Debug for YawModel {
@@ -147,7 +155,9 @@ impl YawModel {
         rewrites: Rewrites,
     ) -> Result<Self, ModelError> {
         let (bytes, contract) = contract::load(path)?;
-        let decluttered = decluttered(&bytes)?;
+        let input_shape = contract.arch.input_shape();
+        let heading = contract.arch.heading_map();
+        let decluttered = decluttered_shaped(&bytes, input_shape)?;
         let (model, applied) = match mode {
             RuntimeMode::Reference => (decluttered, vec![]),
             RuntimeMode::Stock => (decluttered.into_optimized().map_err(rt)?, vec![]),
@@ -171,6 +181,9 @@ impl YawModel {
             contract,
             mode,
             applied,
+            heading,
+            input_shape,
+            outputs: Vec::new(),
         })
     }
 
@@ -199,12 +212,12 @@ impl YawModel {
             .collect()
     }
 
-    /// One forward pass on a 1x3x101x101 NCHW tensor.
+    /// One forward pass on a 1x3xHxW NCHW tensor of the contract's input shape.
     pub fn predict(&mut self, input: &[f32]) -> Result<Prediction, ModelError> {
-        let t = input_tensor(input)?;
+        let t = input_tensor_shaped(input, self.input_shape)?;
         let out = self.state.run(tvec!(t.into_tvalue())).map_err(rt)?;
-        let y_raw = first_f32(&out)?;
-        Ok(self.interpret(y_raw))
+        self.outputs = all_f32(&out)?;
+        self.interpret(&self.outputs)
     }
 
     /// [`Self::predict`] on an [`InputTensor`].
@@ -212,22 +225,42 @@ impl YawModel {
         self.predict(input.as_slice())
     }
 
-    /// Maps a raw output through the contract.
-    pub fn interpret(&self, y_raw: f32) -> Prediction {
-        let o = &self.contract.contract.output;
-        let y = y_raw.clamp(-1.0, 1.0);
-        let degrees = o.degrees_offset + o.degrees_scale * f64::from(y);
-        Prediction {
-            y_raw,
-            y,
-            degrees,
-            yaw_error_deg: o.degrees_offset - degrees,
-        }
+    /// The raw outputs of the last [`Self::predict`] (tanh value or probabilities).
+    pub fn last_outputs(&self) -> &[f32] {
+        &self.outputs
+    }
+
+    /// The input shape the model takes, `[1, 3, height, width]`.
+    pub fn input_shape(&self) -> [usize; 4] {
+        self.input_shape
+    }
+
+    /// The heading map of the model's head.
+    pub fn heading_map(&self) -> HeadingMap {
+        self.heading
+    }
+
+    /// Maps raw outputs through the contract's heading map.
+    pub fn interpret(&self, outputs: &[f32]) -> Result<Prediction, ModelError> {
+        let h = self.heading.decode(outputs).ok_or_else(|| {
+            rt(format!(
+                "the model's {} outputs do not decode to a heading (want {} finite values)",
+                outputs.len(),
+                self.heading.outputs()
+            ))
+        })?;
+        Ok(Prediction {
+            y_raw: outputs.first().copied().unwrap_or(0.0),
+            y: self.heading.regression_target(h.heading_deg),
+            degrees: h.heading_deg,
+            yaw_error_deg: 90.0 - h.heading_deg,
+            confidence: h.confidence,
+        })
     }
 
     /// Median time per plan node over `runs` passes on `input` (after one warm-up).
     pub fn profile(&mut self, input: &[f32], runs: usize) -> Result<Vec<NodeTiming>, ModelError> {
-        let t = input_tensor(input)?.into_tvalue();
+        let t = input_tensor_shaped(input, self.input_shape)?.into_tvalue();
         let n = self.plan.model().nodes.len();
         let mut samples: Vec<Vec<f64>> = vec![Vec::new(); n];
         for r in 0..runs.max(1) + 1 {
@@ -278,19 +311,53 @@ fn input_tensor(input: &[f32]) -> Result<Tensor, ModelError> {
     Tensor::from_shape::<f32>(&INPUT_SHAPE, input).map_err(rt)
 }
 
-fn first_f32(out: &TVec<TValue>) -> Result<f32, ModelError> {
+fn all_f32(out: &TVec<TValue>) -> Result<Vec<f32>, ModelError> {
     let t = out
         .first()
         .ok_or_else(|| rt("the model produced no output"))?;
     let v = t
         .try_as_plain_ram()
-        .and_then(|v| v.as_slice::<f32>().map(|s| s.first().copied()))
-        .map_err(rt)?
-        .ok_or_else(|| rt("the model's output is empty"))?;
-    if !v.is_finite() {
-        return Err(rt(format!("the model's output is not finite ({v})")));
+        .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
+        .map_err(rt)?;
+    if v.is_empty() {
+        return Err(rt("the model's output is empty"));
+    }
+    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+        return Err(rt(format!("the model's output is not finite ({x})")));
     }
     Ok(v)
+}
+
+/// An input tensor of `shape` from NCHW values, checked for length and finiteness.
+fn input_tensor_shaped(input: &[f32], shape: [usize; 4]) -> Result<Tensor, ModelError> {
+    let want: usize = shape.iter().product();
+    if input.len() != want {
+        return Err(ModelError::BadInput(format!(
+            "input tensor needs {want} values ({}x{}x{}x{}), got {}",
+            shape[0],
+            shape[1],
+            shape[2],
+            shape[3],
+            input.len()
+        )));
+    }
+    if let Some(i) = input.iter().position(|v| !v.is_finite()) {
+        return Err(ModelError::BadInput(format!(
+            "input value {i} is not finite"
+        )));
+    }
+    Tensor::from_shape::<f32>(&shape, input).map_err(rt)
+}
+
+/// Parses ONNX bytes into a decluttered typed model with the input fixed to `shape` f32.
+fn decluttered_shaped(bytes: &[u8], shape: [usize; 4]) -> Result<TypedModel, ModelError> {
+    let mut read = bytes;
+    tract_onnx::onnx()
+        .model_for_read(&mut read)
+        .and_then(|m| m.with_input_fact(0, f32::fact(shape).into()))
+        .and_then(|m| m.into_typed())
+        .and_then(|m| m.into_decluttered())
+        .map_err(rt)
 }
 
 /// Parses ONNX bytes into a decluttered typed model with the input fixed to 1x3x101x101 f32.

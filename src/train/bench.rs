@@ -1,22 +1,23 @@
 //! `tello-yaw bench --train`: training throughput, samples per second of full steps (forward,
-//! MSE, backward, Adam update) at a given batch on synthetic 3x101x101 input, the number
-//! `scripts/bench-train-pytorch.py` prints for PyTorch.
+//! the head's loss, backward, Adam update) at a given batch on synthetic input of the network's
+//! size, the number `scripts/bench-train-pytorch.py` prints for PyTorch.
 
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use super::net::{Net, Variant};
+use super::arch_net::ArchNet;
 use super::trainer::{grad_step, OptState};
+use crate::model::arch::Arch;
 use super::{Optimiser, TrainError};
 use crate::dataset::Batch;
 
 /// What to measure.
 #[derive(Debug, Clone)]
 pub struct TrainBenchConfig {
-    /// Variant name ([`Variant::NAMES`]).
-    pub variant: String,
+    /// The network.
+    pub arch: Arch,
     /// Samples per step.
     pub batch: usize,
     /// Micro-batch threads (the cores the step may use; candle's own matmuls run on one).
@@ -28,8 +29,10 @@ pub struct TrainBenchConfig {
 /// The measurement.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainBenchReport {
-    /// Variant trained.
+    /// The network trained (its name).
     pub variant: String,
+    /// Its description.
+    pub arch: Arch,
     /// Samples per step.
     pub batch: usize,
     /// Micro-batch threads.
@@ -79,16 +82,16 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
             cfg.batch, cfg.steps, cfg.threads
         )));
     }
-    let net = Net::init(Variant::parse(&cfg.variant)?, 1)?;
+    let net = ArchNet::init(&cfg.arch, 1)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let n = cfg.batch;
-    let side = crate::model::INPUT_SHAPE[2];
+    let (h, w) = (cfg.arch.input.height, cfg.arch.input.width);
     let batch = Batch {
         n,
         c: 3,
-        h: side,
-        w: side,
-        data: (0..n * 3 * side * side)
+        h,
+        w,
+        data: (0..n * 3 * h * w)
             .map(|_| rng.gen_range(-1.0f32..1.0))
             .collect(),
         labels: (0..n).map(|_| rng.gen_range(-1.0f32..1.0)).collect(),
@@ -103,8 +106,8 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
         v: Vec::new(),
     };
     let mut step = || -> Result<(), TrainError> {
-        let s = grad_step(&net, &batch, cfg.threads, 0, 15.0)?;
-        opt.step(&net, &s.grads, 1e-4)
+        let s = grad_step(&net, &batch, cfg.threads, 0)?;
+        opt.step(&net.vars(), &s.grads, 1e-4)
     };
     step()?;
     step()?;
@@ -118,7 +121,8 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
     let total = t0.elapsed().as_secs_f64();
     let step_p50_ms = crate::numeric::percentile_of(&mut ms, 0.5).unwrap_or(0.0);
     Ok(TrainBenchReport {
-        variant: cfg.variant.clone(),
+        variant: cfg.arch.name.clone(),
+        arch: cfg.arch.clone(),
         batch: n,
         threads: cfg.threads,
         steps: cfg.steps,

@@ -4,7 +4,6 @@
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::net::Net;
 use super::{Optimiser, TrainError};
 
 /// Optimiser state (serialisable, for checkpoints).
@@ -31,8 +30,12 @@ impl OptState {
     }
 
     /// One update of every variable with its (summed, already averaged) gradient.
-    pub fn step(&mut self, net: &Net, grads: &[Vec<f32>], lr: f32) -> Result<(), TrainError> {
-        let vars = net.vars();
+    pub fn step(
+        &mut self,
+        vars: &[&candle_core::Var],
+        grads: &[Vec<f32>],
+        lr: f32,
+    ) -> Result<(), TrainError> {
         if self.kind == Optimiser::Adam && self.m.is_empty() {
             self.m = grads.iter().map(|g| vec![0.0; g.len()]).collect();
             self.v = self.m.clone();

@@ -9,7 +9,8 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::net::{nchw_to_nhwc, BnStats, Head, Net, NetState, Variant};
+use super::arch_net::{ArchNet, ArchNetState};
+use super::net::{nchw_to_nhwc, BnStats};
 pub use super::optim::OptState;
 pub use super::progress::Progress;
 use super::{Recipe, TrainError};
@@ -17,17 +18,16 @@ use crate::dataset::{
     Augment, Batch, Dataset, GeneratorConfig, SampleStream, Skipped, SourceKind, Subset,
 };
 use crate::eval::{class_metrics, class_of, regression_metrics, ClassMetrics, RegressionMetrics};
+use crate::model::arch::{Arch, Head, HeadingMap};
 use crate::model::contract::{ModelContract, Provenance};
-use crate::model::onnx::write_model;
-use crate::model::INPUT_SIDE;
 
 /// Everything a run needs.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainConfig {
     /// Dataset directory (with `manifest.json`).
     pub data: PathBuf,
-    /// Network variant.
-    pub variant: Variant,
+    /// The network.
+    pub arch: Arch,
     /// Recipe (epochs may be overridden by the caller before).
     pub recipe: Recipe,
     /// Seed of init, sampling and dropout.
@@ -56,10 +56,10 @@ pub struct TrainConfig {
 
 impl TrainConfig {
     /// A config with the generator defaults (the paper's 10 views per frame, frame step 10).
-    pub fn new(data: PathBuf, variant: Variant, recipe: Recipe, seed: u64, out: PathBuf) -> Self {
+    pub fn new(data: PathBuf, arch: Arch, recipe: Recipe, seed: u64, out: PathBuf) -> Self {
         Self {
             data,
-            variant,
+            arch,
             recipe,
             seed,
             out,
@@ -98,8 +98,8 @@ pub struct EpochRecord {
 /// The resumable state of a run (`out/checkpoint.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Checkpoint {
-    /// The run's settings (checked on resume: variant, recipe, seed).
-    pub variant: Variant,
+    /// The run's settings (checked on resume: network, recipe, seed).
+    pub arch: Arch,
     /// Recipe.
     pub recipe: Recipe,
     /// Seed.
@@ -107,11 +107,11 @@ pub struct Checkpoint {
     /// Epochs completed.
     pub epochs_done: usize,
     /// Current weights.
-    pub net: NetState,
+    pub net: ArchNetState,
     /// Optimiser.
     pub opt: OptState,
     /// Best weights by validation loss.
-    pub best: Option<(f64, NetState)>,
+    pub best: Option<(f64, ArchNetState)>,
     /// Epochs since the best.
     pub bad_epochs: usize,
     /// History.
@@ -123,8 +123,10 @@ pub struct Checkpoint {
 /// What a finished run produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {
-    /// Variant name.
+    /// The network's name.
     pub variant: String,
+    /// The network.
+    pub arch: Arch,
     /// Seed.
     pub seed: u64,
     /// Recipe.
@@ -135,23 +137,19 @@ pub struct RunSummary {
     pub best_val_loss: Option<f64>,
     /// Early stopping ended the run.
     pub early_stopped: bool,
-    /// Test metrics (regression head), trainer's forward.
+    /// Test metrics (regression and bins heads: the decoded heading), trainer's forward.
     pub test: Option<RegressionMetrics>,
     /// Three-class metrics on the test split (either head).
     pub test_class3: Option<ClassMetrics>,
-    /// The exported ONNX file (regression head).
+    /// The exported ONNX file with its sidecar (`yaw.onnx`).
     pub model: Option<PathBuf>,
-    /// The weights JSON (always written; the only export of the 3-class head).
+    /// The inference weights (`ArchWeights`) as JSON.
     pub weights: PathBuf,
     /// Skipped sources/frames.
     pub skipped: Vec<Skipped>,
 }
 
-fn class_target(y: f32, beta_deg: f64) -> usize {
-    class_of(y, beta_deg)
-}
-
-/// Per-variable gradients in [`Net::vars`] order, flattened.
+/// Per-variable gradients in [`ArchNet::vars`] order, flattened.
 pub type Grads = Vec<Vec<f32>>;
 
 /// What [`grad_step`] returns.
@@ -167,47 +165,56 @@ pub struct StepOutput {
 
 type Part = (f64, Grads, BnStats);
 
+/// The loss targets of a batch's labels for `map`'s head: the regression value, the one-hot
+/// class (β from the head), or the soft bins; `outputs` values per sample.
+pub fn batch_targets(map: &HeadingMap, labels: &[f32]) -> Vec<f32> {
+    match map.head() {
+        Head::Regression { .. } => labels.to_vec(),
+        _ => labels
+            .iter()
+            .flat_map(|&y| map.target(map.heading_of_target(y)))
+            .collect(),
+    }
+}
+
 /// Forward + backward of one batch, split into `threads` micro-batches run in parallel; returns the
-/// batch's mean loss, the summed gradients (in [`Net::vars`] order) and the BN batch statistics.
+/// batch's mean loss, the summed gradients (in [`ArchNet::vars`] order) and the BN batch statistics.
+/// The loss follows the head: MSE on the tanh output (regression), cross-entropy against the
+/// one-hot class (class3) or the Gaussian soft labels (bins).
 pub fn grad_step(
-    net: &Net,
+    net: &ArchNet,
     batch: &Batch,
     threads: usize,
     dropout_seed: u64,
-    beta_deg: f64,
 ) -> Result<StepOutput, TrainError> {
     let n = batch.n;
-    let s = INPUT_SIDE;
-    if batch.c != 3 || batch.h != s || batch.w != s {
+    let g = net.arch().input;
+    let (h, w) = (g.height, g.width);
+    if batch.c != 3 || batch.h != h || batch.w != w {
         return Err(TrainError::Config(format!(
-            "samples are {}x{}x{}, the network needs 3x{s}x{s}",
+            "samples are {}x{}x{}, the network needs 3x{h}x{w}",
             batch.c, batch.h, batch.w
         )));
     }
-    let x = nchw_to_nhwc(&batch.data, n, 3, s, s);
-    let per = s * s * 3;
+    let x = nchw_to_nhwc(&batch.data, n, 3, h, w);
+    let per = h * w * 3;
+    let map = net.arch().heading_map();
+    let outs = map.outputs();
+    let targets = batch_targets(&map, &batch.labels);
     let chunks = threads.clamp(1, n.max(1));
     let size = n.div_ceil(chunks);
     let run = |k: usize| -> Result<Part, TrainError> {
         let (a, b) = (k * size, ((k + 1) * size).min(n));
         let m = b - a;
-        let xt = Tensor::from_slice(&x[a * per..b * per], (m, s, s, 3), &Device::Cpu)?;
+        let xt = Tensor::from_slice(&x[a * per..b * per], (m, h, w, 3), &Device::Cpu)?;
         let (out, stats) =
             net.forward(&xt, true, dropout_seed ^ (k as u64).wrapping_mul(0x9e37))?;
-        let labels = &batch.labels[a..b];
-        let loss = match net.variant.head {
-            Head::Regression => {
-                let t = Tensor::from_slice(labels, (m, 1), &Device::Cpu)?;
-                ((out - t)?.sqr()?.sum_all()? / n as f64)?
-            }
-            Head::Class3 => {
-                let mut onehot = vec![0f32; m * 3];
-                for (i, y) in labels.iter().enumerate() {
-                    onehot[i * 3 + class_target(*y, beta_deg)] = 1.0;
-                }
-                let oh = Tensor::from_vec(onehot, (m, 3), &Device::Cpu)?;
+        let t = Tensor::from_slice(&targets[a * outs..b * outs], (m, outs), &Device::Cpu)?;
+        let loss = match map.head() {
+            Head::Regression { .. } => ((out - t)?.sqr()?.sum_all()? / n as f64)?,
+            Head::Class3 { .. } | Head::Bins { .. } => {
                 let lsm = candle_nn::ops::log_softmax(&out, 1)?;
-                ((lsm * oh)?.sum_all()? / (-(n as f64)))?
+                ((lsm * t)?.sum_all()? / (-(n as f64)))?
             }
         };
         let value = f64::from(loss.to_scalar::<f32>()?);
@@ -261,7 +268,7 @@ pub fn grad_step(
 
 /// Predictions and targets of `net` over batches (inference mode).
 fn evaluate_batches(
-    net: &Net,
+    net: &ArchNet,
     batches: impl Iterator<Item = Batch>,
 ) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
     let mut preds = Vec::new();
@@ -278,7 +285,7 @@ type Evaluated = (Vec<f32>, Vec<f32>, Vec<Skipped>);
 
 /// Loss and predictions of `net` on a stream (inference mode), batch 32.
 fn evaluate_stream(
-    net: &Net,
+    net: &ArchNet,
     mut stream: SampleStream,
     max: usize,
     drone_only: bool,
@@ -287,7 +294,7 @@ fn evaluate_stream(
     let mut preds = Vec::new();
     let mut targets = Vec::new();
     let mut buf = Vec::new();
-    let outs = net.variant.outputs();
+    let outs = net.arch().head.outputs();
     let mut flush = |buf: &mut Vec<crate::dataset::Sample>| -> Result<(), TrainError> {
         if buf.is_empty() {
             return Ok(());
@@ -329,29 +336,43 @@ fn note_skipped(known: &mut Vec<Skipped>, new: &[Skipped], progress: &mut dyn Fn
     }
 }
 
-fn loss_of(head: Head, preds: &[f32], targets: &[f32], beta_deg: f64) -> Option<f64> {
-    if targets.is_empty() {
+/// The loss of predictions (tanh outputs or probabilities, `outputs` per sample) against the
+/// labels, as the training step computes it.
+fn loss_of(map: &HeadingMap, preds: &[f32], labels: &[f32]) -> Option<f64> {
+    if labels.is_empty() {
         return None;
     }
-    let n = targets.len() as f64;
-    Some(match head {
-        Head::Regression => {
+    let n = labels.len() as f64;
+    let targets = batch_targets(map, labels);
+    Some(match map.head() {
+        Head::Regression { .. } => {
             preds
                 .iter()
-                .zip(targets)
+                .zip(&targets)
                 .map(|(p, t)| f64::from(p - t).powi(2))
                 .sum::<f64>()
                 / n
         }
-        Head::Class3 => {
+        Head::Class3 { .. } | Head::Bins { .. } => {
             preds
-                .chunks(3)
-                .zip(targets)
-                .map(|(p, t)| -f64::from(p[class_target(*t, beta_deg)].max(1e-12)).ln())
+                .iter()
+                .zip(&targets)
+                .map(|(p, t)| -f64::from(*t) * f64::from(p.max(1e-12)).ln())
                 .sum::<f64>()
                 / n
         }
     })
+}
+
+/// The normalised heading (`(t - 90) / range`) of each sample's outputs, through the heading map.
+fn decoded_y(map: &HeadingMap, preds: &[f32]) -> Vec<f32> {
+    preds
+        .chunks(map.outputs().max(1))
+        .map(|p| {
+            map.decode(p)
+                .map_or(0.0, |h| map.regression_target(h.heading_deg))
+        })
+        .collect()
 }
 
 /// The commit of the code: `git rev-parse HEAD` in the source tree this binary was built from
@@ -399,12 +420,15 @@ pub fn train(
         )));
     }
     let contract0 = ModelContract::paper_defaults(String::new());
+    cfg.arch.validate()?;
+    let mut arch = cfg.arch.clone();
     let views = if crate::closedloop::views::has_view_sets(&cfg.data) {
         let mut dirs = vec![cfg.data.clone()];
         dirs.extend(cfg.extra_data.iter().cloned());
         Some(super::views::ViewData::load(
             &dirs,
-            contract0.output.degrees_scale as f32,
+            arch.heading_map(),
+            arch.input,
             contract0.input.normalisation,
         )?)
     } else {
@@ -430,12 +454,24 @@ pub fn train(
         Some(_) => None,
         None => Some(Dataset::open(&cfg.data)?),
     };
+    if ds.is_some() {
+        // A 360° dataset makes the paper's square planar views: the network takes those.
+        let g = &cfg.generator;
+        if arch.input.width != arch.input.height {
+            return Err(TrainError::Config(format!(
+                "a 360° dataset makes square views; the network takes {}",
+                arch.input.describe()
+            )));
+        }
+        arch.input = crate::model::arch::InputGeometry::pano(arch.input.width, g.fov_deg);
+    }
     std::fs::create_dir_all(&cfg.out).map_err(|e| TrainError::io(&cfg.out, e))?;
     let ckpt_path = cfg.out.join("checkpoint.json");
 
-    let mut net = Net::init(cfg.variant, cfg.seed)?;
+    let map = arch.heading_map();
+    let mut net = ArchNet::init(&arch, cfg.seed)?;
     let mut ck = Checkpoint {
-        variant: cfg.variant,
+        arch: arch.clone(),
         recipe: r.clone(),
         seed: cfg.seed,
         epochs_done: 0,
@@ -451,11 +487,11 @@ pub fn train(
             std::fs::read_to_string(&ckpt_path).map_err(|e| TrainError::io(&ckpt_path, e))?;
         let old: Checkpoint = serde_json::from_str(&text)
             .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", ckpt_path.display())))?;
-        if old.variant != cfg.variant || old.seed != cfg.seed || old.recipe.name != r.name {
+        if old.arch != arch || old.seed != cfg.seed || old.recipe.name != r.name {
             return Err(TrainError::Checkpoint(format!(
-                "{} is for variant {} seed {} recipe {}, not this run",
+                "{} is for network {} seed {} recipe {}, not this run",
                 ckpt_path.display(),
-                old.variant.name(),
+                old.arch.name,
                 old.seed,
                 old.recipe.name
             )));
@@ -474,6 +510,7 @@ pub fn train(
 
     let mut gen = cfg.generator.clone();
     gen.seed = cfg.seed;
+    gen.out_size = arch.input.width;
     // Batches normalised as the exported contract will tell the flight runtime to.
     gen.norm = contract0.input.normalisation;
     gen.val_fraction = r.val_fraction;
@@ -533,13 +570,13 @@ pub fn train(
                 loss,
                 grads,
                 bn: stats,
-            } = grad_step(&net, &batch, cfg.threads, step_seed, cfg.beta_deg)?;
+            } = grad_step(&net, &batch, cfg.threads, step_seed)?;
             if !loss.is_finite() {
                 return Err(TrainError::Config(format!(
                     "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
                 )));
             }
-            ck.opt.step(&net, &grads, lr)?;
+            ck.opt.step(&net.vars(), &grads, lr)?;
             net.update_bn(&stats);
             loss_sum += loss * batch.n as f64;
             seen += batch.n as u64;
@@ -595,7 +632,7 @@ pub fn train(
             (None, None) => return Err(TrainError::Config("no data".into())),
         };
         note_skipped(&mut ck.skipped, &vskip, progress);
-        let val_loss = loss_of(net.variant.head, &vp, &vt, cfg.beta_deg);
+        let val_loss = loss_of(&map, &vp, &vt);
         let train_loss = loss_sum / seen as f64;
         ck.history.push(EpochRecord {
             epoch,
@@ -618,7 +655,7 @@ pub fn train(
         write_json(&ckpt_path, &ck)?;
         if let Err(e) = crate::plot::write_training_curves(
             &cfg.out.join("curves.png"),
-            &net.variant.name(),
+            &arch.name,
             ck.history
                 .iter()
                 .map(|h| (h.epoch, h.train_loss, h.val_loss)),
@@ -677,23 +714,22 @@ pub fn train(
         };
         note_skipped(&mut ck.skipped, &tskip, progress);
         if !t.is_empty() {
-            match net.variant.head {
-                Head::Regression => {
-                    test = Some(regression_metrics(&p, &t));
-                    test_class3 = Some(class_metrics(&p, &t, cfg.beta_deg));
-                }
-                Head::Class3 => {
+            match map.head() {
+                Head::Class3 { beta_deg } => {
                     let pred_class: Vec<usize> = p
                         .chunks(3)
                         .map(|c| (0..3).max_by(|&a, &b| c[a].total_cmp(&c[b])).unwrap_or(1))
                         .collect();
                     test_class3 = Some(ClassMetrics::from_classes(
                         &pred_class,
-                        &t.iter()
-                            .map(|y| class_of(*y, cfg.beta_deg))
-                            .collect::<Vec<_>>(),
-                        cfg.beta_deg,
+                        &t.iter().map(|y| class_of(*y, beta_deg)).collect::<Vec<_>>(),
+                        beta_deg,
                     ));
+                }
+                Head::Regression { .. } | Head::Bins { .. } => {
+                    let y = decoded_y(&map, &p);
+                    test = Some(regression_metrics(&y, &t));
+                    test_class3 = Some(class_metrics(&y, &t, cfg.beta_deg));
                 }
             }
         }
@@ -702,78 +738,65 @@ pub fn train(
     let weights = net.to_weights()?;
     let weights_path = cfg.out.join("weights.json");
     write_json(&weights_path, &weights)?;
-    let model = if net.variant.head == Head::Regression {
-        let path = cfg.out.join("yaw.onnx");
-        let mut c = ModelContract::paper_defaults(String::new());
-        c.input.normalisation = contract0.input.normalisation;
-        c.trained = true;
-        c.view_fov_deg = views
-            .as_ref()
-            .map_or(gen.fov_deg, |v| f64::from(v.view_fov_deg));
-        c.architecture = Some(format!("trailnet-{}", net.variant.name()));
-        let data = match (&ds, &views) {
-            (Some(ds), _) => format!(
-                "{} ({} sources; generator: {} views/frame, back views {}, back mapping {}, \
-                 frame step {})",
-                cfg.data.display(),
-                ds.sources().len(),
-                gen.views_per_frame,
-                gen.back_views,
-                gen.back_mapping.as_str(),
-                gen.frame_step
-            ),
-            (None, Some(v)) => format!(
-                "view sets at the flight geometry ({:.1}° centre square of the 70° camera, \
-                 visible-target labels): {}{} ({} sets, {} train / {} val / {} test pictures; \
-                 augmentation {:?})",
-                v.view_fov_deg,
-                cfg.data.display(),
-                cfg.extra_data
-                    .iter()
-                    .map(|d| format!(" + {}", d.display()))
-                    .collect::<String>(),
-                v.sets(),
-                v.train.len(),
-                v.val.len(),
-                v.test.len(),
-                cfg.flight_augment
-            ),
-            (None, None) => String::new(),
-        };
-        c.provenance = Provenance {
-            data: Some(data),
-            recipe: Some(format!(
-                "{}; variant {}; {} epochs run{}",
-                r.describe_for(views.is_some()),
-                net.variant.name(),
-                ck.epochs_done,
-                if early_stopped { " (early stop)" } else { "" }
-            )),
-            seed: Some(cfg.seed),
-            commit: git_commit(),
-            created: Some("tello-yaw train".into()),
-        };
-        if let Some((b, _)) = &ck.best {
-            c.metrics.insert("val_loss".into(), *b);
-        }
-        if let Some(m) = &test {
-            m.insert_into(&mut c.metrics, "test_");
-        }
-        if let Some(m) = &test_class3 {
-            c.metrics.insert("test_class3_accuracy".into(), m.accuracy);
-        }
-        write_model(&path, &weights, c)?;
-        Some(path)
-    } else {
-        // The three-class head: ONNX (softmax over left / straight / right) for analysis, with
-        // no flight sidecar; `model check` and `fly` refuse its 1x3 output.
-        let path = cfg.out.join("class3.onnx");
-        let bytes = crate::model::onnx::trailnet_onnx_bytes(&weights)?;
-        std::fs::write(&path, bytes).map_err(|e| TrainError::io(&path, e))?;
-        Some(path)
+    let path = cfg.out.join("yaw.onnx");
+    let mut c = ModelContract::for_arch(&arch, String::new());
+    c.input.normalisation = contract0.input.normalisation;
+    c.trained = true;
+    let data = match (&ds, &views) {
+        (Some(ds), _) => format!(
+            "{} ({} sources; generator: {} views/frame, back views {}, back mapping {}, \
+             frame step {})",
+            cfg.data.display(),
+            ds.sources().len(),
+            gen.views_per_frame,
+            gen.back_views,
+            gen.back_mapping.as_str(),
+            gen.frame_step
+        ),
+        (None, Some(v)) => format!(
+            "view sets at the flight geometry ({}, visible-target labels): {}{} ({} sets, {} \
+             train / {} val / {} test pictures; augmentation {:?})",
+            v.geometry.describe(),
+            cfg.data.display(),
+            cfg.extra_data
+                .iter()
+                .map(|d| format!(" + {}", d.display()))
+                .collect::<String>(),
+            v.sets(),
+            v.train.len(),
+            v.val.len(),
+            v.test.len(),
+            cfg.flight_augment
+        ),
+        (None, None) => String::new(),
     };
+    c.provenance = Provenance {
+        data: Some(data),
+        recipe: Some(format!(
+            "{}; network {}; {} epochs run{}",
+            r.describe_for(views.is_some()),
+            arch.name,
+            ck.epochs_done,
+            if early_stopped { " (early stop)" } else { "" }
+        )),
+        seed: Some(cfg.seed),
+        commit: git_commit(),
+        created: Some("tello-yaw train".into()),
+    };
+    if let Some((b, _)) = &ck.best {
+        c.metrics.insert("val_loss".into(), *b);
+    }
+    if let Some(m) = &test {
+        m.insert_into(&mut c.metrics, "test_");
+    }
+    if let Some(m) = &test_class3 {
+        c.metrics.insert("test_class3_accuracy".into(), m.accuracy);
+    }
+    crate::model::arch_onnx::write_arch_model(&path, &arch, &weights, c)?;
+    let model = Some(path);
     let summary = RunSummary {
-        variant: net.variant.name(),
+        variant: arch.name.clone(),
+        arch: arch.clone(),
         seed: cfg.seed,
         recipe: r.clone(),
         history: ck.history.clone(),

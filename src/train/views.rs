@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use super::TrainError;
 use crate::closedloop::views::{find_view_sets, FlightAugment, ViewSet};
 use crate::dataset::Batch;
+use crate::model::arch::{HeadingMap, InputGeometry};
 use crate::model::contract::Normalisation;
 
 /// All view sets of a run.
@@ -25,19 +26,24 @@ pub struct ViewData {
     pub val: Vec<(usize, usize)>,
     /// See `train`.
     pub test: Vec<(usize, usize)>,
-    /// Degrees per output unit (the contract's `degrees_scale`).
-    pub scale_deg: f32,
+    /// The heading map of the network being trained (labels -> targets).
+    pub map: HeadingMap,
     /// FOV of the pictures.
     pub view_fov_deg: f32,
+    /// The pictures' geometry (every set's, and the network's).
+    pub geometry: InputGeometry,
     /// Input normalisation.
     pub norm: Normalisation,
 }
 
 impl ViewData {
     /// Loads every view set found in `dirs` (each a set or a directory of sets).
+    /// Every set must hold pictures of `geometry` (the network's input): one made for
+    /// another is refused.
     pub fn load(
         dirs: &[PathBuf],
-        scale_deg: f32,
+        map: HeadingMap,
+        geometry: InputGeometry,
         norm: Normalisation,
     ) -> Result<ViewData, TrainError> {
         let mut sets = Vec::new();
@@ -52,6 +58,16 @@ impl ViewData {
             }
             for p in found {
                 let s = ViewSet::load(&p).map_err(|e| TrainError::Config(e.to_string()))?;
+                let g = s.meta.geometry();
+                if !g.same_picture(&geometry) {
+                    return Err(TrainError::Config(format!(
+                        "{}: pictures at {} but the network takes {}; record view sets for it \
+                         with `world record --geometry flight --arch ...`",
+                        p.display(),
+                        g.describe(),
+                        geometry.describe()
+                    )));
+                }
                 names.push(Arc::from(p.display().to_string().as_str()));
                 sets.push(s);
             }
@@ -62,8 +78,9 @@ impl ViewData {
             train: Vec::new(),
             val: Vec::new(),
             test: Vec::new(),
-            scale_deg,
-            view_fov_deg: 0.0,
+            map,
+            view_fov_deg: geometry.view_fov_deg as f32,
+            geometry,
             norm,
         };
         for (i, s) in out.sets.iter().enumerate() {
@@ -73,7 +90,6 @@ impl ViewData {
                 _ => &mut out.train,
             };
             list.extend((0..s.len()).map(|k| (i, k)));
-            out.view_fov_deg = s.meta.view_fov_deg;
         }
         if out.val.is_empty() {
             // No val sets: hold out every tenth train set.
@@ -101,9 +117,10 @@ impl ViewData {
         self.sets.len()
     }
 
-    /// The normalised label of a bearing: `y = -bearing / scale`, clipped to [-1, 1].
+    /// The normalised label of a bearing: the heading `90 - bearing` through the heading
+    /// map's regression target (`(t - 90) / range`, clipped to [-1, 1]).
     pub fn label(&self, bearing_deg: f32) -> f32 {
-        (-bearing_deg / self.scale_deg).clamp(-1.0, 1.0)
+        self.map.regression_target(90.0 - f64::from(bearing_deg))
     }
 
     /// One batch of the given pictures, augmented with `aug` and `rng`.
@@ -117,15 +134,14 @@ impl ViewData {
         let mut labels = Vec::new();
         let mut theta = Vec::new();
         let mut ids = Vec::new();
-        let mut side = 0;
+        let (w, h) = (self.geometry.width, self.geometry.height);
         for &(si, k) in items {
             let set = self.sets.get(si)?;
             let (Some(px), Some(rec)) = (set.picture(k), set.meta.records.get(k)) else {
                 continue;
             };
-            side = set.meta.side;
             let mut img = px.to_vec();
-            let b = aug.apply(&mut img, side, rec.bearing_deg, rng);
+            let b = aug.apply(&mut img, w, rec.bearing_deg, rng);
             for c in 0..3 {
                 data.extend(
                     img.iter()
@@ -136,7 +152,7 @@ impl ViewData {
             }
             let y = self.label(b);
             labels.push(y);
-            theta.push(90.0 + self.scale_deg * y);
+            theta.push(self.map.heading_of_target(y) as f32);
             ids.push(self.names[si].clone());
         }
         if labels.is_empty() {
@@ -145,8 +161,8 @@ impl ViewData {
         Some(Batch {
             n: labels.len(),
             c: 3,
-            h: side,
-            w: side,
+            h,
+            w,
             data,
             labels,
             theta_deg: theta,

@@ -508,9 +508,15 @@ fn render_panel(buf: &mut Buffer, area: Rect, view: &View) {
                 Color::Yellow
             };
             let stale_txt = if stale { " stale" } else { "" };
+            let conf = p
+                .confidence
+                .map_or(String::new(), |c| format!(" p{:.2}", c.clamp(0.0, 1.0)));
             (
                 color,
-                format!("{:>3.0}° y{:+.2} {}ms{stale_txt}", p.degrees, p.y, p.age_ms),
+                format!(
+                    "{:>3.0}° y{:+.2}{conf} {}ms{stale_txt}",
+                    p.degrees, p.y, p.age_ms
+                ),
             )
         }
         None => (Color::DarkGray, "  --".to_string()),
@@ -785,6 +791,7 @@ mod tests {
         v.airborne = true;
         v.picture = Some(gradient(160, 120));
         v.prediction = Some(Prediction {
+            confidence: None,
             y: -0.4,
             degrees: 70.0,
             age_ms: 80,
@@ -819,6 +826,7 @@ mod tests {
         v.link.alarm = Some("no state for 1.8 s".into());
         v.link.timeouts = 4;
         v.prediction = Some(Prediction {
+            confidence: None,
             y: 0.1,
             degrees: 95.0,
             age_ms: 1900,
@@ -988,6 +996,7 @@ mod tests {
     fn out_of_view_prediction_gets_an_edge_arrow() {
         let mut v = auto_with_picture();
         v.prediction = Some(Prediction {
+            confidence: None,
             y: 1.0,
             degrees: 30.0,
             age_ms: 0,

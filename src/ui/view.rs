@@ -176,6 +176,8 @@ pub struct Prediction {
     pub degrees: f32,
     /// Age of the frame the prediction was made on, ms.
     pub age_ms: u32,
+    /// The probability mass behind the heading (softmax heads); none for regression.
+    pub confidence: Option<f32>,
 }
 
 /// Severity of a log line.

@@ -42,6 +42,25 @@ pub struct PipelineConfig {
     pub publish_damaged: bool,
 }
 
+impl PipelineConfig {
+    /// Makes the model picture the input `g` describes: its crop of the 960x720 camera frame,
+    /// area-resized to its width x height.
+    pub fn set_model_input(&mut self, g: &crate::model::arch::InputGeometry) {
+        let (x, y, width, height) = g.camera_region(960, 720);
+        self.model = Target {
+            width: g.width as u32,
+            height: g.height as u32,
+            format: PixelFormat::Rgb24,
+            crop: Some(Rect {
+                x,
+                y,
+                width,
+                height,
+            }),
+        };
+    }
+}
+
 impl Default for PipelineConfig {
     /// 101x101 RGB of the centre 720x720 square, a 160x120 RGB preview, queue of 8, area scaling.
     fn default() -> Self {

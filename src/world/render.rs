@@ -258,21 +258,71 @@ pub fn equirect(w: &World, cam: &Camera, width: usize, height: usize) -> Vec<u8>
     out
 }
 
-/// The perspective camera (`width` x `height`, RGB24, horizontal FOV `hfov_deg`) seen from `cam`.
+/// The perspective camera (`width` x `height`, RGB24, horizontal FOV `hfov_deg`, square
+/// pixels) seen from `cam`.
 pub fn perspective(w: &World, cam: &Camera, width: usize, height: usize, hfov_deg: f32) -> Vec<u8> {
-    let mut out = vec![0u8; width * height * 3];
     let f = (width as f32 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
+    perspective_focal(w, cam, width, height, f, f)
+}
+
+/// A perspective picture with horizontal FOV `hfov_deg` and vertical FOV `vfov_deg` (pixels
+/// are not square when the aspects differ: a squeezed frame).
+pub fn perspective_fov(
+    w: &World,
+    cam: &Camera,
+    width: usize,
+    height: usize,
+    hfov_deg: f32,
+    vfov_deg: f32,
+) -> Vec<u8> {
+    let fx = (width as f32 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
+    let fy = (height as f32 / 2.0) / (vfov_deg.to_radians() / 2.0).tan();
+    perspective_focal(w, cam, width, height, fx, fy)
+}
+
+/// A perspective picture with focal lengths `f` (horizontal) and `fy` (vertical), pixels.
+fn perspective_focal(
+    w: &World,
+    cam: &Camera,
+    width: usize,
+    height: usize,
+    f: f32,
+    fy: f32,
+) -> Vec<u8> {
+    let mut out = vec![0u8; width * height * 3];
+    let squeeze = f / fy;
     let yaw = cam.yaw.to_radians();
     let mut tans = vec![0.0f32; height];
     for i in 0..width {
         let cx = i as f32 - (width as f32 - 1.0) / 2.0;
         let hyp = (cx * cx + f * f).sqrt();
         for (r, t) in tans.iter_mut().enumerate() {
-            *t = -(r as f32 - (height as f32 - 1.0) / 2.0) / hyp;
+            *t = -(r as f32 - (height as f32 - 1.0) / 2.0) * squeeze / hyp;
         }
         shade_column(w, cam, yaw + cx.atan2(f), &tans, &mut out, i * 3, width * 3);
     }
     out
+}
+
+/// The network input a model of geometry `g` gets in flight, rendered directly: the picture
+/// the crop names at `ss` times its size, box-filtered down by `ss` (the area resize of the
+/// flight's video path).
+pub fn input_view(
+    w: &World,
+    cam: &Camera,
+    g: &crate::model::arch::InputGeometry,
+    ss: usize,
+) -> Vec<u8> {
+    let ss = ss.max(1);
+    let big = perspective_fov(
+        w,
+        cam,
+        g.width * ss,
+        g.height * ss,
+        g.view_fov_deg as f32,
+        g.view_vfov_deg() as f32,
+    );
+    downsample(&big, g.width * ss, g.height * ss, ss)
 }
 
 /// Horizontal FOV of the centre square (height x height) of a `cam_w` x `cam_h` camera with

@@ -44,6 +44,7 @@ async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str) -> Flight {
         controller: ControllerConfig::default(),
         arbiter: ArbiterConfig::default(),
         rc_hz: 30.0,
+        steering: Default::default(),
         log_path: Some(log_path.clone()),
         mission: Some(Mission { auto_for }),
         tui: false,

@@ -50,6 +50,7 @@ fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfi
         controller: ControllerConfig::default(),
         arbiter: ArbiterConfig::default(),
         rc_hz: 30.0,
+        steering: Default::default(),
         log_path: log,
         mission: Some(Mission { auto_for }),
         tui: false,

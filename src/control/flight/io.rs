@@ -31,6 +31,9 @@ pub enum Input {
         y: f32,
         /// Heading, degrees (positive = to the right).
         degrees: f32,
+        /// The probability mass behind the heading (softmax heads); none for regression.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        confidence: Option<f32>,
     },
     /// A state line from the drone.
     State {

@@ -9,6 +9,7 @@ fn config(mission: Option<Mission>) -> FlightConfig {
         arbiter: ArbiterConfig::default(),
         rc_hz: 20.0,
         mission,
+        steering: Steering::default(),
     }
 }
 
@@ -80,6 +81,7 @@ impl Rig {
                     arrival_us,
                     y: degrees / 60.0,
                     degrees,
+                    confidence: None,
                 }));
             }
             if self.now >= self.f.next_wake_us() {
