@@ -4,6 +4,8 @@
 //! - [`preprocess`]: camera frame -> 1x3x101x101 NCHW tensor in [-1, 1] (pure).
 //! - [`onnx`]: writes a TrailNet ONNX file from plain weights (`tract_onnx::pb`), the seeded
 //!   untrained model, its golden pair, and a pure-Rust reference forward pass.
+//! - [`arch_onnx`]: the same for any [`arch::Arch`]: its ONNX file, seeded initial weights and
+//!   a reference forward pass.
 //! - [`runtime`]: loads the ONNX file in tract and runs it (the model API); [`rewrites`]: the
 //!   load-time graph rewrites that make it fast; [`ops`]: the custom tract ops they insert. These
 //!   three are the only files that use tract's engine.
@@ -12,6 +14,7 @@
 //! Nothing here panics on any input: every failure is a [`ModelError`].
 
 pub mod arch;
+pub mod arch_onnx;
 pub mod commands;
 pub mod contract;
 mod error;

@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use tract_onnx::pb;
 
+use super::arch::{Arch, ArchWeights, Head, Layer, LayerParams};
 use super::contract::{sha256_hex, ModelContract, Provenance};
 use super::{ModelError, INPUT_LEN, INPUT_SIDE};
 
@@ -276,7 +277,106 @@ impl TrailNetWeights {
     }
 }
 
-fn attr_ints(name: &str, v: &[i64]) -> pb::AttributeProto {
+impl TrailNetWeights {
+    /// The same network as [`ArchWeights`] for [`Arch::trailnet`] without dropout: four
+    /// [`LayerParams::Conv`], one [`LayerParams::Dense`], then the head. For an arch with a
+    /// dropout layer, insert a [`LayerParams::None`] at its index (5).
+    pub fn to_arch_weights(&self) -> ArchWeights {
+        let mut layers: Vec<LayerParams> = (0..4)
+            .map(|i| LayerParams::Conv {
+                weight: self.conv_weight[i].clone(),
+                bias: self.conv_bias[i].clone(),
+            })
+            .collect();
+        layers.push(LayerParams::Dense {
+            weight: self.fc1_weight.clone(),
+            bias: self.fc1_bias.clone(),
+        });
+        ArchWeights {
+            layers,
+            head_weight: self.fc2_weight.clone(),
+            head_bias: self.fc2_bias.clone(),
+        }
+    }
+
+    /// The TrailNet weights of `w` for `arch`, when `arch` is TrailNet as [`trailnet_model`]
+    /// writes it: 101x101 input, four 4x4/32 stride-1 unpadded convolutions with a 2x2 pool
+    /// (batch norm allowed: it is folded), dense 200, optional dropout, all with one
+    /// activation, and a head of 1 (tanh) or 3 (softmax) outputs. Anything else is
+    /// [`ModelError::BadArch`].
+    pub fn from_arch(arch: &Arch, w: &ArchWeights) -> Result<Self, ModelError> {
+        super::arch_onnx::check_weights(arch, w)?;
+        let not = |why: &str| {
+            Err(ModelError::BadArch(format!(
+                "{} is not TrailNet as trailnet_model writes it: {why}",
+                arch.name
+            )))
+        };
+        if arch.input.width != INPUT_SIDE || arch.input.height != INPUT_SIDE {
+            return not("the input is not 101x101");
+        }
+        let act = match arch.layers.first() {
+            Some(Layer::Conv { act, .. }) => *act,
+            _ => return not("the first layer is not a convolution"),
+        };
+        let conv_ok = |l: &Layer| match *l {
+            Layer::Conv {
+                k,
+                maps,
+                stride,
+                pad,
+                pool,
+                act: a,
+                ..
+            } => k == CONV_K && maps == CONV_MAPS && stride == 1 && pad == 0 && pool && a == act,
+            _ => false,
+        };
+        let body_ok = arch.layers.len() >= 5
+            && arch.layers.len() <= 6
+            && arch.layers[..4].iter().all(conv_ok)
+            && matches!(arch.layers[4], Layer::Dense { units: HIDDEN, act: a } if a == act)
+            && arch.layers[5..]
+                .iter()
+                .all(|l| matches!(l, Layer::Dropout { .. }));
+        if !body_ok {
+            return not("the layers differ");
+        }
+        let outputs = arch.head.outputs();
+        let softmax = !matches!(arch.head, Head::Regression { .. });
+        if !((outputs == 1 && !softmax) || (outputs == 3 && softmax)) {
+            return not("the head is neither 1 output through tanh nor 3 through softmax");
+        }
+        let mut conv_weight: [Vec<f32>; 4] = Default::default();
+        let mut conv_bias: [Vec<f32>; 4] = Default::default();
+        let (mut fc1_weight, mut fc1_bias) = (Vec::new(), Vec::new());
+        for (i, p) in w.layers.iter().enumerate().take(5) {
+            match (i, p) {
+                (0..=3, LayerParams::Conv { weight, bias }) => {
+                    conv_weight[i] = weight.clone();
+                    conv_bias[i] = bias.clone();
+                }
+                (4, LayerParams::Dense { weight, bias }) => {
+                    fc1_weight = weight.clone();
+                    fc1_bias = bias.clone();
+                }
+                _ => return not("the parameters do not follow the layers"),
+            }
+        }
+        let t = Self {
+            activation: act,
+            conv_weight,
+            conv_bias,
+            fc1_weight,
+            fc1_bias,
+            fc2_weight: w.head_weight.clone(),
+            fc2_bias: w.head_bias.clone(),
+        };
+        t.validate()?;
+        Ok(t)
+    }
+}
+
+pub(crate) fn attr_ints(name: &str, v: &[i64]) -> pb::AttributeProto {
     pb::AttributeProto {
         name: name.into(),
         r#type: pb::attribute_proto::AttributeType::Ints as i32,
@@ -285,7 +385,7 @@ fn attr_ints(name: &str, v: &[i64]) -> pb::AttributeProto {
     }
 }
 
-fn attr_int(name: &str, v: i64) -> pb::AttributeProto {
+pub(crate) fn attr_int(name: &str, v: i64) -> pb::AttributeProto {
     pb::AttributeProto {
         name: name.into(),
         r#type: pb::attribute_proto::AttributeType::Int as i32,
@@ -294,7 +394,7 @@ fn attr_int(name: &str, v: i64) -> pb::AttributeProto {
     }
 }
 
-fn attr_float(name: &str, v: f32) -> pb::AttributeProto {
+pub(crate) fn attr_float(name: &str, v: f32) -> pb::AttributeProto {
     pb::AttributeProto {
         name: name.into(),
         r#type: pb::attribute_proto::AttributeType::Float as i32,
@@ -303,7 +403,7 @@ fn attr_float(name: &str, v: f32) -> pb::AttributeProto {
     }
 }
 
-fn node(
+pub(crate) fn node(
     op: &str,
     name: &str,
     inputs: &[&str],
@@ -325,7 +425,7 @@ pub(crate) fn tests_value_info(name: &str, shape: &[i64]) -> pb::ValueInfoProto 
     value_info(name, shape)
 }
 
-fn value_info(name: &str, shape: &[i64]) -> pb::ValueInfoProto {
+pub(crate) fn value_info(name: &str, shape: &[i64]) -> pb::ValueInfoProto {
     use pb::tensor_shape_proto::{dimension::Value, Dimension};
     pb::ValueInfoProto {
         name: name.into(),
@@ -348,12 +448,61 @@ fn value_info(name: &str, shape: &[i64]) -> pb::ValueInfoProto {
     }
 }
 
-fn initializer(name: &str, shape: &[usize], data: &[f32]) -> pb::TensorProto {
+pub(crate) fn initializer(name: &str, shape: &[usize], data: &[f32]) -> pb::TensorProto {
     pb::TensorProto {
         name: name.into(),
         dims: shape.iter().map(|&d| d as i64).collect(),
         data_type: pb::tensor_proto::DataType::Float as i32,
         raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ..Default::default()
+    }
+}
+
+/// The node of one hidden activation: `Tanh`, `Relu` or `LeakyRelu` (with its alpha).
+pub(crate) fn activation_node(
+    act: Activation,
+    name: &str,
+    input: &str,
+    output: &str,
+) -> pb::NodeProto {
+    match act {
+        Activation::Tanh => node("Tanh", name, &[input], output, vec![]),
+        Activation::Relu => node("Relu", name, &[input], output, vec![]),
+        Activation::Leaky { alpha } => node(
+            "LeakyRelu",
+            name,
+            &[input],
+            output,
+            vec![attr_float("alpha", alpha)],
+        ),
+    }
+}
+
+/// A whole model around one graph: IR 8, default-domain opset [`OPSET`], one f32 input
+/// [`INPUT_NAME`] and one f32 output [`OUTPUT_NAME`] of the given shapes.
+pub(crate) fn model_proto(
+    graph_name: String,
+    nodes: Vec<pb::NodeProto>,
+    initializers: Vec<pb::TensorProto>,
+    input_shape: &[i64],
+    output_shape: &[i64],
+) -> pb::ModelProto {
+    pb::ModelProto {
+        ir_version: 8,
+        opset_import: vec![pb::OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+        }],
+        producer_name: "tello-yaw".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        graph: Some(pb::GraphProto {
+            name: graph_name,
+            node: nodes,
+            initializer: initializers,
+            input: vec![value_info(INPUT_NAME, input_shape)],
+            output: vec![value_info(OUTPUT_NAME, output_shape)],
+            ..Default::default()
+        }),
         ..Default::default()
     }
 }
@@ -370,18 +519,7 @@ pub fn trailnet_model(w: &TrailNetWeights) -> Result<pb::ModelProto, ModelError>
     w.validate()?;
     let mut nodes = Vec::new();
     let act_node = |nodes: &mut Vec<pb::NodeProto>, name: &str, input: &str, output: &str| {
-        let n = match w.activation {
-            Activation::Tanh => node("Tanh", name, &[input], output, vec![]),
-            Activation::Relu => node("Relu", name, &[input], output, vec![]),
-            Activation::Leaky { alpha } => node(
-                "LeakyRelu",
-                name,
-                &[input],
-                output,
-                vec![attr_float("alpha", alpha)],
-            ),
-        };
-        nodes.push(n);
+        nodes.push(activation_node(w.activation, name, input, output));
     };
     let mut x = INPUT_NAME.to_string();
     for i in 1..=4 {
@@ -452,24 +590,13 @@ pub fn trailnet_model(w: &TrailNetWeights) -> Result<pb::ModelProto, ModelError>
         .zip(w.tensors())
         .map(|((name, shape), data)| initializer(name, shape, data))
         .collect();
-    Ok(pb::ModelProto {
-        ir_version: 8,
-        opset_import: vec![pb::OperatorSetIdProto {
-            domain: String::new(),
-            version: OPSET,
-        }],
-        producer_name: "tello-yaw".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        graph: Some(pb::GraphProto {
-            name: format!("trailnet-{}", w.activation.label()),
-            node: nodes,
-            initializer: initializers,
-            input: vec![value_info(INPUT_NAME, &[1, 3, 101, 101])],
-            output: vec![value_info(OUTPUT_NAME, &[1, outputs as i64])],
-            ..Default::default()
-        }),
-        ..Default::default()
-    })
+    Ok(model_proto(
+        format!("trailnet-{}", w.activation.label()),
+        nodes,
+        initializers,
+        &[1, 3, 101, 101],
+        &[1, outputs as i64],
+    ))
 }
 
 /// The ONNX bytes of [`trailnet_model`].

@@ -2,7 +2,7 @@
 //! other files that import tract).
 //!
 //! [`YawModel::load`] validates the contract, parses the ONNX bytes that were hashed, fixes the
-//! input to 1x3x101x101 f32, declutters, applies the load-time rewrites of [`RuntimeMode::Fast`]
+//! input to the graph's 1x3xHxW f32 (1x3x101x101 for every model the contract accepts today), declutters, applies the load-time rewrites of [`RuntimeMode::Fast`]
 //! (see docs/PERFORMANCE.md, section "Inference"), optimises and builds a single-threaded plan.
 
 use std::path::Path;
@@ -13,7 +13,7 @@ use tract_onnx::prelude::*;
 
 use super::contract::{self, LoadedContract};
 use super::rewrites::apply_rewrites;
-use super::{InputTensor, ModelError, INPUT_LEN, INPUT_SHAPE};
+use super::{InputTensor, ModelError, INPUT_SHAPE};
 
 /// How much of the load-time optimisation to apply.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
@@ -88,6 +88,7 @@ pub struct YawModel {
     contract: LoadedContract,
     mode: RuntimeMode,
     applied: Vec<String>,
+    input_shape: [usize; 4],
 }
 
 impl std::fmt::Debug for YawModel {
@@ -115,23 +116,107 @@ pub struct NodeTiming {
     pub median_us: f64,
 }
 
-/// Runs any TrailNet-shaped ONNX file (1x3x101x101 input) without a contract and returns its
-/// whole output: for analysis exports such as the 3-class head, which `fly` does not accept.
+/// Runs any ONNX file with one `[1, 3, H, W]` f32 input (the shape read from the graph, see
+/// [`graph_input_shape`]) without a contract and returns its whole output: for analysis exports
+/// such as the 3-class head or the bins heads, which `fly` does not accept. tract's stock
+/// optimisation ([`RuntimeMode::Stock`]).
 pub fn run_raw(bytes: &[u8], input: &[f32]) -> Result<Vec<f32>, ModelError> {
-    let plan = decluttered(bytes)?
-        .into_optimized()
-        .map_err(rt)?
-        .into_runnable()
-        .map_err(rt)?;
+    run_raw_with(bytes, input, RuntimeMode::Stock, Rewrites::default()).map(|r| r.output)
+}
+
+/// What [`run_raw_with`] returns.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RawRun {
+    /// The whole output tensor, flattened.
+    pub output: Vec<f32>,
+    /// The rewrites that matched ([`RuntimeMode::Fast`] only), one line each.
+    pub applied: Vec<String>,
+}
+
+/// [`run_raw`] through the plan [`YawModel::load_with`] builds for `mode` and `rewrites` (the
+/// same code), without a contract: how the load-time rewrites are checked on graphs the
+/// contract does not accept yet (other input sizes, several outputs).
+pub fn run_raw_with(
+    bytes: &[u8],
+    input: &[f32],
+    mode: RuntimeMode,
+    rewrites: Rewrites,
+) -> Result<RawRun, ModelError> {
+    let Plan {
+        plan,
+        applied,
+        input_shape,
+    } = build_plan(bytes, mode, rewrites)?;
     let out = plan
-        .run(tvec!(input_tensor(input)?.into_tvalue()))
+        .run(tvec!(input_tensor(input, input_shape)?.into_tvalue()))
         .map_err(rt)?;
     let t = out
         .first()
         .ok_or_else(|| rt("the model produced no output"))?;
-    t.try_as_plain_ram()
+    let output = t
+        .try_as_plain_ram()
         .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
-        .map_err(rt)
+        .map_err(rt)?;
+    Ok(RawRun { output, applied })
+}
+
+/// The input shape of an ONNX graph as `[1, 3, H, W]`: a symbolic batch or channel dimension
+/// reads as 1 or 3, a graph that leaves H or W symbolic gets the paper's 101x101; anything
+/// else that is not `[1, 3, H, W]` is an error.
+pub fn graph_input_shape(bytes: &[u8]) -> Result<[usize; 4], ModelError> {
+    let g = super::onnx::inspect(bytes).map_err(rt)?;
+    let bad = || {
+        ModelError::BadInput(format!(
+            "the graph's input {} has shape {:?}, not [1, 3, H, W]",
+            g.input_name, g.input_shape
+        ))
+    };
+    let [n, c, h, w] = g.input_shape.as_slice() else {
+        return Err(bad());
+    };
+    if !matches!(n, 1 | -1) || !matches!(c, 3 | -1) || *h == 0 || *w == 0 {
+        return Err(bad());
+    }
+    if *h < 0 || *w < 0 {
+        return Ok(INPUT_SHAPE);
+    }
+    let dim = |d: i64| usize::try_from(d).map_err(|_| bad());
+    Ok([1, 3, dim(*h)?, dim(*w)?])
+}
+
+/// What [`build_plan`] makes.
+struct Plan {
+    plan: Arc<TypedRunnableModel>,
+    /// The rewrites applied, one line each.
+    applied: Vec<String>,
+    /// The graph's input shape, as fixed.
+    input_shape: [usize; 4],
+}
+
+/// The plan of `bytes` for `mode`: decluttered with the input fixed to the graph's
+/// `[1, 3, H, W]`, the rewrites of [`RuntimeMode::Fast`], optimised, single-threaded.
+fn build_plan(bytes: &[u8], mode: RuntimeMode, rewrites: Rewrites) -> Result<Plan, ModelError> {
+    let shape = graph_input_shape(bytes)?;
+    let decluttered = decluttered(bytes, shape)?;
+    let (model, applied) = match mode {
+        RuntimeMode::Reference => (decluttered, vec![]),
+        RuntimeMode::Stock => (decluttered.into_optimized().map_err(rt)?, vec![]),
+        RuntimeMode::Fast => {
+            let mut m = decluttered;
+            let applied = apply_rewrites(&mut m, rewrites)?;
+            (m.into_optimized().map_err(rt)?, applied)
+        }
+    };
+    let options = RunOptions {
+        executor: Some(tract_onnx::tract_core::tract_linalg::multithread::Executor::SingleThread),
+        ..Default::default()
+    };
+    let plan = model.into_runnable_with_options(&options).map_err(rt)?;
+    Ok(Plan {
+        plan,
+        applied,
+        input_shape: shape,
+    })
 }
 
 impl YawModel {
@@ -147,23 +232,11 @@ impl YawModel {
         rewrites: Rewrites,
     ) -> Result<Self, ModelError> {
         let (bytes, contract) = contract::load(path)?;
-        let decluttered = decluttered(&bytes)?;
-        let (model, applied) = match mode {
-            RuntimeMode::Reference => (decluttered, vec![]),
-            RuntimeMode::Stock => (decluttered.into_optimized().map_err(rt)?, vec![]),
-            RuntimeMode::Fast => {
-                let mut m = decluttered;
-                let applied = apply_rewrites(&mut m, rewrites)?;
-                (m.into_optimized().map_err(rt)?, applied)
-            }
-        };
-        let options = RunOptions {
-            executor: Some(
-                tract_onnx::tract_core::tract_linalg::multithread::Executor::SingleThread,
-            ),
-            ..Default::default()
-        };
-        let plan = model.into_runnable_with_options(&options).map_err(rt)?;
+        let Plan {
+            plan,
+            applied,
+            input_shape,
+        } = build_plan(&bytes, mode, rewrites)?;
         let state = TypedSimpleState::new(&plan).map_err(rt)?;
         Ok(Self {
             plan,
@@ -171,6 +244,7 @@ impl YawModel {
             contract,
             mode,
             applied,
+            input_shape,
         })
     }
 
@@ -199,9 +273,9 @@ impl YawModel {
             .collect()
     }
 
-    /// One forward pass on a 1x3x101x101 NCHW tensor.
+    /// One forward pass on a 1x3x101x101 NCHW tensor (the graph's input shape).
     pub fn predict(&mut self, input: &[f32]) -> Result<Prediction, ModelError> {
-        let t = input_tensor(input)?;
+        let t = input_tensor(input, self.input_shape)?;
         let out = self.state.run(tvec!(t.into_tvalue())).map_err(rt)?;
         let y_raw = first_f32(&out)?;
         Ok(self.interpret(y_raw))
@@ -227,7 +301,7 @@ impl YawModel {
 
     /// Median time per plan node over `runs` passes on `input` (after one warm-up).
     pub fn profile(&mut self, input: &[f32], runs: usize) -> Result<Vec<NodeTiming>, ModelError> {
-        let t = input_tensor(input)?.into_tvalue();
+        let t = input_tensor(input, self.input_shape)?.into_tvalue();
         let n = self.plan.model().nodes.len();
         let mut samples: Vec<Vec<f64>> = vec![Vec::new(); n];
         for r in 0..runs.max(1) + 1 {
@@ -263,10 +337,15 @@ impl YawModel {
     }
 }
 
-fn input_tensor(input: &[f32]) -> Result<Tensor, ModelError> {
-    if input.len() != INPUT_LEN {
+fn input_tensor(input: &[f32], shape: [usize; 4]) -> Result<Tensor, ModelError> {
+    let len: usize = shape.iter().product();
+    if input.len() != len {
         return Err(ModelError::BadInput(format!(
-            "input tensor needs {INPUT_LEN} values (1x3x101x101), got {}",
+            "input tensor needs {len} values ({}x{}x{}x{}), got {}",
+            shape[0],
+            shape[1],
+            shape[2],
+            shape[3],
             input.len()
         )));
     }
@@ -275,7 +354,7 @@ fn input_tensor(input: &[f32]) -> Result<Tensor, ModelError> {
             "input value {i} is not finite"
         )));
     }
-    Tensor::from_shape::<f32>(&INPUT_SHAPE, input).map_err(rt)
+    Tensor::from_shape::<f32>(&shape, input).map_err(rt)
 }
 
 fn first_f32(out: &TVec<TValue>) -> Result<f32, ModelError> {
@@ -293,12 +372,12 @@ fn first_f32(out: &TVec<TValue>) -> Result<f32, ModelError> {
     Ok(v)
 }
 
-/// Parses ONNX bytes into a decluttered typed model with the input fixed to 1x3x101x101 f32.
-fn decluttered(bytes: &[u8]) -> Result<TypedModel, ModelError> {
+/// Parses ONNX bytes into a decluttered typed model with the input fixed to `shape` f32.
+fn decluttered(bytes: &[u8], shape: [usize; 4]) -> Result<TypedModel, ModelError> {
     let mut read = bytes;
     tract_onnx::onnx()
         .model_for_read(&mut read)
-        .and_then(|m| m.with_input_fact(0, f32::fact(INPUT_SHAPE).into()))
+        .and_then(|m| m.with_input_fact(0, f32::fact(shape).into()))
         .and_then(|m| m.into_typed())
         .and_then(|m| m.into_decluttered())
         .map_err(rt)
@@ -308,6 +387,7 @@ fn decluttered(bytes: &[u8]) -> Result<TypedModel, ModelError> {
 pub(crate) mod tests {
     use super::*;
     use crate::model::onnx::{self, Activation, GoldenPair, TrailNetWeights};
+    use crate::model::INPUT_LEN;
     use rand::{Rng, SeedableRng};
     use std::path::PathBuf;
 
