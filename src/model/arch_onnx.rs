@@ -624,8 +624,8 @@ mod tests {
         }
     }
 
-    /// Every parameter times `k` (Giusti's U(-0.05, 0.05) leaves TrailNet's output nearly
-    /// constant; x3 as the runtime's tests do, so that every layer matters).
+    /// Every parameter times `k` (Giusti's U(-0.05, 0.05) leaves a tanh TrailNet's output
+    /// nearly constant: widened so that every layer matters).
     fn scale(w: &mut ArchWeights, k: f32) {
         for p in &mut w.layers {
             if let LayerParams::Conv { weight, bias } | LayerParams::Dense { weight, bias } = p {
@@ -710,11 +710,10 @@ mod tests {
         v
     }
 
-    fn check_against_reference(
-        arch: &Arch,
-        w: &ArchWeights,
-        run: &dyn Fn(&[u8], &[f32]) -> Vec<f32>,
-    ) {
+    /// Runs ONNX bytes on one input, returning the whole output.
+    type Runner<'a> = &'a dyn Fn(&[u8], &[f32]) -> Vec<f32>;
+
+    fn check_against_reference(arch: &Arch, w: &ArchWeights, run: Runner<'_>) {
         let bytes = arch_onnx_bytes(arch, w).unwrap();
         let g = onnx::inspect(&bytes).unwrap();
         let [_, _, h, wd] = arch.input_shape();
@@ -757,7 +756,15 @@ mod tests {
             let mut w = seeded_weights(arch, 40 + i as u64).unwrap();
             match arch.init {
                 Init::He => jitter_biases(&mut w, i as u64),
-                Init::Giusti => scale(&mut w, 3.0),
+                // x3 for tanh; the ReLUs grow through the layers, x1.5 keeps the tanh head
+                // out of saturation.
+                Init::Giusti => match arch.layers[0] {
+                    Layer::Conv {
+                        act: Activation::Tanh,
+                        ..
+                    } => scale(&mut w, 3.0),
+                    _ => scale(&mut w, 1.5),
+                },
             }
             // The initializers hold every parameter but batch norm's (folded away).
             let bn: usize = arch
