@@ -627,9 +627,12 @@ pub(crate) mod tests {
     #[test]
     fn prediction_follows_the_contract() {
         let m = YawModel::load(&shipped()).unwrap();
-        let p = m.interpret(-0.5);
+        let p = m.interpret(&[-0.5]).unwrap();
         assert_eq!((p.degrees, p.yaw_error_deg), (60.0, 30.0)); // way out right: turn clockwise
-        let p = m.interpret(1.7);
+        let p = m.interpret(&[1.7]).unwrap();
         assert_eq!((p.y, p.degrees, p.yaw_error_deg), (1.0, 150.0, -60.0));
+        assert_eq!(p.confidence, None, "a regression head gives no confidence");
+        assert!(m.interpret(&[0.1, 0.2]).is_err(), "wrong number of outputs");
+        assert!(m.interpret(&[f32::NAN]).is_err());
     }
 }

@@ -152,8 +152,9 @@ mod tests {
 
     #[test]
     fn bench_measures_real_steps_and_rejects_zero() {
+        let leaky = || Arch::preset("leaky0.05").unwrap();
         let r = bench_train(&TrainBenchConfig {
-            variant: "leaky0.05".into(),
+            arch: leaky(),
             batch: 2,
             threads: 2,
             steps: 2,
@@ -164,19 +165,23 @@ mod tests {
         assert!(bench_train(&TrainBenchConfig {
             steps: 0,
             ..TrainBenchConfig {
-                variant: "leaky0.05".into(),
+                arch: leaky(),
                 batch: 2,
                 threads: 1,
                 steps: 1
             }
         })
         .is_err());
-        assert!(bench_train(&TrainBenchConfig {
-            variant: "nope".into(),
+        // Any description trains: the small network on a non-square full frame.
+        let mut small = Arch::preset("small-bins-full-frame").unwrap();
+        small.input = crate::model::arch::InputGeometry::full_frame(64, 48);
+        let r = bench_train(&TrainBenchConfig {
+            arch: small,
             batch: 2,
             threads: 1,
-            steps: 1
+            steps: 1,
         })
-        .is_err());
+        .unwrap();
+        assert_eq!(r.arch.input.width, 64);
     }
 }

@@ -1103,6 +1103,7 @@ mod tests {
                             y: degrees,
                             degrees,
                             age_ms,
+                            confidence: None,
                         }),
                         rc,
                         view_fov_deg: fov,
