@@ -286,6 +286,11 @@ impl Shape {
     }
 }
 
+/// Whether a bins head's parameters are sane (3 <= n <= 361, 0 < range <= 180, sigma > 0).
+fn bins_ok(n: usize, range_deg: f64, sigma_deg: f64) -> bool {
+    (3..=361).contains(&n) && range_deg > 0.0 && range_deg <= 180.0 && sigma_deg > 0.0
+}
+
 /// The paper's TrailNet variant names (`--variant`).
 pub const PAPER_VARIANTS: [&str; 9] = [
     "tanh",
@@ -549,7 +554,7 @@ impl Arch {
                 n,
                 range_deg,
                 sigma_deg,
-            } if n < 3 || n > 361 || !(range_deg > 0.0 && range_deg <= 180.0) || !(sigma_deg > 0.0) => {
+            } if !bins_ok(n, range_deg, sigma_deg) => {
                 Err(ModelError::BadArch(format!(
                     "bins n {n} range {range_deg}° sigma {sigma_deg}° (3 <= n <= 361, 0 < range <= 180, sigma > 0)"
                 )))

@@ -7,6 +7,7 @@
 //! Data comes from [`crate::dataset::SampleStream`] (a manifest directory); metrics from
 //! [`crate::eval`]. See `docs/TRAINING.md`.
 
+pub mod arch_net;
 pub mod bench;
 pub mod net;
 pub mod ops;

@@ -1,10 +1,11 @@
 //! Custom candle ops (through candle's public `CustomOp1`/`CustomOp2` API) that make TrailNet
 //! training fast on a CPU, all channels-last (NHWC):
 //!
-//! * [`Im2Col`]: the 4x4 patches of an NHWC image as rows of a matrix, so that a convolution is one
-//!   matmul with a `[k·k·c_in, c_out]` weight (column order `(ky, kx, c)`); its backward is
-//!   [`Col2Im`]. When the input is not a variable (conv1 on the image) candle never calls the
-//!   backward, so the image gradient is skipped for free.
+//! * [`Im2Col`]: the k x k patches of an NHWC image (any [`ConvGeom`]: kernel, stride, zero
+//!   padding) as rows of a matrix, so that a convolution is one matmul with a `[k·k·c_in, c_out]`
+//!   weight (column order `(ky, kx, c)`); its backward is [`Col2Im`]. When the input is not a
+//!   variable (conv1 on the image) candle never calls the backward, so the image gradient is
+//!   skipped for free. Stride 1 without padding (TrailNet) keeps its own copy loops.
 //! * [`PoolAct`]: a fused 2x2/2 max-pool + activation (`act(max(x))`, which equals
 //!   `max(act(x))` for the monotone activations used here); its backward is [`PoolActBwd`].
 //!
@@ -86,30 +87,123 @@ fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     }
 }
 
-/// NHWC image -> `[n·oh·ow, k·k·c]` patch matrix (valid convolution, stride 1).
-#[derive(Debug, Clone, Copy)]
-pub struct Im2Col {
+/// Geometry of a convolution: square kernel side, stride, zero padding on every side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ConvGeom {
     /// Kernel side.
     pub k: usize,
+    /// Stride (both directions).
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
 }
 
-/// Patch matrix of an NHWC image, with a trailing column of ones when `ones` (the bias).
-fn im2col(x: &[f32], [n, h, w, c]: [usize; 4], k: usize, ones: bool) -> Vec<f32> {
-    let (oh, ow) = (h + 1 - k, w + 1 - k);
+impl ConvGeom {
+    /// A geometry.
+    pub fn new(k: usize, stride: usize, pad: usize) -> Self {
+        Self { k, stride, pad }
+    }
+
+    /// A valid (unpadded) stride-1 convolution with kernel side `k` (TrailNet's).
+    pub fn valid(k: usize) -> Self {
+        Self::new(k, 1, 0)
+    }
+
+    /// Output height and width for an `h` x `w` input; `None` when the kernel does not fit the
+    /// padded input (or k or the stride is 0).
+    pub fn out(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let (hp, wp) = (h + 2 * self.pad, w + 2 * self.pad);
+        if self.k == 0 || self.stride == 0 || hp < self.k || wp < self.k || h == 0 || w == 0 {
+            return None;
+        }
+        Some((
+            (hp - self.k) / self.stride + 1,
+            (wp - self.k) / self.stride + 1,
+        ))
+    }
+
+    /// Stride 1 and no padding: every patch row is a contiguous run of the image.
+    fn is_dense(&self) -> bool {
+        self.stride == 1 && self.pad == 0
+    }
+
+    /// The kernel columns `[lo, hi)` of a window whose left edge is at padded column `x0` that
+    /// fall inside an image `w` wide (the rest read zero padding).
+    #[inline]
+    fn cols_inside(&self, x0: usize, w: usize) -> (usize, usize) {
+        let lo = self.pad.saturating_sub(x0).min(self.k);
+        let hi = (w + self.pad).saturating_sub(x0).min(self.k).max(lo);
+        (lo, hi)
+    }
+
+    fn out_or_err(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        self.out(h, w).ok_or_else(|| {
+            candle_core::Error::Msg(format!(
+                "conv: a {k}x{k} kernel (stride {s}, pad {p}) does not fit {h}x{w}",
+                k = self.k,
+                s = self.stride,
+                p = self.pad
+            ))
+        })
+    }
+}
+
+/// NHWC image -> `[n·oh·ow, k·k·c]` patch matrix (zero padding, any stride).
+#[derive(Debug, Clone, Copy)]
+pub struct Im2Col {
+    /// The convolution's geometry.
+    pub geom: ConvGeom,
+}
+
+/// Patch matrix of an NHWC image, with a trailing column of ones when `ones` (the bias). The
+/// caller has checked that the geometry fits (`ConvGeom::out`).
+fn im2col(x: &[f32], [n, h, w, c]: [usize; 4], g: ConvGeom, ones: bool) -> Vec<f32> {
+    let (oh, ow) = g.out(h, w).unwrap_or((0, 0));
+    let k = g.k;
     let kc = k * c;
     let width = k * kc + usize::from(ones);
     // Filled row by row (no zero-fill first: every element is written once).
     let mut out = Vec::with_capacity(n * oh * ow * width);
-    for r in 0..n * oh * ow {
-        let b = r / (oh * ow);
-        let oy = (r / ow) % oh;
-        let ox = r % ow;
-        for ky in 0..k {
-            let src = ((b * h + oy + ky) * w + ox) * c;
-            out.extend_from_slice(&x[src..src + kc]);
+    if g.is_dense() {
+        for r in 0..n * oh * ow {
+            let b = r / (oh * ow);
+            let oy = (r / ow) % oh;
+            let ox = r % ow;
+            for ky in 0..k {
+                let src = ((b * h + oy + ky) * w + ox) * c;
+                out.extend_from_slice(&x[src..src + kc]);
+            }
+            if ones {
+                out.push(1.0);
+            }
         }
-        if ones {
-            out.push(1.0);
+        return out;
+    }
+    let (s, p) = (g.stride, g.pad);
+    for b in 0..n {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let x0 = ox * s;
+                // Consecutive kernel columns read consecutive image columns whatever the stride:
+                // each kernel row is zeros, one contiguous run of the image, zeros.
+                let (lo, hi) = g.cols_inside(x0, w);
+                for ky in 0..k {
+                    let y = oy * s + ky;
+                    if y < p || y >= h + p {
+                        out.resize(out.len() + kc, 0.0);
+                        continue;
+                    }
+                    out.resize(out.len() + lo * c, 0.0);
+                    if hi > lo {
+                        let src = ((b * h + y - p) * w + x0 + lo - p) * c;
+                        out.extend_from_slice(&x[src..src + (hi - lo) * c]);
+                    }
+                    out.resize(out.len() + (k - hi) * c, 0.0);
+                }
+                if ones {
+                    out.push(1.0);
+                }
+            }
         }
     }
     out
@@ -123,31 +217,33 @@ impl CustomOp1 for Im2Col {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (n, h, w, c) = l.shape().dims4()?;
         let x = f32_slice(s, l)?;
-        let k = self.k;
-        if h < k || w < k {
-            return Err(candle_core::Error::Msg(
-                "im2col: image smaller than kernel".into(),
-            ));
-        }
-        let (oh, ow) = (h - k + 1, w - k + 1);
-        let out = im2col(x, [n, h, w, c], k, false);
-        Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, k * k * c))))
+        let g = self.geom;
+        let (oh, ow) = g.out_or_err(h, w)?;
+        let out = im2col(x, [n, h, w, c], g, false);
+        Ok((
+            CpuStorage::F32(out),
+            Shape::from((n * oh * ow, g.k * g.k * c)),
+        ))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let (_, h, w, c) = arg.dims4()?;
-        let g = grad
-            .contiguous()?
-            .apply_op1_no_bwd(&Col2Im { k: self.k, h, w, c })?;
+        let g = grad.contiguous()?.apply_op1_no_bwd(&Col2Im {
+            geom: self.geom,
+            h,
+            w,
+            c,
+        })?;
         Ok(Some(g))
     }
 }
 
-/// The adjoint of [`Im2Col`]: sums patch-matrix gradients back into an NHWC image.
+/// The adjoint of [`Im2Col`]: sums patch-matrix gradients back into an NHWC image (what fell on
+/// the padding is dropped).
 #[derive(Debug, Clone, Copy)]
 pub struct Col2Im {
-    /// Kernel side.
-    pub k: usize,
+    /// The convolution's geometry.
+    pub geom: ConvGeom,
     /// Image height.
     pub h: usize,
     /// Image width.
@@ -164,9 +260,9 @@ impl CustomOp1 for Col2Im {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (m, kkc) = l.shape().dims2()?;
         let g = f32_slice(s, l)?;
-        let Col2Im { k, h, w, c } = *self;
-        let (oh, ow, kc) = (h + 1 - k, w + 1 - k, k * c);
-        if kkc != k * kc || m % (oh * ow) != 0 {
+        let Col2Im { geom, h, w, c } = *self;
+        let (oh, ow) = geom.out_or_err(h, w)?;
+        if kkc != geom.k * geom.k * c || m % (oh * ow) != 0 {
             return Err(candle_core::Error::Msg("col2im: bad shape".into()));
         }
         let n = m / (oh * ow);
@@ -177,22 +273,48 @@ impl CustomOp1 for Col2Im {
 
 /// Sum the rows of a patch-matrix gradient (`row_len` floats per row, the first `k·k·c` used)
 /// back into an NHWC image.
-fn col2im(g: &[f32], row_len: usize, Col2Im { k, h, w, c }: Col2Im) -> Vec<f32> {
-    let (oh, ow, kc) = (h + 1 - k, w + 1 - k, k * c);
+fn col2im(g: &[f32], row_len: usize, Col2Im { geom, h, w, c }: Col2Im) -> Vec<f32> {
+    let (oh, ow) = geom.out(h, w).unwrap_or((1, 1));
+    let k = geom.k;
+    let kc = k * c;
     let n = g.len() / row_len / (oh * ow);
     let mut out = vec![0f32; n * h * w * c];
+    let add = |dst: &mut [f32], src: &[f32]| {
+        for (o, v) in dst.iter_mut().zip(src) {
+            *o += v;
+        }
+    };
+    if geom.is_dense() {
+        for (r, row) in g.chunks_exact(row_len).enumerate() {
+            let b = r / (oh * ow);
+            let oy = (r / ow) % oh;
+            let ox = r % ow;
+            for ky in 0..k {
+                let dst = ((b * h + oy + ky) * w + ox) * c;
+                add(&mut out[dst..dst + kc], &row[ky * kc..(ky + 1) * kc]);
+            }
+        }
+        return out;
+    }
+    let (s, p) = (geom.stride, geom.pad);
     for (r, row) in g.chunks_exact(row_len).enumerate() {
         let b = r / (oh * ow);
         let oy = (r / ow) % oh;
-        let ox = r % ow;
+        let x0 = (r % ow) * s;
+        let (lo, hi) = geom.cols_inside(x0, w);
+        if hi == lo {
+            continue;
+        }
         for ky in 0..k {
-            let dst = ((b * h + oy + ky) * w + ox) * c;
-            for (o, v) in out[dst..dst + kc]
-                .iter_mut()
-                .zip(&row[ky * kc..(ky + 1) * kc])
-            {
-                *o += v;
+            let y = oy * s + ky;
+            if y < p || y >= h + p {
+                continue;
             }
+            let dst = ((b * h + y - p) * w + x0 + lo - p) * c;
+            add(
+                &mut out[dst..dst + (hi - lo) * c],
+                &row[ky * kc + lo * c..ky * kc + hi * c],
+            );
         }
     }
     out
@@ -289,14 +411,14 @@ fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
     Ok(out)
 }
 
-/// A whole valid convolution as one op: `(x NHWC, w [k·k·c_in, c_out], b [c_out]) -> y NHWC`,
+/// A whole convolution (any [`ConvGeom`]) as one op: `(x NHWC, w [k·k·c_in, c_out], b [c_out]) -> y NHWC`,
 /// computed as im2col (with a ones column for the bias) + one matmul. The backward computes
 /// `dW, db = colsᵀ·dY` and, only when `input_grad`, `dX = col2im(dY·Wᵀ)`: nothing is spent on
 /// the image gradient of conv1 (candle's own matmul backward would always build it).
 #[derive(Debug, Default)]
 pub struct ConvOp {
-    /// Kernel side.
-    pub k: usize,
+    /// Kernel, stride, padding.
+    pub geom: ConvGeom,
     /// Compute the input gradient.
     pub input_grad: bool,
     /// The forward pass's patch matrix, kept for the backward pass (taken by it).
@@ -304,10 +426,15 @@ pub struct ConvOp {
 }
 
 impl ConvOp {
-    /// A convolution with kernel side `k`.
+    /// A valid stride-1 convolution with kernel side `k`.
     pub fn new(k: usize, input_grad: bool) -> Self {
+        Self::with_geom(ConvGeom::valid(k), input_grad)
+    }
+
+    /// A convolution of any geometry.
+    pub fn with_geom(geom: ConvGeom, input_grad: bool) -> Self {
         Self {
-            k,
+            geom,
             input_grad,
             cols: std::sync::Mutex::new(None),
         }
@@ -328,9 +455,7 @@ impl CustomOp3 for ConvOp {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let ([n, h, w, c], co) = conv_dims(self.k, l1, l2, l3)?;
-        let k = self.k;
-        let (oh, ow) = (h + 1 - k, w + 1 - k);
+        let ([n, h, w, c], co, [oh, ow]) = conv_dims(self.geom, l1, l2, l3)?;
         let out = self.forward(
             f32_slice(s1, l1)?,
             [n, h, w, c],
@@ -364,11 +489,12 @@ impl ConvOp {
         wt: &[f32],
         b: &[f32],
     ) -> Result<Vec<f32>> {
-        let k = self.k;
+        let g = self.geom;
         let co = b.len();
-        let kkc = k * k * c;
-        let m = n * (h + 1 - k) * (w + 1 - k);
-        let cols = im2col(x, [n, h, w, c], k, true);
+        let kkc = g.k * g.k * c;
+        let (oh, ow) = g.out_or_err(h, w)?;
+        let m = n * oh * ow;
+        let cols = im2col(x, [n, h, w, c], g, true);
         let mut wa = Vec::with_capacity((kkc + 1) * co);
         wa.extend_from_slice(wt);
         wa.extend_from_slice(b);
@@ -388,8 +514,9 @@ impl ConvOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, h, wd, c) = x.dims4()?;
         let (kkc, co) = w.dims2()?;
-        let k = self.k;
-        let m = n * (h + 1 - k) * (wd + 1 - k);
+        let geom = self.geom;
+        let (oh, ow) = geom.out_or_err(h, wd)?;
+        let m = n * oh * ow;
         if g.len() != m * co {
             return Err(candle_core::Error::Msg(
                 "conv backward: bad grad shape".into(),
@@ -400,7 +527,7 @@ impl ConvOp {
             Some(c) if c.len() == m * (kkc + 1) => c,
             _ => {
                 let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-                im2col(&xv, [n, h, wd, c], k, true)
+                im2col(&xv, [n, h, wd, c], geom, true)
             }
         };
         let dev = Device::Cpu;
@@ -414,7 +541,7 @@ impl ConvOp {
             // dX = col2im(dY · Wᵀ).
             let wv = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
             let gc = matmul(Mat::rows(g, m, co), Mat::rows(&wv, kkc, co).t())?;
-            let img = col2im(&gc, kkc, Col2Im { k, h, w: wd, c });
+            let img = col2im(&gc, kkc, Col2Im { geom, h, w: wd, c });
             Some(Tensor::from_vec(img, (n, h, wd, c), &dev)?)
         } else {
             None
@@ -423,14 +550,21 @@ impl ConvOp {
     }
 }
 
-/// `(NHWC input dims, output channels)` of a convolution's three operands, checked.
-fn conv_dims(k: usize, x: &Layout, w: &Layout, b: &Layout) -> Result<([usize; 4], usize)> {
+/// `(NHWC input dims, output channels, output height and width)` of a convolution's three
+/// operands, checked.
+fn conv_dims(
+    g: ConvGeom,
+    x: &Layout,
+    w: &Layout,
+    b: &Layout,
+) -> Result<([usize; 4], usize, [usize; 2])> {
     let (n, h, wd, c) = x.shape().dims4()?;
     let (kkc, co) = w.shape().dims2()?;
-    if kkc != k * k * c || b.shape().elem_count() != co || h < k || wd < k {
+    let (oh, ow) = g.out_or_err(h, wd)?;
+    if kkc != g.k * g.k * c || b.shape().elem_count() != co {
         return Err(candle_core::Error::Msg("conv: bad shapes".into()));
     }
-    Ok(([n, h, wd, c], co))
+    Ok(([n, h, wd, c], co, [oh, ow]))
 }
 
 /// The f32 data of a CPU tensor's storage (contiguous layouts only).
@@ -469,12 +603,10 @@ impl CustomOp3 for ConvPoolAct {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let ([n, h, w, c], co) = conv_dims(self.conv.k, l1, l2, l3)?;
-        let k = self.conv.k;
+        let ([n, h, w, c], co, [oh, ow]) = conv_dims(self.conv.geom, l1, l2, l3)?;
         let act = self
             .act
             .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
-        let (oh, ow) = (h + 1 - k, w + 1 - k);
         let y = self.conv.forward(
             f32_slice(s1, l1)?,
             [n, h, w, c],
@@ -498,11 +630,10 @@ impl CustomOp3 for ConvPoolAct {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, h, wd, _) = x.dims4()?;
         let co = w.dim(1)?;
-        let k = self.conv.k;
         let act = self
             .act
             .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
-        let (oh, ow) = (h + 1 - k, wd + 1 - k);
+        let (oh, ow) = self.conv.geom.out_or_err(h, wd)?;
         let y = self
             .y
             .lock()
@@ -523,7 +654,7 @@ impl CustomOp3 for ConvPoolAct {
     }
 }
 
-/// [`ConvPoolAct`] as a tensor op: `act(maxpool2(conv(x)))`, NHWC.
+/// [`ConvPoolAct`] as a tensor op: `act(maxpool2(conv(x)))`, NHWC, valid stride-1 `k` x `k`.
 pub fn conv_pool_act(
     x: &Tensor,
     w: &Tensor,
@@ -532,8 +663,20 @@ pub fn conv_pool_act(
     input_grad: bool,
     act: Act,
 ) -> Result<Tensor> {
+    conv_pool_act_with(x, w, b, ConvGeom::valid(k), input_grad, act)
+}
+
+/// [`ConvPoolAct`] as a tensor op for any geometry.
+pub fn conv_pool_act_with(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    geom: ConvGeom,
+    input_grad: bool,
+    act: Act,
+) -> Result<Tensor> {
     let op = ConvPoolAct {
-        conv: ConvOp::new(k, input_grad),
+        conv: ConvOp::with_geom(geom, input_grad),
         act: Some(act),
         y: std::sync::Mutex::new(None),
     };
@@ -683,9 +826,9 @@ fn pool_bwd(
     }
 }
 
-/// A valid 4x4 convolution on NHWC `x` with a `[k·k·c_in, c_out]` weight and `[c_out]` bias,
-/// returned as the `[n·oh·ow, c_out]` matrix (rows in NHW order) plus `(n, oh, ow)`.
-/// `input_grad: false` skips the input gradient (conv1 on the image).
+/// A valid stride-1 `k` x `k` convolution on NHWC `x` with a `[k·k·c_in, c_out]` weight and
+/// `[c_out]` bias, returned as the `[n·oh·ow, c_out]` matrix (rows in NHW order) plus
+/// `(n, oh, ow)`. `input_grad: false` skips the input gradient (conv1 on the image).
 pub fn conv_rows(
     x: &Tensor,
     w: &Tensor,
@@ -693,12 +836,23 @@ pub fn conv_rows(
     k: usize,
     input_grad: bool,
 ) -> Result<(Tensor, [usize; 3])> {
+    conv_rows_with(x, w, b, ConvGeom::valid(k), input_grad)
+}
+
+/// [`conv_rows`] for any geometry (kernel, stride, zero padding).
+pub fn conv_rows_with(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    geom: ConvGeom,
+    input_grad: bool,
+) -> Result<(Tensor, [usize; 3])> {
     let (n, h, wd, _) = x.dims4()?;
     let co = w.dim(1)?;
+    let (oh, ow) = geom.out_or_err(h, wd)?;
     let y = x
         .contiguous()?
-        .apply_op3(w, b, ConvOp::new(k, input_grad))?;
-    let (oh, ow) = (h + 1 - k, wd + 1 - k);
+        .apply_op3(w, b, ConvOp::with_geom(geom, input_grad))?;
     Ok((y.reshape((n * oh * ow, co))?, [n, oh, ow]))
 }
 
@@ -731,91 +885,179 @@ mod tests {
             / scale
     }
 
-    /// Custom conv + fused pool/act against stock candle (NCHW conv2d, max_pool2d, activation):
-    /// forward values and the gradients w.r.t. input, weight and bias.
+    /// `[k·k·c_in, c_out]` (rows `(ky, kx, c)`) from an OIHW weight tensor.
+    fn oihw_to_rows(w: &Tensor) -> Tensor {
+        let (co, c, k, _) = w.dims4().unwrap();
+        w.permute((2, 3, 1, 0))
+            .unwrap()
+            .reshape((k * k * c, co))
+            .unwrap()
+    }
+
+    fn grads3(loss: &Tensor, vars: [&Var; 3]) -> [Tensor; 3] {
+        let g = loss.backward().unwrap();
+        vars.map(|v| g.get(v.as_tensor()).unwrap().clone())
+    }
+
+    fn assert_grads_close(a: &[Tensor; 3], b: &[Tensor; 3], what: &str) {
+        let e: Vec<f32> = a.iter().zip(b).map(|(x, y)| max_rel(x, y)).collect();
+        assert!(e.iter().all(|v| *v < 1e-5), "{what}: dx dw db {e:?}");
+    }
+
+    /// Custom conv (alone, with the pool/act op after it, and fused with it) against stock
+    /// candle (NCHW conv2d with stride and padding, max as reshape + max, activation): forward
+    /// values and the gradients w.r.t. input, weight and bias, for TrailNet's valid 4x4 and
+    /// strided / padded / odd-sized geometries (an odd conv output drops its last row/column
+    /// in the pool).
     #[test]
     fn custom_ops_match_stock_candle_with_gradients() {
         let dev = Device::Cpu;
-        for act in [Act::Tanh, Act::Relu, Act::Leaky(0.05)] {
-            let (n, c, h, w, co, k) = (2, 3, 13, 13, 5, 4); // even conv outputs (10x10)
+        // (h, w, c_in, c_out, geometry). Candle 0.11's conv2d backward takes the output
+        // padding of its transposed convolution from the height alone, so the strided cases
+        // leave the same remainder `(size + 2·pad - k) % stride` in both directions (the
+        // adjoint test below covers unequal remainders).
+        let cases = [
+            (13, 13, 3, 5, ConvGeom::valid(4)),
+            (12, 10, 3, 4, ConvGeom::new(3, 2, 1)),
+            (9, 10, 4, 3, ConvGeom::new(5, 1, 2)),
+            (11, 9, 2, 6, ConvGeom::new(3, 1, 1)),
+            (14, 18, 3, 4, ConvGeom::new(7, 4, 3)),
+            (8, 10, 5, 3, ConvGeom::new(1, 2, 0)),
+            (10, 13, 3, 2, ConvGeom::new(5, 3, 1)),
+            (9, 8, 2, 3, ConvGeom::new(2, 1, 1)),
+        ];
+        let acts = [Act::Tanh, Act::Relu, Act::Leaky(0.05)];
+        for (i, &(h, w, c, co, g)) in cases.iter().enumerate() {
+            let act = acts[i % 3];
+            let n = 2;
+            let what = format!("{g:?} {h}x{w}x{c}->{co} {act:?}");
+            let (oh, ow) = g.out(h, w).unwrap();
+            let (ph, pw) = (oh / 2, ow / 2);
             let x = Var::from_vec(rnd(&[n, c, h, w], 1), (n, c, h, w), &dev).unwrap();
-            let w_oihw = rnd(&[co, c, k, k], 2);
-            let wt = Var::from_vec(w_oihw.clone(), (co, c, k, k), &dev).unwrap();
+            let wt = Var::from_vec(rnd(&[co, c, g.k, g.k], 2), (co, c, g.k, g.k), &dev).unwrap();
             let bias = Var::from_vec(rnd(&[co], 3), co, &dev).unwrap();
-            let proj = Tensor::from_vec(rnd(&[n, co, 5, 5], 4), (n, co, 5, 5), &dev).unwrap();
+            let proj_conv =
+                Tensor::from_vec(rnd(&[n, co, oh, ow], 4), (n, co, oh, ow), &dev).unwrap();
+            let proj = Tensor::from_vec(rnd(&[n, co, ph, pw], 5), (n, co, ph, pw), &dev).unwrap();
+            let vars = [&x, &wt, &bias];
 
             // Stock.
             let y = x
                 .as_tensor()
-                .conv2d(wt.as_tensor(), 0, 1, 1, 1)
+                .conv2d(wt.as_tensor(), g.pad, g.stride, 1, 1)
                 .unwrap()
                 .broadcast_add(&bias.as_tensor().reshape((1, co, 1, 1)).unwrap())
                 .unwrap();
+            assert_eq!(y.dims4().unwrap(), (n, co, oh, ow), "{what}");
+            let g_conv = grads3(&(&y * &proj_conv).unwrap().sum_all().unwrap(), vars);
             // Max-pool as reshape + max: candle 0.11's `max_pool2d` backward multiplies the
             // gradient by the window's share of maxima (1/4 for a unique max) instead of routing
             // it to the max, so it is 4x too small; the reduction's backward is correct.
-            let y = act
+            let yp = act
                 .apply(&y)
                 .unwrap()
-                .reshape((n, co, 5, 2, 5, 2))
+                .narrow(2, 0, 2 * ph)
+                .unwrap()
+                .narrow(3, 0, 2 * pw)
+                .unwrap()
+                .reshape((n, co, ph, 2, pw, 2))
                 .unwrap()
                 .max(5)
                 .unwrap()
                 .max(3)
                 .unwrap();
-            let loss = (&y * &proj).unwrap().sum_all().unwrap();
-            let g = loss.backward().unwrap();
-            let (gx, gw, gb) = (
-                g.get(x.as_tensor()).unwrap().clone(),
-                g.get(wt.as_tensor()).unwrap().clone(),
-                g.get(bias.as_tensor()).unwrap().clone(),
-            );
+            let g_pool = grads3(&(&yp * &proj).unwrap().sum_all().unwrap(), vars);
 
-            // Custom: weight as [(ky, kx, ci), co].
-            let wmat = wt
-                .as_tensor()
-                .permute((2, 3, 1, 0))
-                .unwrap()
-                .reshape((k * k * c, co))
-                .unwrap();
+            // Custom: weight as [(ky, kx, ci), co], input NHWC.
+            let wmat = oihw_to_rows(wt.as_tensor());
             let xn = x
                 .as_tensor()
                 .permute((0, 2, 3, 1))
                 .unwrap()
                 .contiguous()
                 .unwrap();
-            let (rows, [_, oh, ow]) = conv_rows(&xn, &wmat, bias.as_tensor(), k, true).unwrap();
-            let z = pool_act(&rows.reshape((n, oh, ow, co)).unwrap(), act).unwrap();
-            let z = z.permute((0, 3, 1, 2)).unwrap();
-            assert!(max_rel(&z, &y) < 1e-5, "{act:?} forward");
-            let loss2 = (&z * &proj).unwrap().sum_all().unwrap();
-            let g2 = loss2.backward().unwrap();
-            let ex = max_rel(g2.get(x.as_tensor()).unwrap(), &gx);
-            let ew = max_rel(g2.get(wt.as_tensor()).unwrap(), &gw);
-            let eb = max_rel(g2.get(bias.as_tensor()).unwrap(), &gb);
-            assert!(
-                ex < 1e-5 && ew < 1e-5 && eb < 1e-5,
-                "{act:?}: {ex} {ew} {eb}"
-            );
-
-            // The fused op (convolution + pool + activation in one).
-            let z3 = conv_pool_act(&xn, &wmat, bias.as_tensor(), k, true, act)
+            let (rows, [_, oh2, ow2]) =
+                conv_rows_with(&xn, &wmat, bias.as_tensor(), g, true).unwrap();
+            assert_eq!((oh2, ow2), (oh, ow), "{what}");
+            let z = rows
+                .reshape((n, oh, ow, co))
                 .unwrap()
                 .permute((0, 3, 1, 2))
                 .unwrap();
-            assert!(max_rel(&z3, &y) < 1e-5, "{act:?} fused forward");
-            let g3 = (&z3 * &proj)
+            assert!(max_rel(&z, &y) < 1e-5, "{what}: conv forward");
+            let g2 = grads3(&(&z * &proj_conv).unwrap().sum_all().unwrap(), vars);
+            assert_grads_close(&g2, &g_conv, &format!("{what}: conv"));
+
+            // Then the pool/act op.
+            let zp = pool_act(&rows.reshape((n, oh, ow, co)).unwrap(), act)
+                .unwrap()
+                .permute((0, 3, 1, 2))
+                .unwrap();
+            assert!(max_rel(&zp, &yp) < 1e-5, "{what}: pool forward");
+            let g3 = grads3(&(&zp * &proj).unwrap().sum_all().unwrap(), vars);
+            assert_grads_close(&g3, &g_pool, &format!("{what}: conv + pool"));
+
+            // The fused op (convolution + pool + activation in one).
+            let z4 = conv_pool_act_with(&xn, &wmat, bias.as_tensor(), g, true, act)
+                .unwrap()
+                .permute((0, 3, 1, 2))
+                .unwrap();
+            assert!(max_rel(&z4, &yp) < 1e-5, "{what}: fused forward");
+            let g4 = grads3(&(&z4 * &proj).unwrap().sum_all().unwrap(), vars);
+            assert_grads_close(&g4, &g_pool, &format!("{what}: fused"));
+
+            // Without the input gradient (conv1 on the image, not a variable): the same weight
+            // gradients.
+            let g5 = (&conv_pool_act_with(&xn.detach(), &wmat, bias.as_tensor(), g, false, act)
+                .unwrap()
+                .permute((0, 3, 1, 2))
+                .unwrap()
+                * &proj)
                 .unwrap()
                 .sum_all()
                 .unwrap()
                 .backward()
                 .unwrap();
-            let ex = max_rel(g3.get(x.as_tensor()).unwrap(), &gx);
-            let ew = max_rel(g3.get(wt.as_tensor()).unwrap(), &gw);
-            let eb = max_rel(g3.get(bias.as_tensor()).unwrap(), &gb);
+            assert!(max_rel(g5.get(wt.as_tensor()).unwrap(), &g_pool[1]) < 1e-5);
+        }
+        // TrailNet's entry points are the valid stride-1 geometry.
+        assert_eq!(ConvGeom::valid(4), ConvGeom::new(4, 1, 0));
+        assert_eq!(ConvGeom::new(3, 2, 1).out(101, 101), Some((51, 51)));
+        assert_eq!(ConvGeom::new(5, 1, 0).out(4, 9), None);
+    }
+
+    /// The standalone im2col / col2im ops are adjoint: <im2col(x), g> = <x, col2im(g)>.
+    #[test]
+    fn im2col_and_col2im_are_adjoint() {
+        let dev = Device::Cpu;
+        for g in [
+            ConvGeom::valid(3),
+            ConvGeom::new(3, 2, 1),
+            ConvGeom::new(4, 3, 2),
+        ] {
+            let (n, h, w, c) = (2, 7, 9, 3);
+            let (oh, ow) = g.out(h, w).unwrap();
+            let x = Tensor::from_vec(rnd(&[n, h, w, c], 7), (n, h, w, c), &dev).unwrap();
+            let cols = x.apply_op1_no_bwd(&Im2Col { geom: g }).unwrap();
+            let m = n * oh * ow;
+            assert_eq!(cols.dims2().unwrap(), (m, g.k * g.k * c));
+            let gv = Tensor::from_vec(rnd(&[m, g.k * g.k * c], 8), cols.shape(), &dev).unwrap();
+            let back = gv.apply_op1_no_bwd(&Col2Im { geom: g, h, w, c }).unwrap();
+            let lhs = (&cols * &gv)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let rhs = (&x * &back)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
             assert!(
-                ex < 1e-5 && ew < 1e-5 && eb < 1e-5,
-                "{act:?} fused: {ex} {ew} {eb}"
+                (lhs - rhs).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{g:?}: {lhs} {rhs}"
             );
         }
     }

@@ -1,0 +1,1129 @@
+//! The trainable network of any [`Arch`]: candle variables in channels-last layouts, the forward
+//! pass for training and inference on the custom ops of [`super::ops`] (any kernel, stride and
+//! padding; the fused convolution + pool + activation where no batch norm sits in between,
+//! which is TrailNet's paper variants), and the conversion to/from [`ArchWeights`] (PyTorch
+//! layouts, batch norm folded, dropout dropped) for export.
+//!
+//! Layouts inside: a conv weight is `[k·k·c_in, maps]` with rows `(ky, kx, c)`; a dense weight
+//! (and the head's) is `[inputs, units]`, its rows in HWC order when its input is a map stack
+//! (the NHWC flatten), which [`ArchNet::to_weights`] permutes to the CHW order of `ArchWeights`.
+
+use candle_core::{Device, Tensor, Var};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::net::{nchw_to_nhwc, BatchNorm, BnStats, BN_EPS, BN_MOMENTUM};
+use super::ops::{conv_pool_act_with, conv_rows_with, pool_act, Act, ConvGeom};
+use super::TrainError;
+use crate::model::arch::{Arch, ArchWeights, Head, Init, Layer, LayerParams, Shape};
+use crate::model::onnx::Activation;
+
+/// One body layer's trainable state.
+#[derive(Debug)]
+pub enum ArchLayer {
+    /// Convolution (+ batch norm) + activation (+ 2x2/2 max-pool).
+    Conv {
+        /// `[k·k·c_in, maps]`, rows `(ky, kx, c)`.
+        w: Var,
+        /// `[maps]`.
+        b: Var,
+        /// Batch norm between the convolution and the activation.
+        bn: Option<BatchNorm>,
+        /// Kernel, stride, padding.
+        geom: ConvGeom,
+        /// Activation.
+        act: Act,
+        /// 2x2/2 max-pool after the activation.
+        pool: bool,
+        /// Input channels.
+        c_in: usize,
+        /// Output maps.
+        maps: usize,
+    },
+    /// Global average pool (mean over height and width).
+    GlobalAvgPool,
+    /// Dense layer.
+    Dense {
+        /// `[inputs, units]` (inputs in HWC order after a map stack).
+        w: Var,
+        /// `[units]`.
+        b: Var,
+        /// Activation.
+        act: Act,
+    },
+    /// Dropout (training only).
+    Dropout {
+        /// Drop probability.
+        p: f32,
+    },
+}
+
+/// The trainable network of an [`Arch`].
+#[derive(Debug)]
+pub struct ArchNet {
+    arch: Arch,
+    /// `arch.shapes()`.
+    shapes: Vec<Shape>,
+    /// The body, one entry per `arch.layers` entry.
+    pub layers: Vec<ArchLayer>,
+    /// Head weight `[inputs, outputs]`.
+    pub head_w: Var,
+    /// Head bias `[outputs]`.
+    pub head_b: Var,
+}
+
+/// Serialisable [`ArchNet`] state (checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArchNetState {
+    /// The architecture.
+    pub arch: Arch,
+    /// Variables in [`ArchNet::vars`] order, flattened.
+    pub vars: Vec<Vec<f32>>,
+    /// BN running (mean, var) per batch-normed conv, in layer order.
+    pub bn_running: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+fn act_of(a: Activation) -> Act {
+    match a {
+        Activation::Tanh => Act::Tanh,
+        Activation::Relu => Act::Relu,
+        Activation::Leaky { alpha } => Act::Leaky(alpha),
+    }
+}
+
+/// Kaiming's gain of an activation.
+fn gain(a: Activation) -> f32 {
+    match a {
+        Activation::Tanh => 5.0 / 3.0,
+        Activation::Relu => std::f32::consts::SQRT_2,
+        Activation::Leaky { alpha } => (2.0 / (1.0 + alpha * alpha)).sqrt(),
+    }
+}
+
+fn var(data: Vec<f32>, shape: &[usize]) -> Result<Var, TrainError> {
+    Ok(Var::from_vec(data, shape, &Device::Cpu)?)
+}
+
+fn vec_of(v: &Var) -> Result<Vec<f32>, TrainError> {
+    Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?)
+}
+
+/// Channels of a shape (a flat vector's length).
+fn channels(s: Shape) -> usize {
+    match s {
+        Shape::Maps(c, _, _) => c,
+        Shape::Flat(n) => n,
+    }
+}
+
+/// A PyTorch `[units, inputs]` dense weight (inputs CHW after a map stack) as our
+/// `[inputs, units]` (inputs HWC).
+fn dense_in(w: &[f32], input: Shape, units: usize) -> Vec<f32> {
+    let inputs = input.len();
+    let mut m = vec![0f32; inputs * units];
+    match input {
+        Shape::Maps(c, h, wd) => {
+            let hw = h * wd;
+            for j in 0..units {
+                for ch in 0..c {
+                    for p in 0..hw {
+                        m[(p * c + ch) * units + j] = w[j * inputs + ch * hw + p];
+                    }
+                }
+            }
+        }
+        Shape::Flat(_) => {
+            for j in 0..units {
+                for i in 0..inputs {
+                    m[i * units + j] = w[j * inputs + i];
+                }
+            }
+        }
+    }
+    m
+}
+
+/// The inverse of [`dense_in`].
+fn dense_out(m: &[f32], input: Shape, units: usize) -> Vec<f32> {
+    let inputs = input.len();
+    let mut w = vec![0f32; inputs * units];
+    match input {
+        Shape::Maps(c, h, wd) => {
+            let hw = h * wd;
+            for j in 0..units {
+                for ch in 0..c {
+                    for p in 0..hw {
+                        w[j * inputs + ch * hw + p] = m[(p * c + ch) * units + j];
+                    }
+                }
+            }
+        }
+        Shape::Flat(_) => {
+            for j in 0..units {
+                for i in 0..inputs {
+                    w[j * inputs + i] = m[i * units + j];
+                }
+            }
+        }
+    }
+    w
+}
+
+impl ArchNet {
+    /// A freshly initialised network: `arch.init` He (Kaiming uniform, bound
+    /// `gain·sqrt(3 / fan_in)` with the gain of the layer's activation, 1 for the head; zero
+    /// biases) or Giusti (U(-0.05, 0.05) for every weight and bias), drawn from a ChaCha8 stream
+    /// seeded with `seed` in layer order; batch norm starts at gamma 1, beta 0.
+    pub fn init(arch: &Arch, seed: u64) -> Result<Self, TrainError> {
+        let shapes = arch.shapes()?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut draw = |n: usize, fan_in: usize, g: f32, bias: bool| -> Vec<f32> {
+            let bound = match arch.init {
+                Init::Giusti => 0.05,
+                Init::He if bias => return vec![0.0; n],
+                Init::He => g * (3.0 / fan_in.max(1) as f32).sqrt(),
+            };
+            (0..n).map(|_| rng.gen_range(-bound..=bound)).collect()
+        };
+        let mut prev = Shape::Maps(3, arch.input.height, arch.input.width);
+        let mut layers = Vec::with_capacity(arch.layers.len());
+        for (l, s) in arch.layers.iter().zip(&shapes) {
+            layers.push(match *l {
+                Layer::Conv { k, maps, act, .. } => {
+                    let fan = k * k * channels(prev);
+                    LayerParams::Conv {
+                        weight: draw(fan * maps, fan, gain(act), false),
+                        bias: draw(maps, fan, gain(act), true),
+                    }
+                }
+                Layer::Dense { units, act } => LayerParams::Dense {
+                    weight: draw(prev.len() * units, prev.len(), gain(act), false),
+                    bias: draw(units, prev.len(), gain(act), true),
+                },
+                Layer::GlobalAvgPool | Layer::Dropout { .. } => LayerParams::None,
+            });
+            prev = *s;
+        }
+        let outs = arch.head.outputs();
+        let w = ArchWeights {
+            layers,
+            head_weight: draw(prev.len() * outs, prev.len(), 1.0, false),
+            head_bias: draw(outs, prev.len(), 1.0, true),
+        };
+        Self::from_weights(arch, &w)
+    }
+
+    /// Builds the network from inference weights (PyTorch layouts). Batch norm, folded into
+    /// those weights, starts at the identity (gamma 1, beta 0, running mean 0, variance 1), so
+    /// the network computes what `w` does up to BN's `1/sqrt(1 + eps)`.
+    pub fn from_weights(arch: &Arch, w: &ArchWeights) -> Result<Self, TrainError> {
+        let shapes = arch.shapes()?;
+        if w.layers.len() != arch.layers.len() {
+            return Err(TrainError::Config(format!(
+                "{} layers of weights for {} layers",
+                w.layers.len(),
+                arch.layers.len()
+            )));
+        }
+        let bad = |i: usize, what: &str| {
+            Err(TrainError::Config(format!(
+                "layer {i}: weights do not fit ({what})"
+            )))
+        };
+        let mut prev = Shape::Maps(3, arch.input.height, arch.input.width);
+        let mut layers = Vec::with_capacity(arch.layers.len());
+        for (i, ((l, s), p)) in arch.layers.iter().zip(&shapes).zip(&w.layers).enumerate() {
+            layers.push(match (*l, p) {
+                (
+                    Layer::Conv {
+                        k,
+                        maps,
+                        stride,
+                        pad,
+                        batch_norm,
+                        act,
+                        pool,
+                    },
+                    LayerParams::Conv { weight, bias },
+                ) => {
+                    let ci = channels(prev);
+                    if weight.len() != maps * ci * k * k || bias.len() != maps {
+                        return bad(i, "conv");
+                    }
+                    let mut m = vec![0f32; k * k * ci * maps];
+                    for o in 0..maps {
+                        for c in 0..ci {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    m[((ky * k + kx) * ci + c) * maps + o] =
+                                        weight[((o * ci + c) * k + ky) * k + kx];
+                                }
+                            }
+                        }
+                    }
+                    let bn = if batch_norm {
+                        Some(BatchNorm {
+                            gamma: var(vec![1.0; maps], &[maps])?,
+                            beta: var(vec![0.0; maps], &[maps])?,
+                            running_mean: vec![0.0; maps],
+                            running_var: vec![1.0; maps],
+                        })
+                    } else {
+                        None
+                    };
+                    ArchLayer::Conv {
+                        w: var(m, &[k * k * ci, maps])?,
+                        b: var(bias.clone(), &[maps])?,
+                        bn,
+                        geom: ConvGeom::new(k, stride, pad),
+                        act: act_of(act),
+                        pool,
+                        c_in: ci,
+                        maps,
+                    }
+                }
+                (Layer::Dense { units, act }, LayerParams::Dense { weight, bias }) => {
+                    if weight.len() != units * prev.len() || bias.len() != units {
+                        return bad(i, "dense");
+                    }
+                    ArchLayer::Dense {
+                        w: var(dense_in(weight, prev, units), &[prev.len(), units])?,
+                        b: var(bias.clone(), &[units])?,
+                        act: act_of(act),
+                    }
+                }
+                (Layer::GlobalAvgPool, LayerParams::None) => ArchLayer::GlobalAvgPool,
+                (Layer::Dropout { p }, LayerParams::None) => ArchLayer::Dropout { p },
+                _ => return bad(i, "wrong kind"),
+            });
+            prev = *s;
+        }
+        let outs = arch.head.outputs();
+        if w.head_weight.len() != outs * prev.len() || w.head_bias.len() != outs {
+            return Err(TrainError::Config(format!(
+                "head has {} weights, the arch needs {}",
+                w.head_weight.len(),
+                outs * prev.len()
+            )));
+        }
+        Ok(Self {
+            arch: arch.clone(),
+            shapes,
+            layers,
+            head_w: var(dense_in(&w.head_weight, prev, outs), &[prev.len(), outs])?,
+            head_b: var(w.head_bias.clone(), &[outs])?,
+        })
+    }
+
+    /// The architecture.
+    pub fn arch(&self) -> &Arch {
+        &self.arch
+    }
+
+    /// Number of outputs of the head.
+    pub fn outputs(&self) -> usize {
+        self.arch.head.outputs()
+    }
+
+    /// All trainable variables in a fixed order (checkpoints and optimisers rely on it): per
+    /// layer, conv weight, bias (then BN gamma, beta) or dense weight, bias; then the head's
+    /// weight and bias.
+    pub fn vars(&self) -> Vec<&Var> {
+        let mut v: Vec<&Var> = Vec::new();
+        for l in &self.layers {
+            match l {
+                ArchLayer::Conv { w, b, bn, .. } => {
+                    v.extend([w, b]);
+                    if let Some(bn) = bn {
+                        v.extend([&bn.gamma, &bn.beta]);
+                    }
+                }
+                ArchLayer::Dense { w, b, .. } => v.extend([w, b]),
+                ArchLayer::GlobalAvgPool | ArchLayer::Dropout { .. } => {}
+            }
+        }
+        v.extend([&self.head_w, &self.head_b]);
+        v
+    }
+
+    fn batch_norms(&self) -> impl Iterator<Item = &BatchNorm> {
+        self.layers.iter().filter_map(|l| match l {
+            ArchLayer::Conv { bn: Some(bn), .. } => Some(bn),
+            _ => None,
+        })
+    }
+
+    fn batch_norms_mut(&mut self) -> impl Iterator<Item = &mut BatchNorm> {
+        self.layers.iter_mut().filter_map(|l| match l {
+            ArchLayer::Conv { bn: Some(bn), .. } => Some(bn),
+            _ => None,
+        })
+    }
+
+    /// Forward pass on NHWC input `[n, height, width, 3]`. Training mode uses batch statistics
+    /// (returned, one entry per batch-normed conv in layer order) and dropout masks drawn from
+    /// `dropout_seed`; inference uses running statistics and no dropout. Returns `[n, outputs]`:
+    /// after tanh for a regression head, logits for class3 and bins.
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        train: bool,
+        dropout_seed: u64,
+    ) -> Result<(Tensor, BnStats), TrainError> {
+        self.run(x, train, dropout_seed, None)
+    }
+
+    /// [`Self::forward`], recording the dims after each body layer into `trace`.
+    fn run(
+        &self,
+        x: &Tensor,
+        train: bool,
+        dropout_seed: u64,
+        mut trace: Option<&mut Vec<Vec<usize>>>,
+    ) -> Result<(Tensor, BnStats), TrainError> {
+        let g = &self.arch.input;
+        let (_, h0, w0, c0) = x.dims4()?;
+        if (h0, w0, c0) != (g.height, g.width, 3) {
+            return Err(TrainError::Config(format!(
+                "input {h0}x{w0}x{c0}, the network takes {}x{}x3 (NHWC)",
+                g.height, g.width
+            )));
+        }
+        let mut h = x.clone();
+        // Whether `h` still is the input (no variable upstream: no input gradient needed).
+        let mut is_input = true;
+        let mut stats = Vec::new();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(dropout_seed);
+        for l in &self.layers {
+            h = match l {
+                ArchLayer::Conv {
+                    w,
+                    b,
+                    bn: None,
+                    geom,
+                    act,
+                    pool: true,
+                    ..
+                } => conv_pool_act_with(&h, w.as_tensor(), b.as_tensor(), *geom, !is_input, *act)?,
+                ArchLayer::Conv {
+                    w,
+                    b,
+                    bn,
+                    geom,
+                    act,
+                    pool,
+                    maps,
+                    ..
+                } => {
+                    let (mut rows, [n, oh, ow]) =
+                        conv_rows_with(&h, w.as_tensor(), b.as_tensor(), *geom, !is_input)?;
+                    if let Some(bn) = bn {
+                        rows = batch_norm(&rows, bn, *maps, train, &mut stats, n * oh * ow)?;
+                    }
+                    if *pool {
+                        pool_act(&rows.reshape((n, oh, ow, *maps))?, *act)?
+                    } else {
+                        act.apply(&rows)?.reshape((n, oh, ow, *maps))?
+                    }
+                }
+                ArchLayer::GlobalAvgPool => h.mean((1, 2))?,
+                ArchLayer::Dense { w, b, act } => act.apply(
+                    &h.flatten_from(1)?
+                        .matmul(w.as_tensor())?
+                        .broadcast_add(b.as_tensor())?,
+                )?,
+                ArchLayer::Dropout { p } => {
+                    if train && *p > 0.0 {
+                        let keep = 1.0 / (1.0 - p);
+                        let mask: Vec<f32> = (0..h.elem_count())
+                            .map(|_| if rng.gen::<f32>() < *p { 0.0 } else { keep })
+                            .collect();
+                        (&h * Tensor::from_vec(mask, h.shape(), &Device::Cpu)?)?
+                    } else {
+                        h
+                    }
+                }
+            };
+            is_input &= matches!(l, ArchLayer::Dropout { .. });
+            if let Some(t) = trace.as_deref_mut() {
+                t.push(h.dims().to_vec());
+            }
+        }
+        let out = h
+            .flatten_from(1)?
+            .matmul(self.head_w.as_tensor())?
+            .broadcast_add(self.head_b.as_tensor())?;
+        let out = match self.arch.head {
+            Head::Regression { .. } => out.tanh()?,
+            Head::Class3 { .. } | Head::Bins { .. } => out,
+        };
+        Ok((out, stats))
+    }
+
+    /// Inference on an NCHW batch (`n·3·height·width` values): `n·outputs` values (regression:
+    /// the tanh output; class3 and bins: softmax probabilities).
+    pub fn predict_nchw(&self, data: &[f32], n: usize) -> Result<Vec<f32>, TrainError> {
+        let g = &self.arch.input;
+        let (h, w) = (g.height, g.width);
+        if data.len() != n * 3 * h * w {
+            return Err(TrainError::Config(format!(
+                "{} input values for {n} pictures of 3x{h}x{w}",
+                data.len()
+            )));
+        }
+        let x = Tensor::from_vec(nchw_to_nhwc(data, n, 3, h, w), (n, h, w, 3), &Device::Cpu)?;
+        let (out, _) = self.forward(&x, false, 0)?;
+        let out = match self.arch.head {
+            Head::Regression { .. } => out,
+            Head::Class3 { .. } | Head::Bins { .. } => candle_nn::ops::softmax(&out, 1)?,
+        };
+        Ok(out.flatten_all()?.to_vec1::<f32>()?)
+    }
+
+    /// Folds one training step's batch statistics (micro-batches' [`BnStats`], combined by
+    /// their counts) into the running statistics (momentum [`BN_MOMENTUM`], unbiased variance
+    /// as PyTorch).
+    pub fn update_bn(&mut self, stats: &[BnStats]) {
+        for (i, bn) in self.batch_norms_mut().enumerate() {
+            let parts: Vec<&(Vec<f32>, Vec<f32>, usize)> =
+                stats.iter().filter_map(|s| s.get(i)).collect();
+            let total: usize = parts.iter().map(|p| p.2).sum();
+            if total < 2 {
+                continue;
+            }
+            for c in 0..bn.running_mean.len() {
+                let mean: f32 =
+                    parts.iter().map(|p| p.0[c] * p.2 as f32).sum::<f32>() / total as f32;
+                let ex2: f32 = parts
+                    .iter()
+                    .map(|p| (p.1[c] + p.0[c] * p.0[c]) * p.2 as f32)
+                    .sum::<f32>()
+                    / total as f32;
+                let var = (ex2 - mean * mean).max(0.0) * total as f32 / (total - 1) as f32;
+                bn.running_mean[c] = (1.0 - BN_MOMENTUM) * bn.running_mean[c] + BN_MOMENTUM * mean;
+                bn.running_var[c] = (1.0 - BN_MOMENTUM) * bn.running_var[c] + BN_MOMENTUM * var;
+            }
+        }
+    }
+
+    /// All variables' values in [`Self::vars`] order, plus BN running statistics.
+    pub fn state(&self) -> Result<ArchNetState, TrainError> {
+        Ok(ArchNetState {
+            arch: self.arch.clone(),
+            vars: self
+                .vars()
+                .into_iter()
+                .map(vec_of)
+                .collect::<Result<_, _>>()?,
+            bn_running: self
+                .batch_norms()
+                .map(|b| (b.running_mean.clone(), b.running_var.clone()))
+                .collect(),
+        })
+    }
+
+    /// Restores [`Self::state`]; the state must be of the same architecture.
+    pub fn load_state(&mut self, s: &ArchNetState) -> Result<(), TrainError> {
+        if s.arch != self.arch {
+            return Err(TrainError::Checkpoint(format!(
+                "checkpoint is architecture {:?}, not {:?}",
+                s.arch.name, self.arch.name
+            )));
+        }
+        let vars = self.vars();
+        if vars.len() != s.vars.len() {
+            return Err(TrainError::Checkpoint("wrong number of tensors".into()));
+        }
+        for (v, data) in vars.iter().zip(&s.vars) {
+            let t = Tensor::from_slice(data, v.as_tensor().shape(), &Device::Cpu)
+                .map_err(|e| TrainError::Checkpoint(format!("tensor shape: {e}")))?;
+            v.set(&t)?;
+        }
+        let n_bn = self.batch_norms().count();
+        if s.bn_running.len() != n_bn {
+            return Err(TrainError::Checkpoint(format!(
+                "{} batch-norm statistics for {n_bn} batch norms",
+                s.bn_running.len()
+            )));
+        }
+        for (b, (m, v)) in self.batch_norms_mut().zip(&s.bn_running) {
+            if m.len() != b.running_mean.len() || v.len() != b.running_var.len() {
+                return Err(TrainError::Checkpoint(
+                    "batch-norm statistics of the wrong size".into(),
+                ));
+            }
+            b.running_mean = m.clone();
+            b.running_var = v.clone();
+        }
+        Ok(())
+    }
+
+    /// The inference weights in PyTorch layouts (what the ONNX writer takes): batch norm folded
+    /// into the convolution before it with the running statistics, conv weights OIHW, dense
+    /// weights `[out, in]` with a map stack's inputs in CHW order; dropout has no parameters.
+    pub fn to_weights(&self) -> Result<ArchWeights, TrainError> {
+        let mut prev = Shape::Maps(3, self.arch.input.height, self.arch.input.width);
+        let mut layers = Vec::with_capacity(self.layers.len());
+        for (l, s) in self.layers.iter().zip(&self.shapes) {
+            layers.push(match l {
+                ArchLayer::Conv {
+                    w,
+                    b,
+                    bn,
+                    geom,
+                    c_in,
+                    maps,
+                    ..
+                } => {
+                    let (k, ci, co) = (geom.k, *c_in, *maps);
+                    let m = vec_of(w)?;
+                    let mut bias = vec_of(b)?;
+                    let mut scale = vec![1.0f32; co];
+                    if let Some(bn) = bn {
+                        let g = vec_of(&bn.gamma)?;
+                        let be = vec_of(&bn.beta)?;
+                        for o in 0..co {
+                            scale[o] = g[o] / (bn.running_var[o] + BN_EPS).sqrt();
+                            bias[o] = (bias[o] - bn.running_mean[o]) * scale[o] + be[o];
+                        }
+                    }
+                    let mut weight = vec![0f32; m.len()];
+                    for o in 0..co {
+                        for c in 0..ci {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    weight[((o * ci + c) * k + ky) * k + kx] =
+                                        m[((ky * k + kx) * ci + c) * co + o] * scale[o];
+                                }
+                            }
+                        }
+                    }
+                    LayerParams::Conv { weight, bias }
+                }
+                ArchLayer::Dense { w, b, .. } => {
+                    let units = channels(*s);
+                    LayerParams::Dense {
+                        weight: dense_out(&vec_of(w)?, prev, units),
+                        bias: vec_of(b)?,
+                    }
+                }
+                ArchLayer::GlobalAvgPool | ArchLayer::Dropout { .. } => LayerParams::None,
+            });
+            prev = *s;
+        }
+        Ok(ArchWeights {
+            layers,
+            head_weight: dense_out(&vec_of(&self.head_w)?, prev, self.outputs()),
+            head_bias: vec_of(&self.head_b)?,
+        })
+    }
+}
+
+/// Batch norm of conv rows `[m, maps]` (m = n·oh·ow): batch statistics in training (pushed to
+/// `stats` as (mean, biased var, m)), running statistics at inference; then gamma and beta.
+fn batch_norm(
+    rows: &Tensor,
+    bn: &BatchNorm,
+    maps: usize,
+    train: bool,
+    stats: &mut BnStats,
+    m: usize,
+) -> Result<Tensor, TrainError> {
+    let (mean, var_t) = if train {
+        let mean = rows.mean_keepdim(0)?;
+        let centred = rows.broadcast_sub(&mean)?;
+        let var_t = centred.sqr()?.mean_keepdim(0)?;
+        stats.push((
+            mean.flatten_all()?.to_vec1::<f32>()?,
+            var_t.flatten_all()?.to_vec1::<f32>()?,
+            m,
+        ));
+        (mean, var_t)
+    } else {
+        (
+            Tensor::from_slice(&bn.running_mean, (1, maps), &Device::Cpu)?,
+            Tensor::from_slice(&bn.running_var, (1, maps), &Device::Cpu)?,
+        )
+    };
+    let inv = (var_t + f64::from(BN_EPS))?.sqrt()?.recip()?;
+    Ok(rows
+        .broadcast_sub(&mean)?
+        .broadcast_mul(&inv)?
+        .broadcast_mul(bn.gamma.as_tensor())?
+        .broadcast_add(bn.beta.as_tensor())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::arch::InputGeometry;
+
+    fn rnd(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| r.gen_range(lo..hi)).collect()
+    }
+
+    /// A non-square input and every layer kind: a strided, padded conv fused with its pool
+    /// (no BN), a padded conv with BN and no pool, a valid conv fused with a pool of an odd
+    /// output, a strided 1x1 conv with BN, dense from a map stack, dropout, dense, class3.
+    fn custom_arch() -> Arch {
+        let conv = |k, maps, stride, pad, batch_norm, act, pool| Layer::Conv {
+            k,
+            maps,
+            stride,
+            pad,
+            batch_norm,
+            act,
+            pool,
+        };
+        Arch {
+            name: "test-64x48".into(),
+            input: InputGeometry::full_frame(64, 48),
+            layers: vec![
+                conv(5, 8, 2, 2, false, Activation::Leaky { alpha: 0.1 }, true),
+                conv(3, 12, 1, 1, true, Activation::Tanh, false),
+                conv(3, 6, 1, 0, false, Activation::Relu, true),
+                conv(1, 5, 2, 0, true, Activation::Relu, false),
+                Layer::Dense {
+                    units: 10,
+                    act: Activation::Relu,
+                },
+                Layer::Dropout { p: 0.3 },
+                Layer::Dense {
+                    units: 7,
+                    act: Activation::Tanh,
+                },
+            ],
+            head: Head::Class3 { beta_deg: 15.0 },
+            init: Init::Giusti,
+        }
+    }
+
+    fn archs() -> Vec<Arch> {
+        let mut v: Vec<Arch> = [
+            "small-bins-full-frame",
+            "trailnet-bins-full-frame",
+            "leaky0.05",
+        ]
+        .iter()
+        .map(|n| Arch::preset(n).unwrap())
+        .collect();
+        v.push(custom_arch());
+        v
+    }
+
+    fn input(arch: &Arch, n: usize, seed: u64) -> Vec<f32> {
+        rnd(n * arch.input.input_len(), seed, -1.0, 1.0)
+    }
+
+    fn nhwc(arch: &Arch, data: &[f32], n: usize) -> Tensor {
+        let (h, w) = (arch.input.height, arch.input.width);
+        Tensor::from_vec(nchw_to_nhwc(data, n, 3, h, w), (n, h, w, 3), &Device::Cpu).unwrap()
+    }
+
+    /// A plain NCHW forward of one picture from the inference weights (the definition: conv
+    /// with zero padding, activation, then the 2x2 max-pool; CHW flatten; softmax heads).
+    fn reference(arch: &Arch, w: &ArchWeights, x: &[f32]) -> Vec<f32> {
+        let (mut c, mut h, mut wd) = (3, arch.input.height, arch.input.width);
+        let mut v = x.to_vec();
+        for (l, p) in arch.layers.iter().zip(&w.layers) {
+            match (*l, p) {
+                (
+                    Layer::Conv {
+                        k,
+                        maps,
+                        stride,
+                        pad,
+                        act,
+                        pool,
+                        ..
+                    },
+                    LayerParams::Conv { weight, bias },
+                ) => {
+                    let oh = (h + 2 * pad - k) / stride + 1;
+                    let ow = (wd + 2 * pad - k) / stride + 1;
+                    let mut y = vec![0f32; maps * oh * ow];
+                    for o in 0..maps {
+                        for oy in 0..oh {
+                            for ox in 0..ow {
+                                let mut s = f64::from(bias[o]);
+                                for ci in 0..c {
+                                    for ky in 0..k {
+                                        for kx in 0..k {
+                                            let iy = (oy * stride + ky) as isize - pad as isize;
+                                            let ix = (ox * stride + kx) as isize - pad as isize;
+                                            if iy < 0
+                                                || ix < 0
+                                                || iy >= h as isize
+                                                || ix >= wd as isize
+                                            {
+                                                continue;
+                                            }
+                                            let (iy, ix) = (iy as usize, ix as usize);
+                                            s +=
+                                                f64::from(weight[((o * c + ci) * k + ky) * k + kx])
+                                                    * f64::from(v[(ci * h + iy) * wd + ix]);
+                                        }
+                                    }
+                                }
+                                y[(o * oh + oy) * ow + ox] = act.apply(s as f32);
+                            }
+                        }
+                    }
+                    (c, h, wd, v) = (maps, oh, ow, y);
+                    if pool {
+                        let (ph, pw) = (h / 2, wd / 2);
+                        let mut z = vec![0f32; c * ph * pw];
+                        for ch in 0..c {
+                            for py in 0..ph {
+                                for px in 0..pw {
+                                    let at = |dy: usize, dx: usize| {
+                                        v[(ch * h + 2 * py + dy) * wd + 2 * px + dx]
+                                    };
+                                    z[(ch * ph + py) * pw + px] =
+                                        at(0, 0).max(at(0, 1)).max(at(1, 0)).max(at(1, 1));
+                                }
+                            }
+                        }
+                        (h, wd, v) = (ph, pw, z);
+                    }
+                }
+                (Layer::GlobalAvgPool, LayerParams::None) => {
+                    v = (0..c)
+                        .map(|ch| {
+                            v[ch * h * wd..(ch + 1) * h * wd].iter().sum::<f32>() / (h * wd) as f32
+                        })
+                        .collect();
+                    (h, wd) = (1, 1);
+                }
+                (Layer::Dense { units, act }, LayerParams::Dense { weight, bias }) => {
+                    v = linear(weight, bias, &v, units)
+                        .into_iter()
+                        .map(|z| act.apply(z))
+                        .collect();
+                    (c, h, wd) = (units, 1, 1);
+                }
+                (Layer::Dropout { .. }, LayerParams::None) => {}
+                other => panic!("layer and weights differ: {other:?}"),
+            }
+        }
+        let z = linear(&w.head_weight, &w.head_bias, &v, arch.head.outputs());
+        match arch.head {
+            Head::Regression { .. } => z.iter().map(|v| v.tanh()).collect(),
+            _ => {
+                let m = z.iter().fold(f32::MIN, |a, b| a.max(*b));
+                let e: Vec<f32> = z.iter().map(|v| (v - m).exp()).collect();
+                let s: f32 = e.iter().sum();
+                e.iter().map(|v| v / s).collect()
+            }
+        }
+    }
+
+    fn linear(w: &[f32], b: &[f32], x: &[f32], units: usize) -> Vec<f32> {
+        (0..units)
+            .map(|j| {
+                let row = &w[j * x.len()..(j + 1) * x.len()];
+                (f64::from(b[j])
+                    + row
+                        .iter()
+                        .zip(x)
+                        .map(|(a, v)| f64::from(*a) * f64::from(*v))
+                        .sum::<f64>()) as f32
+            })
+            .collect()
+    }
+
+    /// Non-trivial batch norm: gamma, beta random; running statistics near one batch's.
+    fn perturb_bn(net: &mut ArchNet, seed: u64) {
+        let x = nhwc(net.arch(), &input(net.arch(), 3, seed), 3);
+        let (_, stats) = net.forward(&x, true, 0).unwrap();
+        for (i, (bn, (m, v, _))) in net.batch_norms_mut().zip(stats).enumerate() {
+            let n = m.len();
+            let s = seed + 10 * i as u64;
+            bn.gamma
+                .set(&Tensor::from_vec(rnd(n, s, 0.5, 1.5), n, &Device::Cpu).unwrap())
+                .unwrap();
+            bn.beta
+                .set(&Tensor::from_vec(rnd(n, s + 1, -0.2, 0.2), n, &Device::Cpu).unwrap())
+                .unwrap();
+            let dm = rnd(n, s + 2, -0.1, 0.1);
+            let fv = rnd(n, s + 3, 0.8, 1.2);
+            bn.running_mean = m.iter().zip(&dm).map(|(a, b)| a + b).collect();
+            bn.running_var = v.iter().zip(&fv).map(|(a, b)| a * b).collect();
+        }
+    }
+
+    fn loss(net: &ArchNet, out: &Tensor, targets: &Tensor) -> Tensor {
+        match net.arch().head {
+            Head::Regression { .. } => (out - targets).unwrap().sqr().unwrap().mean_all().unwrap(),
+            _ => {
+                let ls = candle_nn::ops::log_softmax(out, 1).unwrap();
+                (ls * targets)
+                    .unwrap()
+                    .sum(1)
+                    .unwrap()
+                    .mean_all()
+                    .unwrap()
+                    .neg()
+                    .unwrap()
+            }
+        }
+    }
+
+    fn targets(arch: &Arch, headings: &[f64]) -> Tensor {
+        let m = arch.heading_map();
+        let t: Vec<f32> = headings.iter().flat_map(|h| m.target(*h)).collect();
+        Tensor::from_vec(t, (headings.len(), m.outputs()), &Device::Cpu).unwrap()
+    }
+
+    fn sgd_step(net: &ArchNet, x: &Tensor, t: &Tensor, lr: f64) -> (f32, BnStats) {
+        let (out, stats) = net.forward(x, true, 7).unwrap();
+        let l = loss(net, &out, t);
+        let g = l.backward().unwrap();
+        for v in net.vars() {
+            if let Some(gv) = g.get(v.as_tensor()) {
+                v.set(&(v.as_tensor() - (gv * lr).unwrap()).unwrap())
+                    .unwrap();
+            }
+        }
+        (l.to_scalar::<f32>().unwrap(), stats)
+    }
+
+    #[test]
+    fn forward_shapes_follow_the_arch() {
+        for arch in archs() {
+            let net = ArchNet::init(&arch, 1).unwrap();
+            let n = 2;
+            let x = nhwc(&arch, &input(&arch, n, 2), n);
+            for train in [true, false] {
+                let mut trace = Vec::new();
+                let (out, stats) = net.run(&x, train, 3, Some(&mut trace)).unwrap();
+                let want: Vec<Vec<usize>> = arch
+                    .shapes()
+                    .unwrap()
+                    .iter()
+                    .take(arch.layers.len())
+                    .map(|s| match *s {
+                        Shape::Maps(c, h, w) => vec![n, h, w, c],
+                        Shape::Flat(k) => vec![n, k],
+                    })
+                    .collect();
+                assert_eq!(trace, want, "{}", arch.name);
+                assert_eq!(out.dims(), [n, arch.head.outputs()], "{}", arch.name);
+                let n_bn = arch
+                    .layers
+                    .iter()
+                    .filter(|l| {
+                        matches!(
+                            l,
+                            Layer::Conv {
+                                batch_norm: true,
+                                ..
+                            }
+                        )
+                    })
+                    .count();
+                assert_eq!(stats.len(), if train { n_bn } else { 0 });
+            }
+            let params: usize = net.vars().iter().map(|v| v.as_tensor().elem_count()).sum();
+            assert_eq!(params, arch.param_count().unwrap(), "{}", arch.name);
+            assert!(net.forward(&x.narrow(1, 0, 10).unwrap(), false, 0).is_err());
+        }
+    }
+
+    #[test]
+    fn to_weights_matches_a_plain_nchw_reference() {
+        for (i, arch) in archs().into_iter().enumerate() {
+            let mut net = ArchNet::init(&arch, 10 + i as u64).unwrap();
+            perturb_bn(&mut net, 20 + i as u64);
+            let w = net.to_weights().unwrap();
+            let n = 2;
+            let x = input(&arch, n, 30 + i as u64);
+            let got = net.predict_nchw(&x, n).unwrap();
+            let len = arch.input.input_len();
+            let want: Vec<f32> = (0..n)
+                .flat_map(|b| reference(&arch, &w, &x[b * len..(b + 1) * len]))
+                .collect();
+            assert_eq!(got.len(), want.len());
+            let err = got
+                .iter()
+                .zip(&want)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err < 1e-4, "{}: {err} ({got:?} vs {want:?})", arch.name);
+            // The outputs are not trivially equal (all zeros or one-hot).
+            let spread = want.iter().fold(0f32, |m, v| m.max(v.abs()))
+                - want.iter().fold(f32::MAX, |m, v| m.min(v.abs()));
+            assert!(spread > 1e-4, "{}: {want:?}", arch.name);
+
+            // Back from the weights: exact without batch norm.
+            let back = ArchNet::from_weights(&arch, &w).unwrap();
+            let has_bn = net.batch_norms().count() > 0;
+            if !has_bn {
+                assert_eq!(back.to_weights().unwrap(), w, "{}", arch.name);
+                assert_eq!(back.predict_nchw(&x, n).unwrap(), got, "{}", arch.name);
+            }
+        }
+        let arch = custom_arch();
+        let mut w = ArchNet::init(&arch, 1).unwrap().to_weights().unwrap();
+        w.head_bias.push(0.0);
+        assert!(ArchNet::from_weights(&arch, &w).is_err());
+    }
+
+    #[test]
+    fn init_follows_the_arch_init() {
+        let he = ArchNet::init(&Arch::preset("small-bins-full-frame").unwrap(), 1).unwrap();
+        let w = he.to_weights().unwrap();
+        let LayerParams::Conv { weight, bias } = &w.layers[1] else {
+            panic!("conv");
+        };
+        // Kaiming uniform for ReLU, fan-in 3·3·32: bound sqrt(2)·sqrt(3/288) = 0.144.
+        let max = weight.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(max > 0.13 && max <= 0.1444, "{max}");
+        // BN folded with identity statistics: zero conv bias stays zero.
+        assert!(bias.iter().all(|b| *b == 0.0));
+        let gi = ArchNet::init(&Arch::preset("leaky0.05").unwrap(), 1).unwrap();
+        for v in gi.vars() {
+            let d = vec_of(v).unwrap();
+            let max = d.iter().fold(0f32, |m, v| m.max(v.abs()));
+            assert!(max <= 0.05 && (d.len() < 10 || max > 0.03), "{max}");
+        }
+        let a = ArchNet::init(&custom_arch(), 5).unwrap().state().unwrap();
+        let b = ArchNet::init(&custom_arch(), 5).unwrap().state().unwrap();
+        let c = ArchNet::init(&custom_arch(), 6).unwrap().state().unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn sgd_steps_reduce_the_loss_on_a_fixed_batch() {
+        for (i, arch) in archs().into_iter().enumerate() {
+            let mut net = ArchNet::init(&arch, 40 + i as u64).unwrap();
+            let n = 4;
+            let x = nhwc(&arch, &input(&arch, n, 50 + i as u64), n);
+            let t = targets(&arch, &[55.0, 80.0, 100.0, 135.0]);
+            let mut losses = Vec::new();
+            for _ in 0..6 {
+                let (l, stats) = sgd_step(&net, &x, &t, 0.02);
+                net.update_bn(&[stats]);
+                losses.push(l);
+            }
+            assert!(
+                losses.iter().all(|l| l.is_finite()),
+                "{}: {losses:?}",
+                arch.name
+            );
+            assert!(
+                losses[5] < losses[0],
+                "{}: the loss did not fall: {losses:?}",
+                arch.name
+            );
+        }
+    }
+
+    #[test]
+    fn update_bn_moves_the_running_statistics() {
+        let arch = custom_arch();
+        let mut net = ArchNet::init(&arch, 1).unwrap();
+        let x = nhwc(&arch, &input(&arch, 3, 2), 3);
+        let (_, stats) = net.forward(&x, true, 0).unwrap();
+        assert_eq!(stats.len(), 2);
+        net.update_bn(std::slice::from_ref(&stats));
+        let bn: Vec<&BatchNorm> = net.batch_norms().collect();
+        for (b, (m, v, count)) in bn.iter().zip(&stats) {
+            for c in 0..m.len() {
+                assert!((b.running_mean[c] - 0.1 * m[c]).abs() < 1e-6);
+                let unbiased = v[c] * *count as f32 / (*count - 1) as f32;
+                assert!((b.running_var[c] - (0.9 + 0.1 * unbiased)).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn state_round_trips_and_checks_the_arch() {
+        for (i, arch) in archs().into_iter().enumerate() {
+            let mut net = ArchNet::init(&arch, 60 + i as u64).unwrap();
+            let x = nhwc(&arch, &input(&arch, 2, 70), 2);
+            let t = targets(&arch, &[70.0, 110.0]);
+            let (_, stats) = sgd_step(&net, &x, &t, 0.01);
+            net.update_bn(&[stats]);
+            let s = net.state().unwrap();
+            let json = serde_json::to_string(&s).unwrap();
+            let s2: ArchNetState = serde_json::from_str(&json).unwrap();
+            assert_eq!(s2, s);
+            let mut other = ArchNet::init(&arch, 99).unwrap();
+            other.load_state(&s2).unwrap();
+            assert_eq!(other.state().unwrap(), s, "{}", arch.name);
+            let pic = input(&arch, 1, 80);
+            assert_eq!(
+                other.predict_nchw(&pic, 1).unwrap(),
+                net.predict_nchw(&pic, 1).unwrap()
+            );
+        }
+        let s = ArchNet::init(&custom_arch(), 1).unwrap().state().unwrap();
+        let mut leaky = ArchNet::init(&Arch::preset("leaky0.05").unwrap(), 1).unwrap();
+        assert!(leaky.load_state(&s).is_err());
+        let mut bad = s.clone();
+        bad.vars.pop();
+        assert!(ArchNet::init(&custom_arch(), 1)
+            .unwrap()
+            .load_state(&bad)
+            .is_err());
+    }
+
+    /// Samples/s of a training step (forward in training mode, loss, backward, SGD update) at
+    /// batch 16 on one thread (run with `RAYON_NUM_THREADS=1`), for ArchNet's presets and the
+    /// hard-wired `Net` on the same TrailNet. `cargo test --release --lib arch_net_bench --
+    /// --ignored --nocapture`.
+    #[test]
+    #[ignore = "benchmark"]
+    fn arch_net_bench() {
+        super::super::keep_freed_memory();
+        let n = 16;
+        let steps: usize = std::env::var("ARCH_BENCH_STEPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(10);
+        fn time(n: usize, steps: usize, mut step: impl FnMut()) -> f64 {
+            step();
+            step();
+            let t0 = std::time::Instant::now();
+            for _ in 0..steps {
+                step();
+            }
+            (steps * n) as f64 / t0.elapsed().as_secs_f64()
+        }
+        for name in [
+            "small-bins-full-frame",
+            "trailnet-bins-full-frame",
+            "leaky0.05",
+        ] {
+            let arch = Arch::preset(name).unwrap();
+            let mut net = ArchNet::init(&arch, 1).unwrap();
+            let x = nhwc(&arch, &input(&arch, n, 2), n);
+            let headings: Vec<f64> = (0..n).map(|i| 40.0 + 6.0 * i as f64).collect();
+            let t = targets(&arch, &headings);
+            let sps = time(n, steps, || {
+                let (_, stats) = sgd_step(&net, &x, &t, 1e-4);
+                net.update_bn(&[stats]);
+            });
+            println!("ArchNet {name}: batch {n}, {sps:.1} samples/s");
+        }
+        let variant = super::super::net::Variant::parse("leaky0.05").unwrap();
+        let net = super::super::net::Net::init(variant, 1).unwrap();
+        let arch = Arch::preset("leaky0.05").unwrap();
+        let x = nhwc(&arch, &input(&arch, n, 2), n);
+        let t = Tensor::from_vec(rnd(n, 3, -1.0, 1.0), (n, 1), &Device::Cpu).unwrap();
+        let sps = time(n, steps, || {
+            let (out, _) = net.forward(&x, true, 7).unwrap();
+            let l = (out - &t).unwrap().sqr().unwrap().mean_all().unwrap();
+            let g = l.backward().unwrap();
+            for v in net.vars() {
+                if let Some(gv) = g.get(v.as_tensor()) {
+                    v.set(&(v.as_tensor() - (gv * 1e-4).unwrap()).unwrap())
+                        .unwrap();
+                }
+            }
+        });
+        println!("Net (hard-wired) leaky0.05: batch {n}, {sps:.1} samples/s");
+    }
+}
