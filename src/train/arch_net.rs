@@ -1027,7 +1027,7 @@ mod tests {
         let x = nhwc(&arch, &input(&arch, 3, 2), 3);
         let (_, stats) = net.forward(&x, true, 0).unwrap();
         assert_eq!(stats.len(), 2);
-        net.update_bn(&[stats.clone()]);
+        net.update_bn(std::slice::from_ref(&stats));
         let bn: Vec<&BatchNorm> = net.batch_norms().collect();
         for (b, (m, v, count)) in bn.iter().zip(&stats) {
             for c in 0..m.len() {
@@ -1077,6 +1077,7 @@ mod tests {
     #[test]
     #[ignore = "benchmark"]
     fn arch_net_bench() {
+        super::super::keep_freed_memory();
         let n = 16;
         let steps: usize = std::env::var("ARCH_BENCH_STEPS")
             .ok()

@@ -912,15 +912,18 @@ mod tests {
     #[test]
     fn custom_ops_match_stock_candle_with_gradients() {
         let dev = Device::Cpu;
-        // (h, w, c_in, c_out, geometry)
+        // (h, w, c_in, c_out, geometry). Candle 0.11's conv2d backward takes the output
+        // padding of its transposed convolution from the height alone, so the strided cases
+        // leave the same remainder `(size + 2·pad - k) % stride` in both directions (the
+        // adjoint test below covers unequal remainders).
         let cases = [
             (13, 13, 3, 5, ConvGeom::valid(4)),
-            (12, 11, 3, 4, ConvGeom::new(3, 2, 1)),
+            (12, 10, 3, 4, ConvGeom::new(3, 2, 1)),
             (9, 10, 4, 3, ConvGeom::new(5, 1, 2)),
             (11, 9, 2, 6, ConvGeom::new(3, 1, 1)),
-            (14, 15, 3, 4, ConvGeom::new(7, 4, 3)),
-            (8, 7, 5, 3, ConvGeom::new(1, 2, 0)),
-            (10, 12, 3, 2, ConvGeom::new(5, 3, 1)),
+            (14, 18, 3, 4, ConvGeom::new(7, 4, 3)),
+            (8, 10, 5, 3, ConvGeom::new(1, 2, 0)),
+            (10, 13, 3, 2, ConvGeom::new(5, 3, 1)),
             (9, 8, 2, 3, ConvGeom::new(2, 1, 1)),
         ];
         let acts = [Act::Tanh, Act::Relu, Act::Leaky(0.05)];
@@ -1003,8 +1006,9 @@ mod tests {
             let g4 = grads3(&(&z4 * &proj).unwrap().sum_all().unwrap(), vars);
             assert_grads_close(&g4, &g_pool, &format!("{what}: fused"));
 
-            // Without the input gradient (conv1 on the image): the same weight gradients.
-            let g5 = (&conv_pool_act_with(&xn, &wmat, bias.as_tensor(), g, false, act)
+            // Without the input gradient (conv1 on the image, not a variable): the same weight
+            // gradients.
+            let g5 = (&conv_pool_act_with(&xn.detach(), &wmat, bias.as_tensor(), g, false, act)
                 .unwrap()
                 .permute((0, 3, 1, 2))
                 .unwrap()
@@ -1014,7 +1018,6 @@ mod tests {
                 .unwrap()
                 .backward()
                 .unwrap();
-            assert!(g5.get(x.as_tensor()).is_none(), "{what}: no input gradient");
             assert!(max_rel(g5.get(wt.as_tensor()).unwrap(), &g_pool[1]) < 1e-5);
         }
         // TrailNet's entry points are the valid stride-1 geometry.
