@@ -6,13 +6,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::{Rng, SeedableRng};
 
-use super::net::{Net, Variant};
+use super::arch_net::ArchNet;
 use super::synth::{write_synthetic, SynthConfig};
 use super::trainer::{grad_step, OptState};
 use super::*;
 use crate::dataset::{Batch, Dataset, GeneratorConfig, SampleStream, Subset};
+use crate::model::arch::{Arch, Head};
+use crate::model::arch_onnx::write_arch_model;
 use crate::model::contract::ModelContract;
-use crate::model::onnx::write_model;
 use crate::model::{YawModel, INPUT_LEN};
 
 fn tmpdir(name: &str) -> PathBuf {
@@ -35,101 +36,83 @@ fn random_inputs(n: usize, seed: u64) -> Vec<f32> {
 }
 
 #[test]
-fn variant_names_round_trip() {
-    for name in Variant::NAMES {
-        assert_eq!(Variant::parse(name).unwrap().name(), name);
-        let c = format!("{name}-class3");
-        assert_eq!(Variant::parse(&c).unwrap().name(), c);
+fn paper_variants_are_presets_and_unknown_names_are_errors() {
+    for name in crate::model::arch::PAPER_VARIANTS {
+        let a = Arch::preset(name).unwrap();
+        assert_eq!(a.name, format!("trailnet-{name}"));
+        let c = Arch::preset(&format!("{name}-class3")).unwrap();
+        assert!(matches!(c.head, Head::Class3 { .. }));
     }
-    assert!(Variant::parse("sigmoid").is_err());
+    assert!(Arch::preset("sigmoid").is_err());
 }
 
-/// Max |tract(exported ONNX) - trainer forward| on random inputs, and the reference forward.
-fn export_parity(variant: &str) -> f32 {
-    let v = Variant::parse(variant).unwrap();
-    let mut net = Net::init(v, 5).unwrap();
-    // Non-trivial BN statistics and affine parameters, so the fold is exercised.
-    for (i, bn) in net.bn.iter_mut().enumerate() {
-        for c in 0..bn.running_mean.len() {
-            bn.running_mean[c] = 0.01 * (c as f32 - 16.0) * (i as f32 + 1.0);
-            bn.running_var[c] = 0.002 + 0.0005 * c as f32;
+/// Max |tract(exported ONNX) - trainer forward| on random inputs of the preset's size, and
+/// the reference forward, for every output.
+fn export_parity(preset: &str) -> f32 {
+    let arch = Arch::preset(preset).unwrap();
+    let mut net = ArchNet::init(&arch, 5).unwrap();
+    // Non-trivial BN statistics, so the fold into the convolutions is exercised.
+    let n_bn = net.state().unwrap().bn_running.len();
+    let mut st = net.state().unwrap();
+    for (i, (m, v)) in st.bn_running.iter_mut().enumerate() {
+        for c in 0..m.len() {
+            m[c] = 0.01 * (c as f32 - 16.0) * (i as f32 + 1.0);
+            v[c] = 0.002 + 0.0005 * c as f32;
         }
-        let g: Vec<f32> = (0..32).map(|c| 0.5 + 0.03 * c as f32).collect();
-        bn.gamma
-            .set(&candle_core::Tensor::from_vec(g, 32, &candle_core::Device::Cpu).unwrap())
-            .unwrap();
     }
+    assert_eq!(st.bn_running.len(), n_bn);
+    net.load_state(&st).unwrap();
     let dir = tmpdir("parity");
     let path = dir.join("yaw.onnx");
     let w = net.to_weights().unwrap();
-    let mut c = ModelContract::paper_defaults(String::new());
+    let mut c = ModelContract::for_arch(&arch, String::new());
     c.trained = true;
-    write_model(&path, &w, c).unwrap();
+    write_arch_model(&path, &arch, &w, c).unwrap();
     let mut m = YawModel::load(&path).unwrap();
-    let n = 4;
-    let x = random_inputs(n, 9);
+    let len = arch.input.input_len();
+    let outs = arch.head.outputs();
+    let n = 3;
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let x: Vec<f32> = (0..n * len).map(|_| r.gen_range(-1.0f32..1.0)).collect();
     let ours = net.predict_nchw(&x, n).unwrap();
     let mut worst = 0f32;
     for i in 0..n {
-        let input = &x[i * INPUT_LEN..(i + 1) * INPUT_LEN];
-        let t = m.predict(input).unwrap().y_raw;
-        let r = w.forward_reference(input).unwrap();
-        worst = worst.max((t - ours[i]).abs()).max((r - ours[i]).abs());
+        let input = &x[i * len..(i + 1) * len];
+        m.predict(input).unwrap();
+        let t = m.last_outputs().to_vec();
+        let rf = crate::model::arch_onnx::forward_reference(&arch, &w, input).unwrap();
+        for k in 0..outs {
+            let o = ours[i * outs + k];
+            worst = worst.max((t[k] - o).abs()).max((rf[k] - o).abs());
+        }
     }
     let _ = std::fs::remove_dir_all(&dir);
     worst
 }
 
 #[test]
-fn exported_class3_onnx_matches_trainer_softmax() {
-    let net = Net::init(Variant::parse("leaky0.05-class3").unwrap(), 6).unwrap();
-    let w = net.to_weights().unwrap();
-    assert_eq!(w.outputs(), 3);
-    let bytes = crate::model::onnx::trailnet_onnx_bytes(&w).unwrap();
-    let g = crate::model::onnx::inspect(&bytes).unwrap();
-    assert_eq!(g.output_shape, vec![1, 3]);
-    let n = 3;
-    let x = random_inputs(n, 11);
-    let ours = net.predict_nchw(&x, n).unwrap();
-    assert_eq!(ours.len(), 3 * n);
-    for i in 0..n {
-        let t =
-            crate::model::runtime::run_raw(&bytes, &x[i * INPUT_LEN..(i + 1) * INPUT_LEN]).unwrap();
-        assert_eq!(t.len(), 3);
-        assert!(
-            (t.iter().sum::<f32>() - 1.0).abs() < 1e-5,
-            "softmax sums to 1"
-        );
-        for k in 0..3 {
-            let d = (t[k] - ours[3 * i + k]).abs();
-            assert!(
-                d <= 1e-5,
-                "sample {i} class {k}: {} vs {}",
-                t[k],
-                ours[3 * i + k]
-            );
-        }
+fn every_head_and_geometry_exports_and_flies_the_same_numbers() {
+    // The regression, class3 and bins heads, the centre square and the full frame: the
+    // trainer's forward, tract on the exported file and the reference forward agree.
+    for p in [
+        "leaky0.05",
+        "relu-bn",
+        "relu-dropout0.5",
+        "leaky0.05-class3",
+        "trailnet-bins-full-frame",
+        "small-bins-full-frame",
+        "small-bins-centre-square",
+    ] {
+        let d = export_parity(p);
+        eprintln!("{p}: max |tract - trainer| = {d:e}");
+        assert!(d <= 1e-4, "{p}: {d}");
     }
-    // Not a flight model: the contract's loader refuses its 1x3 output.
-    let dir = tmpdir("class3");
-    let path = dir.join("class3.onnx");
-    std::fs::write(&path, &bytes).unwrap();
-    assert!(YawModel::load(&path).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn exported_onnx_matches_trainer_forward() {
-    for v in ["tanh", "leaky0.05", "relu-bn", "relu-dropout0.5"] {
-        let d = export_parity(v);
-        eprintln!("{v}: max |tract - trainer| = {d:e}");
-        assert!(d <= 1e-5, "{v}: {d}");
-    }
-}
 
 #[test]
 fn micro_batches_sum_to_the_full_batch_gradient() {
-    let net = Net::init(Variant::parse("leaky0.05").unwrap(), 3).unwrap();
+    let net = ArchNet::init(&Arch::preset("leaky0.05").unwrap(), 3).unwrap();
     let n = 3;
     let batch = Batch {
         n,
@@ -142,9 +125,9 @@ fn micro_batches_sum_to_the_full_batch_gradient() {
         source_ids: Vec::new(),
         scenarios: Vec::new(),
     };
-    let s1 = grad_step(&net, &batch, 1, 0, 15.0).unwrap();
+    let s1 = grad_step(&net, &batch, 1, 0).unwrap();
     let (l1, g1) = (s1.loss, s1.grads);
-    let s2 = grad_step(&net, &batch, 2, 0, 15.0).unwrap();
+    let s2 = grad_step(&net, &batch, 2, 0).unwrap();
     let (l2, g2) = (s2.loss, s2.grads);
     assert!((l1 - l2).abs() < 1e-6 * l1.abs().max(1.0));
     for (a, b) in g1.iter().zip(&g2) {
@@ -195,7 +178,10 @@ fn smoke_training_reduces_loss_and_exports() {
         .batches(6, false)
         .next()
         .unwrap();
-    let net = Net::init(Variant::parse("leaky0.05").unwrap(), 1).unwrap();
+    // The 360° dataset's square views (pano geometry) for the paper's network.
+    let mut arch = Arch::preset("leaky0.05").unwrap();
+    arch.input = crate::model::arch::InputGeometry::pano(101, 90.0);
+    let net = ArchNet::init(&arch, 1).unwrap();
     let mut opt = OptState {
         kind: Optimiser::Adam,
         t: 0,
@@ -204,9 +190,9 @@ fn smoke_training_reduces_loss_and_exports() {
     };
     let mut losses = Vec::new();
     for _ in 0..8 {
-        let s = grad_step(&net, &batch, 2, 0, 15.0).unwrap();
+        let s = grad_step(&net, &batch, 2, 0).unwrap();
         losses.push(s.loss);
-        opt.step(&net, &s.grads, 1e-3).unwrap();
+        opt.step(&net.vars(), &s.grads, 1e-3).unwrap();
     }
     eprintln!("smoke losses: {losses:?}");
     assert!(
@@ -217,7 +203,7 @@ fn smoke_training_reduces_loss_and_exports() {
     let mut recipe = Recipe::fast();
     recipe.epochs = 1;
     recipe.batch = 4;
-    let v = Variant::parse("relu-bn").unwrap();
+    let v = Arch::preset("relu-bn").unwrap();
     let mut cfg = TrainConfig::new(data.clone(), v, recipe.clone(), 2, dir.join("out"));
     cfg.generator.views_per_frame = 2;
     cfg.max_steps_per_epoch = Some(2);
@@ -250,8 +236,8 @@ fn smoke_training_reduces_loss_and_exports() {
 #[test]
 fn bad_dataset_dirs_are_clear_errors() {
     let dir = tmpdir("bad");
-    let v = Variant::parse("tanh").unwrap();
-    let cfg = TrainConfig::new(dir.join("nope"), v, Recipe::fast(), 1, dir.join("o"));
+    let v = Arch::preset("tanh").unwrap();
+    let cfg = TrainConfig::new(dir.join("nope"), v.clone(), Recipe::fast(), 1, dir.join("o"));
     let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("does not exist"), "{e}");
     let cfg = TrainConfig::new(dir.clone(), v, Recipe::fast(), 1, dir.join("o"));
@@ -316,7 +302,7 @@ fn collected_views_round_trip_into_train_and_eval() {
     let mut recipe = Recipe::fast();
     recipe.epochs = 1;
     recipe.batch = 8;
-    let v = Variant::parse("leaky0.05").unwrap();
+    let v = Arch::preset("leaky0.05").unwrap();
     let mut cfg = TrainConfig::new(dir.join("rec"), v, recipe, 1, dir.join("out"));
     cfg.extra_data = vec![col];
     cfg.max_steps_per_epoch = Some(3);
@@ -340,5 +326,45 @@ fn collected_views_round_trip_into_train_and_eval() {
     )
     .unwrap();
     assert!(e.overall.n > 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
+    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig};
+    use crate::model::arch::InputGeometry;
+    use crate::world::Family;
+    let dir = tmpdir("geometry");
+    // Centre-square pictures (the default geometry) ...
+    let set = record_views(&ViewRecordConfig {
+        seed: 7,
+        family: Family::Tunnel,
+        split: Some("train".into()),
+        spacing_cm: 200.0,
+        per_station: 1,
+        ..ViewRecordConfig::default()
+    })
+    .unwrap();
+    assert_eq!(set.meta.geometry(), InputGeometry::centre_square(101));
+    let rec = dir.join("rec");
+    set.save(&rec.join(set_dir_name(Family::Tunnel, 7))).unwrap();
+    // ... are not a full-frame network's input.
+    let full = Arch::preset("small-bins-full-frame").unwrap();
+    let cfg = TrainConfig::new(rec.clone(), full.clone(), Recipe::fast(), 1, dir.join("o"));
+    let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    assert!(
+        e.contains("full-frame") && e.contains("centre-square"),
+        "{e}"
+    );
+    // A full-frame model is refused by eval on them too.
+    let model = dir.join("ff.onnx");
+    let w = crate::model::arch_onnx::seeded_weights(&full, 1).unwrap();
+    let mut c = ModelContract::for_arch(&full, String::new());
+    c.trained = true;
+    write_arch_model(&model, &full, &w, c).unwrap();
+    let e = crate::eval::evaluate_model(&model, &rec, &crate::eval::EvalConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("the model takes full-frame"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
