@@ -277,6 +277,11 @@ pub struct Rerun {
     pub dropped_records: u64,
     /// The first difference.
     pub first_mismatch: Option<Mismatch>,
+    /// Predictions fed, and the mean confidence of those that had one (binned heads; `None`
+    /// for a regression head's flight, which gives none).
+    pub predictions: usize,
+    /// See `predictions`.
+    pub mean_confidence: Option<f64>,
 }
 
 /// Where a re-run first differs from the flight.
@@ -340,7 +345,7 @@ struct StepLine {
 /// Re-runs the flight state machine on the inputs a flight log recorded and compares every
 /// decision with the flight's.
 pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
-    use crate::control::flight::{Flight, FlightConfig, Output};
+    use crate::control::flight::{Flight, FlightConfig, Input, Output};
     let text = std::fs::read_to_string(path).map_err(|source| RerunError::Io {
         path: path.to_owned(),
         source,
@@ -368,6 +373,7 @@ pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
         })?;
     let mut flight = Flight::new(cfg, std::time::Instant::now());
     let mut r = Rerun::default();
+    let mut conf = (0.0f64, 0usize);
     let mut out = Vec::new();
     let total = text.lines().count();
     for (i, l) in lines {
@@ -397,6 +403,13 @@ pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
             why: e.to_string(),
         })?;
         out.clear();
+        if let Input::Prediction { confidence, .. } = &step.input {
+            r.predictions += 1;
+            if let Some(c) = confidence {
+                conf.0 += f64::from(*c);
+                conf.1 += 1;
+            }
+        }
         flight.step(step.t_us, step.input.clone(), &mut out);
         r.inputs += 1;
         r.decisions += step.outputs.len();
@@ -426,5 +439,6 @@ pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
             });
         }
     }
+    r.mean_confidence = (conf.1 > 0).then(|| conf.0 / conf.1 as f64);
     Ok(r)
 }
