@@ -368,3 +368,66 @@ fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
     assert!(e.contains("the model takes full-frame"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Each head (regression, class3, bins) at each crop (centre square, whole frame; one of them
+/// not square): view sets recorded at the network's geometry, a few training steps, the export
+/// loaded by the flight runtime, and one `sim-eval` flight with it.
+#[test]
+fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
+    use crate::closedloop::eval::{run, EvalConfig, Policy};
+    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig};
+    use crate::model::arch::InputGeometry;
+    use crate::world::Family;
+    let square = InputGeometry::centre_square(101);
+    let cases = [
+        ("leaky0.05", square),
+        ("leaky0.05", InputGeometry::full_frame(101, 101)),
+        ("leaky0.05-class3", square),
+        ("leaky0.05-class3", InputGeometry::full_frame(101, 101)),
+        ("small-bins-centre-square", square),
+        ("small-bins-full-frame", InputGeometry::full_frame(128, 96)),
+    ];
+    for (preset, geometry) in cases {
+        let dir = tmpdir("head-geometry");
+        let mut arch = Arch::preset(preset).unwrap();
+        arch.input = geometry;
+        for (seed, split) in [(21u64, "train"), (22, "val")] {
+            let set = record_views(&ViewRecordConfig {
+                seed,
+                family: Family::Hall,
+                split: Some(split.into()),
+                spacing_cm: 300.0,
+                per_station: 1,
+                geometry,
+                ..ViewRecordConfig::default()
+            })
+            .unwrap();
+            assert_eq!(set.picture_len(), geometry.width * geometry.height * 3);
+            set.save(&dir.join("views").join(set_dir_name(Family::Hall, seed)))
+                .unwrap();
+        }
+        let mut recipe = Recipe::fast();
+        recipe.epochs = 1;
+        recipe.batch = 4;
+        let mut cfg = TrainConfig::new(dir.join("views"), arch.clone(), recipe, 1, dir.join("o"));
+        cfg.max_steps_per_epoch = Some(2);
+        cfg.threads = 1;
+        let s = train(&cfg, &mut |_| {}).unwrap();
+        let model = s.model.unwrap();
+        let m = YawModel::load(&model).unwrap();
+        assert_eq!(m.contract().arch, arch, "{preset}");
+        assert_eq!(m.input_shape(), [1, 3, geometry.height, geometry.width]);
+        let r = run(&EvalConfig {
+            worlds: 1,
+            seed: 7,
+            family: Family::Hall,
+            policy: Policy::Model(model.clone()),
+            threads: 1,
+            ..EvalConfig::default()
+        })
+        .unwrap();
+        assert_eq!(r.flights, 1, "{preset} at {}", geometry.describe());
+        assert!(r.rows[0].path_cm > 0.0);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
