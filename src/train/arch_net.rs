@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::net::{nchw_to_nhwc, BatchNorm, BnStats, BN_EPS, BN_MOMENTUM};
-use super::ops::{conv_pool_act_with, conv_rows_with, pool_act, Act, ConvGeom};
+use super::ops::{conv_bn_act, conv_pool_act_with, conv_rows_with, pool_act, Act, ConvGeom};
 use super::TrainError;
 use crate::model::arch::{Arch, ArchWeights, Head, Init, Layer, LayerParams, Shape};
 use crate::model::onnx::Activation;
@@ -408,18 +408,48 @@ impl ArchNet {
                 ArchLayer::Conv {
                     w,
                     b,
-                    bn,
+                    bn: Some(bn),
+                    geom,
+                    act,
+                    pool,
+                    ..
+                } => {
+                    let running =
+                        (!train).then(|| (bn.running_mean.clone(), bn.running_var.clone()));
+                    let (y, batch) = conv_bn_act(
+                        &h,
+                        w.as_tensor(),
+                        b.as_tensor(),
+                        bn.gamma.as_tensor(),
+                        bn.beta.as_tensor(),
+                        *geom,
+                        !is_input,
+                        *act,
+                        *pool,
+                        BN_EPS,
+                        running,
+                    )?;
+                    if train {
+                        let (n, oh, ow) = conv_out_rows(&h, *geom)?;
+                        let (mean, var) = batch.ok_or_else(|| {
+                            TrainError::Config("batch norm: no batch statistics".into())
+                        })?;
+                        stats.push((mean, var, n * oh * ow));
+                    }
+                    y
+                }
+                ArchLayer::Conv {
+                    w,
+                    b,
+                    bn: None,
                     geom,
                     act,
                     pool,
                     maps,
                     ..
                 } => {
-                    let (mut rows, [n, oh, ow]) =
+                    let (rows, [n, oh, ow]) =
                         conv_rows_with(&h, w.as_tensor(), b.as_tensor(), *geom, !is_input)?;
-                    if let Some(bn) = bn {
-                        rows = batch_norm(&rows, bn, *maps, train, &mut stats, n * oh * ow)?;
-                    }
                     if *pool {
                         pool_act(&rows.reshape((n, oh, ow, *maps))?, *act)?
                     } else {
@@ -619,38 +649,13 @@ impl ArchNet {
     }
 }
 
-/// Batch norm of conv rows `[m, maps]` (m = n·oh·ow): batch statistics in training (pushed to
-/// `stats` as (mean, biased var, m)), running statistics at inference; then gamma and beta.
-fn batch_norm(
-    rows: &Tensor,
-    bn: &BatchNorm,
-    maps: usize,
-    train: bool,
-    stats: &mut BnStats,
-    m: usize,
-) -> Result<Tensor, TrainError> {
-    let (mean, var_t) = if train {
-        let mean = rows.mean_keepdim(0)?;
-        let centred = rows.broadcast_sub(&mean)?;
-        let var_t = centred.sqr()?.mean_keepdim(0)?;
-        stats.push((
-            mean.flatten_all()?.to_vec1::<f32>()?,
-            var_t.flatten_all()?.to_vec1::<f32>()?,
-            m,
-        ));
-        (mean, var_t)
-    } else {
-        (
-            Tensor::from_slice(&bn.running_mean, (1, maps), &Device::Cpu)?,
-            Tensor::from_slice(&bn.running_var, (1, maps), &Device::Cpu)?,
-        )
-    };
-    let inv = (var_t + f64::from(BN_EPS))?.sqrt()?.recip()?;
-    Ok(rows
-        .broadcast_sub(&mean)?
-        .broadcast_mul(&inv)?
-        .broadcast_mul(bn.gamma.as_tensor())?
-        .broadcast_add(bn.beta.as_tensor())?)
+/// `(n, oh, ow)` of a convolution of geometry `g` on the NHWC `x`.
+fn conv_out_rows(x: &Tensor, g: ConvGeom) -> Result<(usize, usize, usize), TrainError> {
+    let (n, h, w, _) = x.dims4()?;
+    let (oh, ow) = g
+        .out(h, w)
+        .ok_or_else(|| TrainError::Config(format!("conv {g:?} does not fit {h}x{w}")))?;
+    Ok((n, oh, ow))
 }
 
 #[cfg(test)]

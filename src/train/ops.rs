@@ -683,6 +683,290 @@ pub fn conv_pool_act_with(
     x.contiguous()?.apply_op3(w, b, op)
 }
 
+/// Per-channel (mean, variance) of a batch norm.
+pub type MeanVar = (Vec<f32>, Vec<f32>);
+
+/// Batch statistics of a [`ConvBnAct`] in training mode, per channel: (mean, biased variance),
+/// filled by the forward pass.
+pub type BnBatchStats = std::sync::Arc<std::sync::Mutex<Option<MeanVar>>>;
+
+/// What [`ConvBnAct`]'s forward keeps for its backward.
+#[derive(Debug)]
+struct BnSaved {
+    /// The normalised convolution output `(y - mean)·inv`, `[m, c]`.
+    xhat: Vec<f32>,
+    /// The pre-activation `gamma·xhat + beta`, `[m, c]`.
+    z: Vec<f32>,
+    /// `1 / sqrt(var + eps)` per channel.
+    inv: Vec<f32>,
+}
+
+/// Convolution, batch norm, activation and optionally a 2x2/2 max-pool as one op:
+/// `(x NHWC, w [k·k·c_in, c_out], p = [bias; gamma; beta] (3·c_out)) -> act(bn(conv(x)))`
+/// (then pooled), NHWC. Training mode normalises with the batch statistics (per channel over
+/// the `n·oh·ow` rows, biased variance, accumulated in f64), which it publishes through
+/// [`Self::batch_stats`]; inference mode with given running statistics. The backward is the
+/// standard batch-norm backward fused with the activation (and pool) derivative, then the
+/// convolution's. Neither the convolution output nor its gradient becomes a candle tensor.
+#[derive(Debug)]
+pub struct ConvBnAct {
+    conv: ConvOp,
+    act: Act,
+    pool: bool,
+    eps: f32,
+    /// `Some((mean, var))`: normalise with these (inference); `None`: batch statistics.
+    running: Option<MeanVar>,
+    saved: std::sync::Mutex<Option<BnSaved>>,
+    stats: BnBatchStats,
+}
+
+impl ConvBnAct {
+    /// The op; `running` as in the struct (inference statistics, or `None` for training).
+    pub fn new(
+        geom: ConvGeom,
+        input_grad: bool,
+        act: Act,
+        pool: bool,
+        eps: f32,
+        running: Option<MeanVar>,
+    ) -> Self {
+        Self {
+            conv: ConvOp::with_geom(geom, input_grad),
+            act,
+            pool,
+            eps,
+            running,
+            saved: std::sync::Mutex::new(None),
+            stats: BnBatchStats::default(),
+        }
+    }
+
+    /// Where the forward pass leaves its batch statistics (training mode).
+    pub fn batch_stats(&self) -> BnBatchStats {
+        self.stats.clone()
+    }
+}
+
+/// Per-channel mean and biased variance of the rows `[m, c]` of `y` (two passes, f64 sums).
+fn channel_stats(y: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
+    let m = y.len() / c.max(1);
+    let mut sum = vec![0f64; c];
+    for row in y.chunks_exact(c) {
+        for (s, v) in sum.iter_mut().zip(row) {
+            *s += f64::from(*v);
+        }
+    }
+    let mean: Vec<f64> = sum.iter().map(|s| s / m.max(1) as f64).collect();
+    let mut sq = vec![0f64; c];
+    for row in y.chunks_exact(c) {
+        for ((s, v), mu) in sq.iter_mut().zip(row).zip(&mean) {
+            let d = f64::from(*v) - mu;
+            *s += d * d;
+        }
+    }
+    (
+        mean.iter().map(|v| *v as f32).collect(),
+        sq.iter().map(|s| (s / m.max(1) as f64) as f32).collect(),
+    )
+}
+
+/// `g · act'(z)` elementwise, one loop per activation (so that it vectorises).
+fn act_bwd(z: &[f32], g: &[f32], act: Act) -> Vec<f32> {
+    match act {
+        Act::Relu => z
+            .iter()
+            .zip(g)
+            .map(|(z, g)| if *z > 0.0 { *g } else { 0.0 })
+            .collect(),
+        Act::Leaky(a) => z
+            .iter()
+            .zip(g)
+            .map(|(z, g)| if *z >= 0.0 { *g } else { a * g })
+            .collect(),
+        Act::Tanh => z.iter().zip(g).map(|(z, g)| g * Act::Tanh.df(*z)).collect(),
+    }
+}
+
+/// `act` elementwise, one loop per activation.
+fn act_fwd(z: &[f32], act: Act) -> Vec<f32> {
+    match act {
+        Act::Relu => z.iter().map(|v| v.max(0.0)).collect(),
+        Act::Leaky(a) => z
+            .iter()
+            .map(|v| if *v >= 0.0 { *v } else { a * v })
+            .collect(),
+        Act::Tanh => z.iter().map(|v| v.tanh()).collect(),
+    }
+}
+
+impl CustomOp3 for ConvBnAct {
+    fn name(&self) -> &'static str {
+        "conv-bn-act-nhwc"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, h, wd, c) = l1.shape().dims4()?;
+        let (kkc, co) = l2.shape().dims2()?;
+        let g = self.conv.geom;
+        let (oh, ow) = g.out_or_err(h, wd)?;
+        let p = f32_slice(s3, l3)?;
+        if kkc != g.k * g.k * c || p.len() != 3 * co {
+            return Err(candle_core::Error::Msg("conv-bn: bad shapes".into()));
+        }
+        let (bias, rest) = p.split_at(co);
+        let (gamma, beta) = rest.split_at(co);
+        // The convolution output, normalised in place into xhat.
+        let mut xhat =
+            self.conv
+                .forward(f32_slice(s1, l1)?, [n, h, wd, c], f32_slice(s2, l2)?, bias)?;
+        let (mean, var) = match &self.running {
+            Some((m, v)) if m.len() == co && v.len() == co => (m.clone(), v.clone()),
+            Some(_) => {
+                return Err(candle_core::Error::Msg(
+                    "conv-bn: running statistics of the wrong size".into(),
+                ))
+            }
+            None => channel_stats(&xhat, co),
+        };
+        let inv: Vec<f32> = var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
+        let mut z = Vec::with_capacity(xhat.len());
+        for row in xhat.chunks_exact_mut(co) {
+            for ch in 0..co {
+                let v = (row[ch] - mean[ch]) * inv[ch];
+                row[ch] = v;
+                z.push(gamma[ch] * v + beta[ch]);
+            }
+        }
+        let (out, shape) = if self.pool {
+            (
+                pool_fwd(&z, [n, oh, ow, co], self.act),
+                Shape::from((n, oh / 2, ow / 2, co)),
+            )
+        } else {
+            (act_fwd(&z, self.act), Shape::from((n, oh, ow, co)))
+        };
+        if self.running.is_none() {
+            if let Ok(mut s) = self.stats.lock() {
+                *s = Some((mean, var));
+            }
+        }
+        if let Ok(mut slot) = self.saved.lock() {
+            *slot = Some(BnSaved { xhat, z, inv });
+        }
+        Ok((CpuStorage::F32(out), shape))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        p: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (n, h, wd, _) = x.dims4()?;
+        let co = w.dim(1)?;
+        let (oh, ow) = self.conv.geom.out_or_err(h, wd)?;
+        let m = n * oh * ow;
+        let BnSaved { xhat, z, inv } = self
+            .saved
+            .lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .ok_or_else(|| candle_core::Error::Msg("conv-bn backward before forward".into()))?;
+        let grad = grad.contiguous()?;
+        let (g_store, g_layout) = grad.storage_and_layout();
+        let g = cpu_f32(&g_store, g_layout)?;
+        let want = if self.pool {
+            n * (oh / 2) * (ow / 2) * co
+        } else {
+            m * co
+        };
+        if xhat.len() != m * co || g.len() != want {
+            return Err(candle_core::Error::Msg(
+                "conv-bn backward: bad shapes".into(),
+            ));
+        }
+        let mut dz = if self.pool {
+            pool_bwd_act(&z, g, [n, oh, ow, co], self.act)
+        } else {
+            act_bwd(&z, g, self.act)
+        };
+        drop(z);
+        let pv = p.contiguous()?.to_vec1::<f32>()?;
+        let gamma = &pv[co..2 * co];
+        let mut dbeta = vec![0f64; co];
+        let mut dgamma = vec![0f64; co];
+        for (drow, xrow) in dz.chunks_exact(co).zip(xhat.chunks_exact(co)) {
+            for ch in 0..co {
+                dbeta[ch] += f64::from(drow[ch]);
+                dgamma[ch] += f64::from(drow[ch] * xrow[ch]);
+            }
+        }
+        let scale: Vec<f32> = gamma.iter().zip(&inv).map(|(g, i)| g * i).collect();
+        if self.running.is_none() {
+            // dy = gamma·inv·(dz - mean(dz) - xhat·mean(dz·xhat)).
+            let mb: Vec<f32> = dbeta.iter().map(|v| (v / m as f64) as f32).collect();
+            let mg: Vec<f32> = dgamma.iter().map(|v| (v / m as f64) as f32).collect();
+            for (drow, xrow) in dz.chunks_exact_mut(co).zip(xhat.chunks_exact(co)) {
+                for ch in 0..co {
+                    drow[ch] = scale[ch] * (drow[ch] - mb[ch] - xrow[ch] * mg[ch]);
+                }
+            }
+        } else {
+            for drow in dz.chunks_exact_mut(co) {
+                for ch in 0..co {
+                    drow[ch] *= scale[ch];
+                }
+            }
+        }
+        drop(xhat);
+        let (gx, gw, gb) = self.conv.backward(x, w, &dz)?;
+        let gb = gb
+            .ok_or_else(|| candle_core::Error::Msg("conv-bn: no bias gradient".into()))?
+            .to_vec1::<f32>()?;
+        let mut gp = gb;
+        gp.extend(dgamma.iter().map(|v| *v as f32));
+        gp.extend(dbeta.iter().map(|v| *v as f32));
+        let gp = Tensor::from_vec(gp, 3 * co, &Device::Cpu)?;
+        Ok((gx, gw, Some(gp)))
+    }
+}
+
+/// Convolution + batch norm + activation (+ 2x2/2 max-pool when `pool`) on NHWC `x` as one
+/// [`ConvBnAct`] op. `running: None` is training mode: the batch's per-channel (mean, biased
+/// variance) are returned too. Gradients flow to `w`, `b`, `gamma`, `beta` (and to `x` when
+/// `input_grad`).
+#[allow(clippy::too_many_arguments)]
+pub fn conv_bn_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    geom: ConvGeom,
+    input_grad: bool,
+    act: Act,
+    pool: bool,
+    eps: f32,
+    running: Option<MeanVar>,
+) -> Result<(Tensor, Option<MeanVar>)> {
+    let p = Tensor::cat(&[b, gamma, beta], 0)?;
+    let op = ConvBnAct::new(geom, input_grad, act, pool, eps, running);
+    let stats = op.batch_stats();
+    let y = x.contiguous()?.apply_op3(w, &p, op)?;
+    let s = stats.lock().ok().and_then(|mut s| s.take());
+    Ok((y, s))
+}
+
 /// 2x2/2 max-pool (floor) then `act` on NHWC data.
 fn pool_fwd(x: &[f32], [n, h, w, c]: [usize; 4], act: Act) -> Vec<f32> {
     let (ph, pw) = (h / 2, w / 2);
@@ -1024,6 +1308,147 @@ mod tests {
         assert_eq!(ConvGeom::valid(4), ConvGeom::new(4, 1, 0));
         assert_eq!(ConvGeom::new(3, 2, 1).out(101, 101), Some((51, 51)));
         assert_eq!(ConvGeom::new(5, 1, 0).out(4, 9), None);
+    }
+
+    /// The fused convolution + batch norm + activation (+ pool) against stock candle (NCHW
+    /// conv2d, batch norm from tensor ops, activation, max as reshape + max): forward values,
+    /// the batch statistics and the gradients w.r.t. input, weight, bias, gamma and beta, in
+    /// training mode (batch statistics) and inference mode (given running statistics).
+    #[test]
+    fn conv_bn_act_matches_stock_candle_with_gradients() {
+        let dev = Device::Cpu;
+        let eps = 1e-5f32;
+        let cases = [
+            (13, 13, 3, 5, ConvGeom::valid(4), true),
+            (12, 10, 3, 4, ConvGeom::new(3, 2, 1), false),
+            (9, 10, 4, 3, ConvGeom::new(5, 1, 2), true),
+            (11, 9, 2, 6, ConvGeom::new(3, 1, 1), false),
+            (10, 12, 3, 4, ConvGeom::new(3, 2, 1), true),
+            (8, 10, 5, 3, ConvGeom::new(1, 2, 0), false),
+        ];
+        let acts = [Act::Relu, Act::Tanh, Act::Leaky(0.05)];
+        for (i, &(h, w, c, co, g, pool)) in cases.iter().enumerate() {
+            for train in [true, false] {
+                let act = acts[i % 3];
+                let n = 3;
+                let what = format!("{g:?} {h}x{w}x{c}->{co} {act:?} pool {pool} train {train}");
+                let (oh, ow) = g.out(h, w).unwrap();
+                let (ph, pw) = if pool { (oh / 2, ow / 2) } else { (oh, ow) };
+                let x = Var::from_vec(rnd(&[n, c, h, w], 11), (n, c, h, w), &dev).unwrap();
+                let wt =
+                    Var::from_vec(rnd(&[co, c, g.k, g.k], 12), (co, c, g.k, g.k), &dev).unwrap();
+                let bias = Var::from_vec(rnd(&[co], 13), co, &dev).unwrap();
+                let gam: Vec<f32> = rnd(&[co], 14).iter().map(|v| 1.0 + 0.5 * v).collect();
+                let gamma = Var::from_vec(gam, co, &dev).unwrap();
+                let beta = Var::from_vec(rnd(&[co], 15), co, &dev).unwrap();
+                let rm: Vec<f32> = rnd(&[co], 16).iter().map(|v| 0.3 * v).collect();
+                let rv: Vec<f32> = rnd(&[co], 17).iter().map(|v| 1.0 + 0.5 * v).collect();
+                let proj =
+                    Tensor::from_vec(rnd(&[n, co, ph, pw], 18), (n, co, ph, pw), &dev).unwrap();
+                let vars = [&x, &wt, &bias, &gamma, &beta];
+                let grads = |loss: &Tensor| -> Vec<Tensor> {
+                    let gs = loss.backward().unwrap();
+                    vars.iter()
+                        .map(|v| gs.get(v.as_tensor()).unwrap().clone())
+                        .collect()
+                };
+                let per_ch = |v: &Tensor| v.reshape((1, co, 1, 1)).unwrap();
+
+                // Stock.
+                let y = x
+                    .as_tensor()
+                    .conv2d(wt.as_tensor(), g.pad, g.stride, 1, 1)
+                    .unwrap()
+                    .broadcast_add(&per_ch(bias.as_tensor()))
+                    .unwrap();
+                let (mean, var) = if train {
+                    let mean = y.mean_keepdim(3).unwrap().mean_keepdim(2).unwrap();
+                    let mean = mean.mean_keepdim(0).unwrap();
+                    let d = y.broadcast_sub(&mean).unwrap();
+                    let var = d.sqr().unwrap().mean_keepdim(3).unwrap();
+                    let var = var.mean_keepdim(2).unwrap().mean_keepdim(0).unwrap();
+                    (mean, var)
+                } else {
+                    (
+                        Tensor::from_slice(&rm, (1, co, 1, 1), &dev).unwrap(),
+                        Tensor::from_slice(&rv, (1, co, 1, 1), &dev).unwrap(),
+                    )
+                };
+                let zs = y
+                    .broadcast_sub(&mean)
+                    .unwrap()
+                    .broadcast_div(&(var.clone() + f64::from(eps)).unwrap().sqrt().unwrap())
+                    .unwrap()
+                    .broadcast_mul(&per_ch(gamma.as_tensor()))
+                    .unwrap()
+                    .broadcast_add(&per_ch(beta.as_tensor()))
+                    .unwrap();
+                let mut ys = act.apply(&zs).unwrap();
+                if pool {
+                    ys = ys
+                        .narrow(2, 0, 2 * ph)
+                        .unwrap()
+                        .narrow(3, 0, 2 * pw)
+                        .unwrap()
+                        .reshape((n, co, ph, 2, pw, 2))
+                        .unwrap()
+                        .max(5)
+                        .unwrap()
+                        .max(3)
+                        .unwrap();
+                }
+                let g_stock = grads(&(&ys * &proj).unwrap().sum_all().unwrap());
+
+                // Fused.
+                let xn = x
+                    .as_tensor()
+                    .permute((0, 2, 3, 1))
+                    .unwrap()
+                    .contiguous()
+                    .unwrap();
+                let running = (!train).then(|| (rm.clone(), rv.clone()));
+                let (yf, stats) = conv_bn_act(
+                    &xn,
+                    &oihw_to_rows(wt.as_tensor()),
+                    bias.as_tensor(),
+                    gamma.as_tensor(),
+                    beta.as_tensor(),
+                    g,
+                    true,
+                    act,
+                    pool,
+                    eps,
+                    running,
+                )
+                .unwrap();
+                let yf = yf.permute((0, 3, 1, 2)).unwrap();
+                assert!(max_rel(&yf, &ys) < 1e-5, "{what}: forward");
+                assert_eq!(stats.is_some(), train, "{what}");
+                if let Some((m, v)) = stats {
+                    let m = Tensor::from_vec(m, co, &dev).unwrap();
+                    let v = Tensor::from_vec(v, co, &dev).unwrap();
+                    assert!(max_rel(&m, &mean) < 1e-5, "{what}: mean");
+                    assert!(max_rel(&v, &var) < 1e-5, "{what}: var");
+                }
+                let g_fused = grads(&(&yf * &proj).unwrap().sum_all().unwrap());
+                for (j, (a, b)) in g_fused.iter().zip(&g_stock).enumerate() {
+                    if train && j == 2 {
+                        // The bias gradient is zero through batch statistics: rounding only.
+                        let m = a
+                            .abs()
+                            .unwrap()
+                            .max_all()
+                            .unwrap()
+                            .to_scalar::<f32>()
+                            .unwrap();
+                        assert!(m < 1e-4, "{what}: bias grad {m}");
+                    } else {
+                        let e = max_rel(a, b);
+                        assert!(e < 1e-4, "{what}: grad {j}: {e}");
+                    }
+                }
+            }
+        }
     }
 
     /// The standalone im2col / col2im ops are adjoint: <im2col(x), g> = <x, col2im(g)>.
