@@ -747,27 +747,41 @@ impl ConvBnAct {
     }
 }
 
-/// Per-channel mean and biased variance of the rows `[m, c]` of `y` (two passes, f64 sums).
-fn channel_stats(y: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
-    let m = y.len() / c.max(1);
+/// Rows per block of the per-channel sums: f32 within a block (vectorised), f64 across blocks.
+const SUM_BLOCK: usize = 64;
+
+/// Per-channel sums of `f(row values)` over the rows `[m, c]` of `y`: f32 within blocks of
+/// [`SUM_BLOCK`] rows, f64 across them.
+#[inline(always)]
+fn channel_sums(y: &[f32], c: usize, f: impl Fn(f32, usize) -> f32) -> Vec<f64> {
     let mut sum = vec![0f64; c];
-    for row in y.chunks_exact(c) {
-        for (s, v) in sum.iter_mut().zip(row) {
-            *s += f64::from(*v);
+    let mut acc = vec![0f32; c];
+    for block in y.chunks(c * SUM_BLOCK) {
+        acc.iter_mut().for_each(|a| *a = 0.0);
+        for row in block.chunks_exact(c) {
+            for (ch, (a, v)) in acc.iter_mut().zip(row).enumerate() {
+                *a += f(*v, ch);
+            }
+        }
+        for (s, a) in sum.iter_mut().zip(&acc) {
+            *s += f64::from(*a);
         }
     }
-    let mean: Vec<f64> = sum.iter().map(|s| s / m.max(1) as f64).collect();
-    let mut sq = vec![0f64; c];
-    for row in y.chunks_exact(c) {
-        for ((s, v), mu) in sq.iter_mut().zip(row).zip(&mean) {
-            let d = f64::from(*v) - mu;
-            *s += d * d;
-        }
-    }
-    (
-        mean.iter().map(|v| *v as f32).collect(),
-        sq.iter().map(|s| (s / m.max(1) as f64) as f32).collect(),
-    )
+    sum
+}
+
+/// Per-channel mean and biased variance of the rows `[m, c]` of `y` (two passes).
+fn channel_stats(y: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
+    let m = (y.len() / c.max(1)).max(1) as f64;
+    let mean: Vec<f32> = channel_sums(y, c, |v, _| v)
+        .iter()
+        .map(|s| (s / m) as f32)
+        .collect();
+    let var = channel_sums(y, c, |v, ch| {
+        let d = v - mean[ch];
+        d * d
+    });
+    (mean, var.iter().map(|s| (s / m) as f32).collect())
 }
 
 /// `g · act'(z)` elementwise, one loop per activation (so that it vectorises).
@@ -837,12 +851,13 @@ impl CustomOp3 for ConvBnAct {
             None => channel_stats(&xhat, co),
         };
         let inv: Vec<f32> = var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
-        let mut z = Vec::with_capacity(xhat.len());
-        for row in xhat.chunks_exact_mut(co) {
-            for ch in 0..co {
-                let v = (row[ch] - mean[ch]) * inv[ch];
-                row[ch] = v;
-                z.push(gamma[ch] * v + beta[ch]);
+        let mut z = vec![0f32; xhat.len()];
+        for (row, zrow) in xhat.chunks_exact_mut(co).zip(z.chunks_exact_mut(co)) {
+            let per = mean.iter().zip(&inv).zip(gamma.iter().zip(beta));
+            for ((x, zv), ((mu, i), (g, b))) in row.iter_mut().zip(zrow.iter_mut()).zip(per) {
+                let v = (*x - mu) * i;
+                *x = v;
+                *zv = g * v + b;
             }
         }
         let (out, shape) = if self.pool {
@@ -903,12 +918,19 @@ impl CustomOp3 for ConvBnAct {
         drop(z);
         let pv = p.contiguous()?.to_vec1::<f32>()?;
         let gamma = &pv[co..2 * co];
-        let mut dbeta = vec![0f64; co];
+        let dbeta = channel_sums(&dz, co, |v, _| v);
+        // Sum of dz·xhat: the pairs interleaved through one pass over both buffers.
         let mut dgamma = vec![0f64; co];
-        for (drow, xrow) in dz.chunks_exact(co).zip(xhat.chunks_exact(co)) {
-            for ch in 0..co {
-                dbeta[ch] += f64::from(drow[ch]);
-                dgamma[ch] += f64::from(drow[ch] * xrow[ch]);
+        let mut acc = vec![0f32; co];
+        for (db, xb) in dz.chunks(co * SUM_BLOCK).zip(xhat.chunks(co * SUM_BLOCK)) {
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for (drow, xrow) in db.chunks_exact(co).zip(xb.chunks_exact(co)) {
+                for ((a, d), x) in acc.iter_mut().zip(drow).zip(xrow) {
+                    *a += d * x;
+                }
+            }
+            for (s, a) in dgamma.iter_mut().zip(&acc) {
+                *s += f64::from(*a);
             }
         }
         let scale: Vec<f32> = gamma.iter().zip(&inv).map(|(g, i)| g * i).collect();
@@ -917,14 +939,15 @@ impl CustomOp3 for ConvBnAct {
             let mb: Vec<f32> = dbeta.iter().map(|v| (v / m as f64) as f32).collect();
             let mg: Vec<f32> = dgamma.iter().map(|v| (v / m as f64) as f32).collect();
             for (drow, xrow) in dz.chunks_exact_mut(co).zip(xhat.chunks_exact(co)) {
-                for ch in 0..co {
-                    drow[ch] = scale[ch] * (drow[ch] - mb[ch] - xrow[ch] * mg[ch]);
+                let per = scale.iter().zip(mb.iter().zip(&mg));
+                for ((d, x), (sc, (b, g))) in drow.iter_mut().zip(xrow).zip(per) {
+                    *d = sc * (*d - b - x * g);
                 }
             }
         } else {
             for drow in dz.chunks_exact_mut(co) {
-                for ch in 0..co {
-                    drow[ch] *= scale[ch];
+                for (d, sc) in drow.iter_mut().zip(&scale) {
+                    *d *= sc;
                 }
             }
         }
