@@ -1474,6 +1474,32 @@ mod tests {
         }
     }
 
+    /// Timing of the weight-gradient product in both orientations for TrailNet's and the
+    /// small net's first layers: `colsᵀ·dY` against `(dYᵀ·cols)ᵀ`.
+    #[test]
+    #[ignore = "benchmark"]
+    fn weight_grad_orientation_bench() {
+        for (m, k, n) in [
+            (153664, 49, 32),
+            (33856, 513, 32),
+            (41616, 28, 32),
+            (10816, 289, 64),
+        ] {
+            let cols = rnd(&[m, k], 1);
+            let g = rnd(&[m, n], 2);
+            let time = |f: &dyn Fn() -> Vec<f32>| {
+                let t = std::time::Instant::now();
+                for _ in 0..5 {
+                    std::hint::black_box(f());
+                }
+                t.elapsed().as_secs_f64() / 5.0 * 1e3
+            };
+            let a = time(&|| matmul(Mat::rows(&cols, m, k).t(), Mat::rows(&g, m, n)).unwrap());
+            let b = time(&|| matmul(Mat::rows(&g, m, n).t(), Mat::rows(&cols, m, k)).unwrap());
+            println!("{m}x{k}x{n}: colsT.dY {a:.2} ms, dYT.cols {b:.2} ms");
+        }
+    }
+
     /// The standalone im2col / col2im ops are adjoint: <im2col(x), g> = <x, col2im(g)>.
     #[test]
     fn im2col_and_col2im_are_adjoint() {
