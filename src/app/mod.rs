@@ -365,7 +365,9 @@ pub async fn fly_report_with_keys(
                             shared.predicted.fetch_add(1, Ordering::Relaxed);
                             if let Some(c) = confidence {
                                 let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
-                                shared.confidence_micros.fetch_add(micros, Ordering::Relaxed);
+                                shared
+                                    .confidence_micros
+                                    .fetch_add(micros, Ordering::Relaxed);
                                 shared.confident_count.fetch_add(1, Ordering::Relaxed);
                                 if c < 0.5 {
                                     shared.low_confidence.fetch_add(1, Ordering::Relaxed);
@@ -533,9 +535,8 @@ pub async fn fly_report_with_keys(
     summary.error = result.as_ref().err().map(|e| format!("{e:#}"));
     summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
     let confident = shared.confident_count.load(Ordering::Relaxed);
-    summary.mean_confidence = (confident > 0).then(|| {
-        shared.confidence_micros.load(Ordering::Relaxed) as f64 / 1e6 / confident as f64
-    });
+    summary.mean_confidence = (confident > 0)
+        .then(|| shared.confidence_micros.load(Ordering::Relaxed) as f64 / 1e6 / confident as f64);
     summary.low_confidence_frames = shared.low_confidence.load(Ordering::Relaxed);
     summary.predicted_fraction = if vstats.frames > 0 {
         summary.frames_predicted as f64 / vstats.frames as f64

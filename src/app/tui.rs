@@ -196,12 +196,14 @@ fn build_view(inp: &UiInputs) -> View {
         v.rc = s.rc.values();
         v.forward_speed = s.forward.unsigned_abs();
         v.manual_speed = s.manual_speed.unsigned_abs();
-        v.prediction = s.prediction.map(|(y, degrees, at_us, confidence)| Prediction {
-            y,
-            degrees,
-            age_ms: ms(now.saturating_duration_since(inp.t0 + Duration::from_micros(at_us))),
-            confidence,
-        });
+        v.prediction = s
+            .prediction
+            .map(|(y, degrees, at_us, confidence)| Prediction {
+                y,
+                degrees,
+                age_ms: ms(now.saturating_duration_since(inp.t0 + Duration::from_micros(at_us))),
+                confidence,
+            });
         v.video.latency_p50_ms = s.latency_p50_ms;
         v.emergency_armed = s.emergency_armed;
         v.show_help = s.show_help;

@@ -650,7 +650,9 @@ pub fn run_with_progress(
             Policy::Model(p) => Some(YawModel::load(p)?),
             _ => None,
         };
-        let geometry = model.as_ref().map_or(cfg.geometry, |m| m.contract().arch.input);
+        let geometry = model
+            .as_ref()
+            .map_or(cfg.geometry, |m| m.contract().arch.input);
         let mut collect = cfg.collect.as_ref().map(|_| {
             ViewSet::new(
                 geometry,

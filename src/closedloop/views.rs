@@ -189,7 +189,12 @@ impl ViewSet {
         let meta: ViewsMeta = serde_json::from_slice(&read("views.json")?)
             .map_err(|e| RecordError::Bad(format!("{}: {e}", dir.join("views.json").display())))?;
         let g = meta.geometry();
-        if meta.format != VIEWS_FORMAT || g.width == 0 || g.height == 0 || g.width > 4096 || g.height > 4096 {
+        if meta.format != VIEWS_FORMAT
+            || g.width == 0
+            || g.height == 0
+            || g.width > 4096
+            || g.height > 4096
+        {
             return Err(RecordError::Bad(format!(
                 "{}: not a {VIEWS_FORMAT} set",
                 dir.display()
@@ -272,7 +277,14 @@ impl Default for ViewRecordConfig {
 }
 
 /// The flight camera's picture at a pose, as a model of geometry `g` gets it.
-pub fn flight_picture(g: &InputGeometry, world: &World, x: f32, y: f32, z: f32, yaw: f32) -> Vec<u8> {
+pub fn flight_picture(
+    g: &InputGeometry,
+    world: &World,
+    x: f32,
+    y: f32,
+    z: f32,
+    yaw: f32,
+) -> Vec<u8> {
     render::input_view(world, &Camera { x, y, z, yaw }, g, 2)
 }
 

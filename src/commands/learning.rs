@@ -164,7 +164,10 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         PolicyKind::Random => Policy::Random,
     };
     if !(0.0..=1.0).contains(&a.network_share) {
-        usage!("--network-share must be within [0, 1], got {}", a.network_share);
+        usage!(
+            "--network-share must be within [0, 1], got {}",
+            a.network_share
+        );
     }
     if !(a.hfov > 10.0 && a.hfov < 170.0) {
         usage!("--hfov must be within (10, 170) degrees, got {}", a.hfov);

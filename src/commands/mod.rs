@@ -41,7 +41,10 @@ pub fn resolve_arch(
 }
 
 /// Turn commitment and confidence gating from the flags of `fly`, `demo` and `sim-eval`.
-pub fn steering(commit: bool, gate: Option<f32>) -> anyhow::Result<crate::control::flight::Steering> {
+pub fn steering(
+    commit: bool,
+    gate: Option<f32>,
+) -> anyhow::Result<crate::control::flight::Steering> {
     if let Some(g) = gate {
         if !(g.is_finite() && (0.0..1.0).contains(&g)) {
             usage!("--gate must be within [0, 1), got {g}");

@@ -92,7 +92,8 @@ impl TurnCommit {
                     self.overruled += 1;
                     return last;
                 }
-                self.committed = (err >= cfg.min_turn_deg).then(|| (side.unwrap_or(s), heading_deg));
+                self.committed =
+                    (err >= cfg.min_turn_deg).then(|| (side.unwrap_or(s), heading_deg));
                 self.held = 0;
                 heading_deg
             }
@@ -152,7 +153,12 @@ pub struct Gated {
 /// Confidence gating: below `threshold`, stop forward motion and turn toward the more likely
 /// side at `search_deg` from straight ahead; at or above it (or without a confidence, as from a
 /// regression head), pass the heading through.
-pub fn gate(heading_deg: f32, confidence: Option<f32>, threshold: Option<f32>, search_deg: f32) -> Gated {
+pub fn gate(
+    heading_deg: f32,
+    confidence: Option<f32>,
+    threshold: Option<f32>,
+    search_deg: f32,
+) -> Gated {
     match (confidence, threshold) {
         (Some(c), Some(t)) if c < t => {
             let dir = if heading_deg >= 90.0 { 1.0 } else { -1.0 };

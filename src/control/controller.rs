@@ -231,11 +231,17 @@ mod tests {
             heading_range_deg: 60.0,
             ..ControllerConfig::default()
         });
-        assert!(run(&mut c, h.heading_deg as f32, 30).d.get() < 0, "turn left");
+        assert!(
+            run(&mut c, h.heading_deg as f32, 30).d.get() < 0,
+            "turn left"
+        );
         // And to the right, the other way.
         let h = map.decode(&map.target(90.0 - 30.0)).unwrap();
         let mut c = Controller::new(ControllerConfig::default());
-        assert!(run(&mut c, h.heading_deg as f32, 30).d.get() > 0, "turn right");
+        assert!(
+            run(&mut c, h.heading_deg as f32, 30).d.get() > 0,
+            "turn right"
+        );
     }
 
     #[test]

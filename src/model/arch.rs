@@ -329,7 +329,15 @@ pub const BINS25: Head = Head::Bins {
     sigma_deg: 6.0,
 };
 
-fn conv(k: usize, maps: usize, stride: usize, pad: usize, bn: bool, act: Activation, pool: bool) -> Layer {
+fn conv(
+    k: usize,
+    maps: usize,
+    stride: usize,
+    pad: usize,
+    bn: bool,
+    act: Activation,
+    pool: bool,
+) -> Layer {
     Layer::Conv {
         k,
         maps,
@@ -412,7 +420,17 @@ impl Arch {
         let mut layers: Vec<Layer> = maps
             .iter()
             .enumerate()
-            .map(|(i, &m)| conv(3, m, if i < 5 { 2 } else { 1 }, 1, true, Activation::Relu, false))
+            .map(|(i, &m)| {
+                conv(
+                    3,
+                    m,
+                    if i < 5 { 2 } else { 1 },
+                    1,
+                    true,
+                    Activation::Relu,
+                    false,
+                )
+            })
             .collect();
         layers.push(Layer::GlobalAvgPool);
         Self {
@@ -502,8 +520,12 @@ impl Arch {
                     },
                     Shape::Maps(_, h, w),
                 ) => {
-                    if !(1..=7).contains(&k) || !(1..=4).contains(&stride) || pad >= k || maps == 0 {
-                        return bad(i, format!("conv k {k} stride {stride} pad {pad} maps {maps}"));
+                    if !(1..=7).contains(&k) || !(1..=4).contains(&stride) || pad >= k || maps == 0
+                    {
+                        return bad(
+                            i,
+                            format!("conv k {k} stride {stride} pad {pad} maps {maps}"),
+                        );
                     }
                     let (hp, wp) = (h + 2 * pad, w + 2 * pad);
                     if hp < k || wp < k {
@@ -612,7 +634,10 @@ impl Arch {
         for (l, s) in self.layers.iter().zip(&shapes) {
             match *l {
                 Layer::Conv {
-                    k, maps, batch_norm, ..
+                    k,
+                    maps,
+                    batch_norm,
+                    ..
                 } => {
                     let ci = match prev {
                         Shape::Maps(c, _, _) => c,
@@ -640,7 +665,10 @@ impl Arch {
             .iter()
             .filter(|l| matches!(l, Layer::Dense { .. }))
             .count();
-        let gap = self.layers.iter().any(|l| matches!(l, Layer::GlobalAvgPool));
+        let gap = self
+            .layers
+            .iter()
+            .any(|l| matches!(l, Layer::GlobalAvgPool));
         format!(
             "{}: {}; {convs} conv{}, {dense} dense; {}",
             self.name,
@@ -939,7 +967,10 @@ mod tests {
 
     #[test]
     fn legacy_fovs_read_as_the_crop_they_were_made_with() {
-        assert_eq!(InputGeometry::legacy(55.41292953491211).crop, CropKind::CentreSquare);
+        assert_eq!(
+            InputGeometry::legacy(55.41292953491211).crop,
+            CropKind::CentreSquare
+        );
         assert_eq!(InputGeometry::legacy(90.0).crop, CropKind::Pano);
         assert!((camera_vfov_deg() - 55.41).abs() < 0.01);
         let f = InputGeometry::full_frame(101, 101);

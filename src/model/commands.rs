@@ -398,7 +398,9 @@ pub fn bench(args: &BenchArgs) -> Result<BenchReport, ModelError> {
         onnx::golden_input()
     } else {
         // A fixed, non-trivial picture of the model's size.
-        (0..len).map(|i| ((i * 37 % 255) as f32 / 127.5) - 1.0).collect()
+        (0..len)
+            .map(|i| ((i * 37 % 255) as f32 / 127.5) - 1.0)
+            .collect()
     };
     let mut ms = Vec::with_capacity(args.runs);
     for _ in 0..args.runs {

@@ -693,7 +693,9 @@ mod tests {
             ("zeros", vec![0.0; n]),
             (
                 "pattern37",
-                (0..n).map(|i| ((i * 37 % 255) as f64 / 127.5 - 1.0) as f32).collect(),
+                (0..n)
+                    .map(|i| ((i * 37 % 255) as f64 / 127.5 - 1.0) as f32)
+                    .collect(),
             ),
             (
                 "pattern11",

@@ -9,9 +9,9 @@ use serde::Serialize;
 
 use super::arch_net::ArchNet;
 use super::trainer::{grad_step, OptState};
-use crate::model::arch::Arch;
 use super::{Optimiser, TrainError};
 use crate::dataset::Batch;
+use crate::model::arch::Arch;
 
 /// What to measure.
 #[derive(Debug, Clone)]

@@ -109,7 +109,6 @@ fn every_head_and_geometry_exports_and_flies_the_same_numbers() {
     }
 }
 
-
 #[test]
 fn micro_batches_sum_to_the_full_batch_gradient() {
     let net = ArchNet::init(&Arch::preset("leaky0.05").unwrap(), 3).unwrap();
@@ -237,7 +236,13 @@ fn smoke_training_reduces_loss_and_exports() {
 fn bad_dataset_dirs_are_clear_errors() {
     let dir = tmpdir("bad");
     let v = Arch::preset("tanh").unwrap();
-    let cfg = TrainConfig::new(dir.join("nope"), v.clone(), Recipe::fast(), 1, dir.join("o"));
+    let cfg = TrainConfig::new(
+        dir.join("nope"),
+        v.clone(),
+        Recipe::fast(),
+        1,
+        dir.join("o"),
+    );
     let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("does not exist"), "{e}");
     let cfg = TrainConfig::new(dir.clone(), v, Recipe::fast(), 1, dir.join("o"));
@@ -347,7 +352,8 @@ fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
     .unwrap();
     assert_eq!(set.meta.geometry(), InputGeometry::centre_square(101));
     let rec = dir.join("rec");
-    set.save(&rec.join(set_dir_name(Family::Tunnel, 7))).unwrap();
+    set.save(&rec.join(set_dir_name(Family::Tunnel, 7)))
+        .unwrap();
     // ... are not a full-frame network's input.
     let full = Arch::preset("small-bins-full-frame").unwrap();
     let cfg = TrainConfig::new(rec.clone(), full.clone(), Recipe::fast(), 1, dir.join("o"));
