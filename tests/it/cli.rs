@@ -394,6 +394,27 @@ fn exit_codes_say_what_failed() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// JSON values equal but for numbers, which may differ by `tol` (relative, with 1 as the floor).
+fn same_within(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> bool {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => (x - y).abs() <= tol * x.abs().max(y.abs()).max(1.0),
+            _ => x == y,
+        },
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same_within(x, y, tol))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x
+                    .iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same_within(v, w, tol)))
+        }
+        _ => a == b,
+    }
+}
+
 /// `TELLO_YAW_KERNELS` forces the project's own kernels down to their fallbacks (`scalar`: the
 /// model then runs tract's convolution kernel); the prediction `predict` reports is the same.
 /// (The kernel paths themselves agree bit for bit: `kernels::conv::tests`.)
@@ -420,7 +441,14 @@ fn forced_kernel_fallbacks_predict_the_same() {
             &args,
             &[("TELLO_YAW_KERNELS", Some(forced.as_ref()))],
         );
-        assert_eq!(v, auto, "TELLO_YAW_KERNELS={forced}");
+        // The same answer, numbers to float rounding: `scalar` runs tract's convolution, whose
+        // summation order is not the project's kernel's; the two differ in the last bits of
+        // the output (-0.42303118 against -0.42303127 on this picture, in release builds
+        // before the network-description work too).
+        assert!(
+            same_within(&v, &auto, 1e-5),
+            "TELLO_YAW_KERNELS={forced}: {v} vs {auto}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
