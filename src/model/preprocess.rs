@@ -111,7 +111,7 @@ pub struct InputTensor {
 }
 
 impl InputTensor {
-    /// Wraps a buffer of exactly [`INPUT_LEN`] values (NCHW, RGB, normalised, 101x101).
+    /// Wraps a buffer of exactly [`INPUT_LEN`](super::INPUT_LEN) values (NCHW, RGB, normalised, 101x101).
     pub fn from_vec(data: Vec<f32>) -> Result<Self, ModelError> {
         Self::from_vec_sized(data, INPUT_SIDE, INPUT_SIDE)
     }

@@ -407,8 +407,7 @@ fn same_within(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> bool {
         }
         (Value::Object(x), Value::Object(y)) => {
             x.len() == y.len()
-                && x
-                    .iter()
+                && x.iter()
                     .all(|(k, v)| y.get(k).is_some_and(|w| same_within(v, w, tol)))
         }
         _ => a == b,
