@@ -210,12 +210,12 @@ impl FlatConv {
         }
         match isa.min(Isa::detected()) {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 if !self.packed_cb.is_empty() => {
+            Isa::Avx2 | Isa::Avx512 if !self.packed_cb.is_empty() => {
                 // SAFETY: as below; `packed_cb` is non-empty only when `o` is a multiple of CB
                 // (see `avx2_channels` for the reads and writes it makes).
                 unsafe { self.avx2_channels(x, y, range.start, range.end) };
             }
-            Isa::Avx2 => {
+            Isa::Avx2 | Isa::Avx512 => {
                 // SAFETY: the CPU has AVX2 and FMA (`Isa::detected`), the only requirement of
                 // the `target_feature` function; the lengths and the range were checked above
                 // and the geometry in `new` (see `avx2` for the reads and writes it makes).

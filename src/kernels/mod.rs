@@ -5,13 +5,14 @@
 //! offset before any vector code runs, and a run-time choice of instruction set: the same binary
 //! runs on any x86-64 (and on other architectures, with the scalar path).
 //!
-//! `TELLO_YAW_KERNELS=auto|avx2|scalar` forces a path (read once per process); a request above
+//! `TELLO_YAW_KERNELS=auto|avx512|avx2|scalar` forces a path (read once per process); a request above
 //! what the CPU has falls back to the best path it does have, never to an instruction it lacks.
-//! (An AVX-512 path is not here: the machines this was written and measured on have none, so it
-//! could not be tested; see docs/PERFORMANCE.md.)
+//! AVX-512 (`Isa::Avx512`): only [`pconv`] has a kernel for it (tested on an AVX-512 EPYC);
+//! the flat-row kernel of [`conv`] runs its AVX2 path there.
 #![allow(unsafe_code)]
 
 pub mod conv;
+pub mod pconv;
 
 use std::sync::OnceLock;
 
@@ -23,6 +24,9 @@ pub enum Isa {
     Scalar,
     /// x86-64 AVX2 + FMA.
     Avx2,
+    /// x86-64 AVX-512F (with AVX2 + FMA): only the point convolution ([`pconv`]) has a
+    /// kernel for it; the others run their AVX2 kernel.
+    Avx512,
 }
 
 impl Isa {
@@ -31,6 +35,9 @@ impl Isa {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
             return Isa::Avx2;
         }
         Isa::Scalar
@@ -44,9 +51,10 @@ impl Isa {
             None | Some("") | Some("auto") => best,
             Some("scalar") => Isa::Scalar,
             Some("avx2") => best.min(Isa::Avx2),
+            Some("avx512") => best.min(Isa::Avx512),
             Some(other) => {
                 eprintln!(
-                    "warning: TELLO_YAW_KERNELS={other:?} is not one of auto, avx2, scalar; using auto"
+                    "warning: TELLO_YAW_KERNELS={other:?} is not one of auto, avx512, avx2, scalar; using auto"
                 );
                 best
             }
@@ -65,6 +73,7 @@ impl Isa {
         match self {
             Isa::Scalar => "scalar",
             Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
         }
     }
 }
@@ -80,6 +89,8 @@ mod tests {
         assert_eq!(Isa::from_env_value(Some("auto")), best);
         assert_eq!(Isa::from_env_value(Some("scalar")), Isa::Scalar);
         assert!(Isa::from_env_value(Some("avx2")) <= best);
+        assert!(Isa::from_env_value(Some("avx2")) <= Isa::Avx2);
+        assert!(Isa::from_env_value(Some("avx512")) <= best);
         assert_eq!(Isa::from_env_value(Some("bogus")), best);
     }
 }

@@ -808,6 +808,7 @@ mod tests {
             flat_conv: false,
             band_bytes: 0,
             own_conv_kernel: false,
+            point_conv: false,
         };
         let sets = [
             Rewrites::default(),
@@ -822,6 +823,10 @@ mod tests {
             Rewrites {
                 direct_conv_max_k: 512,
                 direct_conv_min_w: 1,
+                ..all_off
+            },
+            Rewrites {
+                point_conv: true,
                 ..all_off
             },
         ];
@@ -1011,5 +1016,47 @@ mod tests {
             arch_model(&nan_alpha, &good),
             Err(ModelError::BadArch(_))
         ));
+    }
+
+    /// The small network's strided, padded convolutions on the point kernel (with the relu
+    /// fused): every one of the six is rewritten where the CPU has a vector path, and the
+    /// output equals the unoptimised graph's (RuntimeMode::Reference) within 1e-5.
+    #[test]
+    fn point_conv_rewrite_of_the_small_network_keeps_the_reference_output() {
+        use crate::model::runtime::{run_raw_with, Rewrites, RuntimeMode};
+        let arch = Arch::preset("small-bins-full-frame").unwrap();
+        let mut w = seeded_weights(&arch, 41).unwrap();
+        jitter_biases(&mut w, 42);
+        let bytes = arch_onnx_bytes(&arch, &w).unwrap();
+        let vector = crate::kernels::Isa::selected() != crate::kernels::Isa::Scalar;
+        let mut spread = Vec::new();
+        for seed in 0..3 {
+            let x = random_input(&arch, 100 + seed);
+            let want = run_raw_with(&bytes, &x, RuntimeMode::Reference, Rewrites::default())
+                .unwrap()
+                .output;
+            let fast = run_raw_with(&bytes, &x, RuntimeMode::Fast, Rewrites::default()).unwrap();
+            let applied = fast.applied.join("\n");
+            assert_eq!(
+                applied.matches("point-conv: ").count(),
+                if vector { 6 } else { 0 },
+                "{applied}"
+            );
+            if vector {
+                assert_eq!(applied.matches(" + act").count(), 6, "{applied}");
+            }
+            assert_eq!(fast.output.len(), want.len());
+            for (a, e) in fast.output.iter().zip(&want) {
+                assert!(
+                    (a - e).abs() <= 1e-5,
+                    "fast {a} vs reference {e}\n{applied}"
+                );
+            }
+            spread.push(want);
+        }
+        assert!(
+            max_rel_diff(&spread[0], &spread[1]) > 1e-4,
+            "output ignores the input"
+        );
     }
 }

@@ -6,7 +6,7 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::{EvalContext, EvalOp, StaticName, TypedOp};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 
-use crate::kernels::{conv::FlatConv, Isa};
+use crate::kernels::{conv::FlatConv, pconv::PointConv, Isa};
 
 /// The methods of tract's op traits that are the same for every custom op here.
 macro_rules! op_methods {
@@ -376,6 +376,89 @@ impl TypedOp for FlatConvOp {
                 let (oh, ow) = r.out_hw();
                 x.datum_type.fact([1, o, oh, ow])
             }
+        }))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Custom op: a strided / zero-padded convolution (+ relu) on the project's point kernel.
+// ---------------------------------------------------------------------------------------------
+
+/// NCHW `[1, C, H, W]` -> `[1, O, OH, OW]` through [`PointConv`] (weights, bias, padding and
+/// stride inside the op, relu fused when `relu` was set on it): the input is copied once into a
+/// per-thread zero-bordered buffer, the output is NCHW directly. With the kernel's HWC layouts
+/// ([`PointConv::with_layout`]) the input is `[1, H, W, C]` and/or the output `[1, OH, OW, O]`:
+/// only between two of these ops, set by the `point-conv-hwc` rewrite.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PointConvOp {
+    pub(crate) conv: std::sync::Arc<PointConv>,
+}
+
+impl Op for PointConvOp {
+    fn name(&self) -> StaticName {
+        "PointConvOwnKernel".into()
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!(
+            "{:?} path, {:?}",
+            Isa::selected(),
+            self.conv.geometry()
+        )])
+    }
+
+    op_methods!(op);
+}
+
+thread_local! {
+    /// The zero-padded input of a [`PointConvOp`], reused by the next pass.
+    static PAD_SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl EvalOp for PointConvOp {
+    op_methods!(eval);
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("PointConvOp needs one input")?;
+        let view = input.try_as_plain_ram()?;
+        let x = view.as_slice::<f32>()?;
+        let (o, n) = self.conv.output_shape();
+        let (oh, ow) = self
+            .conv
+            .geometry()
+            .output_hw()
+            .context("PointConvOp geometry")?;
+        anyhow::ensure!(oh * ow == n, "PointConvOp: {n} points for {oh}x{ow}");
+        let mut y = vec![0.0f32; o * n];
+        PAD_SCRATCH.with(|cell| -> TractResult<()> {
+            let mut padded = cell.borrow_mut();
+            self.conv.pad_into(x, &mut padded)?;
+            self.conv.run_with(Isa::selected(), &padded, &mut y)?;
+            Ok(())
+        })?;
+        let shape = match self.conv.layout().1 {
+            false => (1, o, oh, ow),
+            true => (1, oh, ow, o),
+        };
+        let t = tract_ndarray::Array4::from_shape_vec(shape, y)?.into_tensor();
+        Ok(tvec!(t.into_tvalue()))
+    }
+}
+
+impl TypedOp for PointConvOp {
+    op_methods!(typed);
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("PointConvOp needs one input")?;
+        let (o, _) = self.conv.output_shape();
+        let (oh, ow) = self
+            .conv
+            .geometry()
+            .output_hw()
+            .context("PointConvOp geometry")?;
+        Ok(tvec!(match self.conv.layout().1 {
+            false => x.datum_type.fact([1, o, oh, ow]),
+            true => x.datum_type.fact([1, oh, ow, o]),
         }))
     }
 }

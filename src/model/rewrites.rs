@@ -10,9 +10,10 @@ use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::nn::DataFormat;
 
 use super::ModelError;
+use crate::kernels::pconv::{Conv2dGeometry, PointConv};
 use crate::kernels::{conv::FlatConv, Isa};
 
-use super::ops::{FlatConvOp, FlatRows, MaxPool2x2, PoolAct};
+use super::ops::{FlatConvOp, FlatRows, MaxPool2x2, PointConvOp, PoolAct};
 use super::runtime::{rt, Rewrites};
 
 // ---------------------------------------------------------------------------------------------
@@ -33,6 +34,9 @@ pub(crate) fn apply_rewrites(
     }
     if rw.flat_conv {
         applied.extend(flat_conv(model, rw.band_bytes, rw.own_conv_kernel)?);
+    }
+    if rw.point_conv {
+        applied.extend(point_conv(model)?);
     }
     if rw.direct_conv_max_k > 0 {
         applied.extend(direct_conv(model, rw)?);
@@ -648,4 +652,181 @@ fn own_flat_conv(
         conv: std::sync::Arc::new(conv),
         rows: None,
     })
+}
+
+/// The geometry of a strided or zero-padded convolution for [`PointConv`]: f32, NCHW, batch 1,
+/// concrete shape, group 1, dilation 1, the same stride on both axes, OIHW constant kernel and
+/// constant bias, output channels a multiple of 16. `None` for the plain (stride 1, unpadded)
+/// ones, which `flat_conv` takes.
+fn point_conv_geometry(model: &TypedModel, node: &TypedNode) -> Option<(Conv2dGeometry, usize)> {
+    let conv = node.op_as::<Conv>()?;
+    let x_fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let s = x_fact.shape.as_concrete()?;
+    let spec = &conv.pool_spec;
+    let k = &spec.kernel_shape;
+    let o = conv.output_channels();
+    let ok = conv.q_params.is_none()
+        && x_fact.datum_type == f32::datum_type()
+        && spec.data_format == DataFormat::NCHW
+        && conv.group == 1
+        && conv.kernel_fmt == tract_onnx::tract_core::ops::cnn::KernelFormat::OIHW
+        && k.len() == 2
+        && s.len() == 4
+        && s[0] == 1
+        && node.inputs.len() == 3
+        && spec.dilations().iter().all(|&d| d == 1)
+        && spec.stride(0) == spec.stride(1)
+        && o.is_multiple_of(16);
+    if !ok {
+        return None;
+    }
+    let kernel_oihw = model
+        .outlet_fact(node.inputs[1])
+        .ok()?
+        .shape
+        .as_concrete()
+        .is_some_and(|ks| ks == [o, conv.input_channels(), k[0], k[1]]);
+    let pads = spec.computed_padding(&[s[2], s[3]]);
+    if !kernel_oihw || pads.len() != 2 || conv.input_channels() != s[1] {
+        return None;
+    }
+    let geo = Conv2dGeometry {
+        input: (s[1], s[2], s[3]),
+        kernel: (k[0], k[1]),
+        stride: spec.stride(0),
+        pad: (
+            pads[0].pad_before,
+            pads[0].pad_after,
+            pads[1].pad_before,
+            pads[1].pad_after,
+        ),
+    };
+    let plain = geo.stride == 1 && geo.pad == (0, 0, 0, 0);
+    let same_output = geo.output_hw() == Some((pads[0].convoluted, pads[1].convoluted));
+    (!plain && same_output).then_some((geo, o))
+}
+
+/// Is the activation after a convolution exactly a relu (`max(x, 0)` or tract's `Relu`)?
+fn is_relu(act: &PoolAct) -> bool {
+    match act {
+        PoolAct::MaxConst(bits) => f32::from_bits(*bits) == 0.0,
+        PoolAct::ElementWise(ew) => ew.0.name() == "Relu",
+    }
+}
+
+/// Replaces strided or zero-padded convolutions (the small network's 3x3/2 pad-1 layers) by
+/// [`PointConvOp`] on the project's point kernel, fusing the relu that follows. Only where the
+/// CPU has a vector path for the shape (with the scalar path tract is faster).
+pub(crate) fn point_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+    let mut applied = Vec::new();
+    let isa = Isa::selected();
+    if isa == Isa::Scalar {
+        return Ok(applied);
+    }
+    for id in ids_of::<Conv>(model) {
+        let node = &model.nodes[id];
+        let Some((geo, o)) = point_conv_geometry(model, node) else {
+            continue;
+        };
+        let konst = |i: usize| model.outlet_fact(*node.inputs.get(i)?).ok()?.konst.clone();
+        let (Some(kernel), Some(bias)) = (konst(1), konst(2)) else {
+            continue;
+        };
+        let (Some(kernel), Some(bias)) = (kernel.as_plain_ram(), bias.as_plain_ram()) else {
+            continue;
+        };
+        let (Ok(weights), Ok(bias)) = (kernel.as_slice::<f32>(), bias.as_slice::<f32>()) else {
+            continue;
+        };
+        let bias = match bias.len() {
+            1 => vec![bias[0]; o],
+            n if n == o => bias.to_vec(),
+            _ => continue,
+        };
+        let relu = following_act(model, node).filter(|(_, a)| is_relu(a));
+        let Ok(conv) = PointConv::conv2d(weights, &bias, o, geo, relu.is_some()) else {
+            continue;
+        };
+        if !conv.vectorised_on(isa) {
+            continue;
+        }
+        let replaced = relu.as_ref().map_or(id, |(a, _)| *a);
+        let name = model.nodes[replaced].name.clone();
+        let line = format!(
+            "point-conv: {}{} ({:?} -> {o}, stride {}, pad {:?}, own {} kernel)",
+            node.name,
+            relu.as_ref().map_or(String::new(), |(a, _)| format!(
+                " + {}",
+                model.nodes[*a].name
+            )),
+            geo.input,
+            geo.stride,
+            geo.pad,
+            isa.name()
+        );
+        let mut patch = TypedModelPatch::new("point-conv");
+        let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
+        let op = PointConvOp {
+            conv: std::sync::Arc::new(conv),
+        };
+        let out = patch.wire_node(name, op, &[x]).map_err(rt)?[0];
+        patch
+            .shunt_outside(model, replaced.into(), out)
+            .map_err(rt)?;
+        patch.apply(model).map_err(rt)?;
+        applied.push(line);
+    }
+    applied.extend(point_conv_hwc(model)?);
+    Ok(applied)
+}
+
+/// Between two [`PointConvOp`]s (the first's only successor is the second), the tensor goes in
+/// HWC order: the first stores each point's channels as whole vectors and the second reads
+/// them so; the values are the same bits (the kernel sums in the same order in every layout).
+fn point_conv_hwc(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+    let mut applied = Vec::new();
+    let outputs = model.output_outlets().map_err(rt)?.to_vec();
+    for id in ids_of::<PointConvOp>(model) {
+        let node = &model.nodes[id];
+        let [succ] = node.outputs[0].successors.as_slice() else {
+            continue;
+        };
+        let next_id = succ.node;
+        let (Some(a), Some(b)) = (
+            node.op_as::<PointConvOp>(),
+            model.nodes[next_id].op_as::<PointConvOp>(),
+        ) else {
+            continue;
+        };
+        if succ.slot != 0 || outputs.contains(&OutletId::new(id, 0)) {
+            continue;
+        }
+        let relayout = |op: &PointConvOp, in_hwc: Option<bool>, out_hwc: Option<bool>| {
+            let (i, o) = op.conv.layout();
+            (*op.conv)
+                .clone()
+                .with_layout(in_hwc.unwrap_or(i), out_hwc.unwrap_or(o))
+                .map(|conv| PointConvOp {
+                    conv: std::sync::Arc::new(conv),
+                })
+        };
+        let (Ok(a), Ok(b)) = (relayout(a, None, Some(true)), relayout(b, Some(true), None)) else {
+            continue;
+        };
+        let line = format!(
+            "point-conv-hwc: {} -> {}",
+            node.name, model.nodes[next_id].name
+        );
+        for (nid, op) in [(id, a), (next_id, b)] {
+            let input = model
+                .outlet_fact(model.nodes[nid].inputs[0])
+                .map_err(rt)?
+                .clone();
+            let fact = op.output_facts(&[&input]).map_err(rt)?.remove(0);
+            model.nodes[nid].op = Box::new(op);
+            model.nodes[nid].outputs[0].fact = fact;
+        }
+        applied.push(line);
+    }
+    Ok(applied)
 }

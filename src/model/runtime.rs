@@ -53,6 +53,9 @@ pub struct Rewrites {
     /// register-blocked kernel ([`crate::kernels::conv`]) where the CPU has one, instead of
     /// tract's direct kernel.
     pub own_conv_kernel: bool,
+    /// Run strided or zero-padded convolutions (with the relu after them) on the project's
+    /// point kernel ([`crate::kernels::pconv`]) where the CPU has a vector path for them.
+    pub point_conv: bool,
 }
 
 impl Default for Rewrites {
@@ -65,6 +68,7 @@ impl Default for Rewrites {
             flat_conv: true,
             band_bytes: 0,
             own_conv_kernel: true,
+            point_conv: true,
         }
     }
 }
@@ -562,6 +566,7 @@ pub(crate) mod tests {
             flat_conv: false,
             band_bytes: 0,
             own_conv_kernel: false,
+            point_conv: false,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();

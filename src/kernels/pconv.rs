@@ -1,0 +1,653 @@
+//! A direct convolution at an explicit list of output points, vectorised over output channels:
+//! for strided and zero-padded 2-D convolutions (the small network's 3x3/2 pad-1 layers), which
+//! the flat-row kernel of [`super::conv`] cannot express.
+//!
+//! Input: `c` planes of `lin` values (the image already zero-padded, see
+//! [`PointConv::pad_into`]). Output `n` points per channel, `[o][n]`: point `i` of channel `oc`
+//! is `act(bias[oc] + sum over (ic, t) of w[oc][ic][t] * x[points[i] + ic*lin + offsets[t]])`,
+//! where `act` is the identity or relu (`v > 0 ? v : 0`). With `points[i] = s*oy*Wp + s*ox` and
+//! `offsets[t] = ky*Wp + kx` this is a stride-`s` convolution whose output is NCHW directly.
+//!
+//! Paths: the scalar reference; AVX2 + FMA with blocks of 16 channels (2 vectors) x 4 points;
+//! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators). Each input
+//! value is broadcast once per block for all its channels. Every path sums an output's terms in
+//! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
+//! applies the activation: the paths agree bit for bit.
+
+use super::Isa;
+
+/// Channels per block of the AVX2 kernel.
+const CB2: usize = 16;
+/// Points per block of the AVX2 kernel.
+#[cfg(target_arch = "x86_64")]
+const PB2: usize = 4;
+/// Channels per block of the AVX-512 kernel.
+const CB5: usize = 32;
+/// Points per block of the AVX-512 kernel.
+#[cfg(target_arch = "x86_64")]
+const PB5: usize = 8;
+
+/// Why a geometry cannot be built or run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("point convolution: {0}")]
+pub struct PointConvError(String);
+
+/// A 2-D convolution's geometry: input `[c, h, w]`, kernel `kh x kw`, stride, zero padding
+/// `(top, bottom, left, right)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Conv2dGeometry {
+    /// Input channels, height, width.
+    pub input: (usize, usize, usize),
+    /// Kernel height and width.
+    pub kernel: (usize, usize),
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding: top, bottom, left, right.
+    pub pad: (usize, usize, usize, usize),
+}
+
+impl Conv2dGeometry {
+    /// Padded height and width.
+    pub fn padded_hw(&self) -> (usize, usize) {
+        let (_, h, w) = self.input;
+        let (t, b, l, r) = self.pad;
+        (h + t + b, w + l + r)
+    }
+
+    /// Output height and width (floor), `None` when the kernel does not fit.
+    pub fn output_hw(&self) -> Option<(usize, usize)> {
+        let (hp, wp) = self.padded_hw();
+        let (kh, kw) = self.kernel;
+        if self.stride == 0 || kh == 0 || kw == 0 || kh > hp || kw > wp {
+            return None;
+        }
+        Some(((hp - kh) / self.stride + 1, (wp - kw) / self.stride + 1))
+    }
+}
+
+/// A point convolution with its weights packed for the kernels.
+#[derive(Debug, Clone)]
+pub struct PointConv {
+    geo: Conv2dGeometry,
+    c: usize,
+    lin: usize,
+    o: usize,
+    /// `ic * lin + offsets[t]` for every `(ic, t)`, in the weights' order.
+    reads: Vec<usize>,
+    /// The input offset of each output point.
+    points: Vec<usize>,
+    /// `[o][c * taps]`.
+    weights: Vec<f32>,
+    bias: Vec<f32>,
+    relu: bool,
+    /// The input is padded HWC (`[hp][wp][c]`) instead of CHW planes.
+    in_hwc: bool,
+    /// The output is `[points][o]` (HWC) instead of `[o][points]`.
+    out_hwc: bool,
+    /// `[o / CB2][k][CB2]` (empty unless `o` is a multiple of `CB2`).
+    packed2: Vec<f32>,
+    /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
+    packed5: Vec<f32>,
+}
+
+fn pack(weights: &[f32], o: usize, k: usize, cb: usize) -> Vec<f32> {
+    if !o.is_multiple_of(cb) {
+        return Vec::new();
+    }
+    let mut packed = vec![0.0f32; o * k];
+    for oc in 0..o {
+        let (b, j) = (oc / cb, oc % cb);
+        for t in 0..k {
+            packed[(b * k + t) * cb + j] = weights[oc * k + t];
+        }
+    }
+    packed
+}
+
+impl PointConv {
+    /// `weights` is OIHW `[o][c][kh][kw]`, `bias` has `o` values; `relu` fuses the activation.
+    pub fn conv2d(
+        weights: &[f32],
+        bias: &[f32],
+        o: usize,
+        geo: Conv2dGeometry,
+        relu: bool,
+    ) -> Result<Self, PointConvError> {
+        let err = |s: String| Err(PointConvError(s));
+        let (c, _, _) = geo.input;
+        let (kh, kw) = geo.kernel;
+        let Some((oh, ow)) = geo.output_hw() else {
+            return err(format!("kernel does not fit: {geo:?}"));
+        };
+        if c == 0 || o == 0 || oh == 0 || ow == 0 {
+            return err(format!("empty geometry {geo:?}, o={o}"));
+        }
+        let k = c * kh * kw;
+        if weights.len() != o * k || bias.len() != o {
+            return err(format!(
+                "{} weights and {} biases for o={o}, {geo:?}",
+                weights.len(),
+                bias.len()
+            ));
+        }
+        let (hp, wp) = geo.padded_hw();
+        let mut conv = Self {
+            geo,
+            c,
+            lin: hp * wp,
+            o,
+            reads: Vec::new(),
+            points: Vec::new(),
+            weights: weights.to_vec(),
+            bias: bias.to_vec(),
+            relu,
+            in_hwc: false,
+            out_hwc: false,
+            packed2: pack(weights, o, k, CB2),
+            packed5: pack(weights, o, k, CB5),
+        };
+        conv.tables()?;
+        Ok(conv)
+    }
+
+    /// The same convolution with the input and/or the output in HWC order (`[h][w][c]`, one
+    /// point's channels contiguous): a chain of these passes HWC tensors from one to the next,
+    /// which lets the vector paths store a point's channels as whole vectors. The terms are
+    /// summed in the same order whatever the layout, so every layout gives the same bits.
+    pub fn with_layout(mut self, in_hwc: bool, out_hwc: bool) -> Result<Self, PointConvError> {
+        self.in_hwc = in_hwc;
+        self.out_hwc = out_hwc;
+        self.tables()?;
+        Ok(self)
+    }
+
+    /// Whether the input / the output is HWC ([`Self::with_layout`]).
+    pub fn layout(&self) -> (bool, bool) {
+        (self.in_hwc, self.out_hwc)
+    }
+
+    /// `reads` and `points` for the geometry and the input layout; fails unless every read
+    /// stays inside the padded input.
+    fn tables(&mut self) -> Result<(), PointConvError> {
+        let (c, lin, s) = (self.c, self.lin, self.geo.stride);
+        let (kh, kw) = self.geo.kernel;
+        let (_, wp) = self.geo.padded_hw();
+        let Some((oh, ow)) = self.geo.output_hw() else {
+            return Err(PointConvError(format!(
+                "kernel does not fit: {:?}",
+                self.geo
+            )));
+        };
+        // Element (ic, y, x) of the padded input.
+        let at = |ic: usize, y: usize, x: usize| match self.in_hwc {
+            false => ic * lin + y * wp + x,
+            true => (y * wp + x) * c + ic,
+        };
+        self.points = (0..oh)
+            .flat_map(|oy| (0..ow).map(move |ox| at(0, s * oy, s * ox)))
+            .collect();
+        self.reads = (0..c)
+            .flat_map(|ic| (0..kh).flat_map(move |ky| (0..kw).map(move |kx| at(ic, ky, kx))))
+            .collect();
+        let last = self.points.iter().max().copied().unwrap_or(0)
+            + self.reads.iter().max().copied().unwrap_or(0);
+        if last >= self.input_len() {
+            return Err(PointConvError(format!(
+                "reads past the input: {last} >= {}",
+                self.input_len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// The geometry.
+    pub fn geometry(&self) -> Conv2dGeometry {
+        self.geo
+    }
+
+    /// Padded input length: `c * lin`.
+    pub fn input_len(&self) -> usize {
+        self.c * self.lin
+    }
+
+    /// `(o, points)`.
+    pub fn output_shape(&self) -> (usize, usize) {
+        (self.o, self.points.len())
+    }
+
+    /// Whether a vector path exists for this shape on `isa` (a multiple of 16 output channels
+    /// for AVX2, of 32 for AVX-512; with 16 but not 32 the AVX-512 path runs the AVX2 kernel).
+    pub fn vectorised_on(&self, isa: Isa) -> bool {
+        match isa.min(Isa::detected()) {
+            Isa::Scalar => false,
+            Isa::Avx2 | Isa::Avx512 => !self.packed2.is_empty() || !self.packed5.is_empty(),
+        }
+    }
+
+    /// Copies the unpadded `[c, h, w]` image `x` into `padded` (resized to
+    /// [`Self::input_len`]) with the zero border of the geometry.
+    pub fn pad_into(&self, x: &[f32], padded: &mut Vec<f32>) -> Result<(), PointConvError> {
+        let (c, h, w) = self.geo.input;
+        if x.len() != c * h * w {
+            return Err(PointConvError(format!(
+                "input of {} values for {c}x{h}x{w}",
+                x.len()
+            )));
+        }
+        let (t, _, l, r) = self.geo.pad;
+        let (hp, wp) = self.geo.padded_hw();
+        padded.clear();
+        padded.reserve(self.input_len());
+        if self.in_hwc {
+            padded.resize(t * wp * c, 0.0);
+            for row in x.chunks_exact(w * c) {
+                padded.resize(padded.len() + l * c, 0.0);
+                padded.extend_from_slice(row);
+                padded.resize(padded.len() + r * c, 0.0);
+            }
+            padded.resize(self.input_len(), 0.0);
+            return Ok(());
+        }
+        for plane in x.chunks_exact(h * w) {
+            padded.resize(padded.len() + t * wp, 0.0);
+            for row in plane.chunks_exact(w) {
+                padded.resize(padded.len() + l, 0.0);
+                padded.extend_from_slice(row);
+                padded.resize(padded.len() + r, 0.0);
+            }
+            padded.resize(padded.len() + (hp - h - t) * wp, 0.0);
+        }
+        debug_assert_eq!(padded.len(), self.input_len());
+        Ok(())
+    }
+
+    /// Runs on `isa`, or on the best path below it that the CPU has. `x` is the padded input
+    /// ([`Self::pad_into`]), `y` is `[o][points]` (or `[points][o]`, see [`Self::with_layout`]).
+    pub fn run_with(&self, isa: Isa, x: &[f32], y: &mut [f32]) -> Result<(), PointConvError> {
+        let n = self.points.len();
+        if x.len() != self.input_len() || y.len() != self.o * n {
+            return Err(PointConvError(format!(
+                "input {} (want {}), output {} (want {})",
+                x.len(),
+                self.input_len(),
+                y.len(),
+                self.o * n
+            )));
+        }
+        match isa.min(Isa::detected()) {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 if !self.packed5.is_empty() => {
+                // SAFETY: the CPU has AVX-512F (`Isa::detected`); the lengths were checked
+                // above and every read in `conv2d` (see `avx512` for the accesses).
+                unsafe { self.avx512(x, y) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 | Isa::Avx512 if !self.packed2.is_empty() => {
+                // SAFETY: the CPU has AVX2 and FMA (`Isa::detected`; AVX-512 implies both
+                // there); lengths and reads checked as above (see `avx2`).
+                unsafe { self.avx2(x, y) }
+            }
+            _ => self.scalar(x, y),
+        }
+        Ok(())
+    }
+
+    /// `bias + acc`, then the activation: the same expression in every path.
+    #[inline(always)]
+    fn finish(&self, acc: f32, oc: usize) -> f32 {
+        let v = acc + self.bias[oc];
+        if self.relu && !(v > 0.0) {
+            0.0
+        } else {
+            v
+        }
+    }
+
+    /// The reference: one fused multiply-add per term, in the kernels' order.
+    fn scalar(&self, x: &[f32], y: &mut [f32]) {
+        let k = self.reads.len();
+        let n = self.points.len();
+        for oc in 0..self.o {
+            let w = &self.weights[oc * k..][..k];
+            for (i, &p) in self.points.iter().enumerate() {
+                let mut acc = 0.0f32;
+                for (&wt, &read) in w.iter().zip(&self.reads) {
+                    acc = wt.mul_add(x[p + read], acc);
+                }
+                y[self.out_index(oc, i, n)] = self.finish(acc, oc);
+            }
+        }
+    }
+
+    /// Where output `(oc, point i)` goes.
+    #[inline(always)]
+    fn out_index(&self, oc: usize, i: usize, n: usize) -> usize {
+        if self.out_hwc {
+            i * self.o + oc
+        } else {
+            oc * n + i
+        }
+    }
+
+    /// Stores a block of `cb` channels for the points of `group` (the repeated last point of
+    /// a short block is skipped): `acc[i*cb + j]` is point `i`, channel `b*cb + j`.
+    #[inline(always)]
+    fn store(&self, y: &mut [f32], acc: &[f32], cb: usize, b: usize, first: usize, count: usize) {
+        let n = self.points.len();
+        for i in 0..count {
+            for j in 0..cb {
+                let oc = b * cb + j;
+                y[self.out_index(oc, first + i, n)] = self.finish(acc[i * cb + j], oc);
+            }
+        }
+    }
+
+    /// AVX2 + FMA: 16 channels x 4 points per block.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA; `x.len() == c*lin`, `y.len() == o*points` and
+    /// `packed2` non-empty (checked by `run_with`). Every value loaded is `x[p + read]` for a
+    /// point `p` of `points` and a `read` of `reads`, below `c*lin` (checked by `conv2d`);
+    /// every weight loaded is inside `packed2` (`o/CB2` blocks of `k*CB2`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn avx2(&self, x: &[f32], y: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let k = self.reads.len();
+        let n = self.points.len();
+        let xp = x.as_ptr();
+        let mut saved = [0.0f32; CB2 * PB2];
+        for b in 0..self.o / CB2 {
+            let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
+            let mut first = 0;
+            while first < n {
+                let count = PB2.min(n - first);
+                let pt = |i: usize| xp.wrapping_add(self.points[first + i.min(count - 1)]);
+                let (x0, x1, x2, x3) = (pt(0), pt(1), pt(2), pt(3));
+                let mut a = [_mm256_setzero_ps(); 2 * PB2];
+                let mut wp = wb;
+                for &read in &self.reads {
+                    // SAFETY: see the function's contract.
+                    unsafe {
+                        let w0 = _mm256_loadu_ps(wp);
+                        let w1 = _mm256_loadu_ps(wp.add(8));
+                        let v = _mm256_broadcast_ss(&*x0.wrapping_add(read));
+                        a[0] = _mm256_fmadd_ps(w0, v, a[0]);
+                        a[1] = _mm256_fmadd_ps(w1, v, a[1]);
+                        let v = _mm256_broadcast_ss(&*x1.wrapping_add(read));
+                        a[2] = _mm256_fmadd_ps(w0, v, a[2]);
+                        a[3] = _mm256_fmadd_ps(w1, v, a[3]);
+                        let v = _mm256_broadcast_ss(&*x2.wrapping_add(read));
+                        a[4] = _mm256_fmadd_ps(w0, v, a[4]);
+                        a[5] = _mm256_fmadd_ps(w1, v, a[5]);
+                        let v = _mm256_broadcast_ss(&*x3.wrapping_add(read));
+                        a[6] = _mm256_fmadd_ps(w0, v, a[6]);
+                        a[7] = _mm256_fmadd_ps(w1, v, a[7]);
+                    }
+                    wp = wp.wrapping_add(CB2);
+                }
+                if self.out_hwc {
+                    let zero = _mm256_setzero_ps();
+                    let bp = self.bias.as_ptr().wrapping_add(b * CB2);
+                    for i in 0..count {
+                        // SAFETY: bias holds o = (o/CB2)*CB2 values; point first + i < n, so
+                        // its channels b*CB2..b*CB2+16 lie inside `y` ([n][o]).
+                        unsafe {
+                            let d = y.as_mut_ptr().add((first + i) * self.o + b * CB2);
+                            for h in 0..2 {
+                                let mut v =
+                                    _mm256_add_ps(a[2 * i + h], _mm256_loadu_ps(bp.add(8 * h)));
+                                if self.relu {
+                                    v = _mm256_max_ps(v, zero);
+                                }
+                                _mm256_storeu_ps(d.add(8 * h), v);
+                            }
+                        }
+                    }
+                } else {
+                    let sp = saved.as_mut_ptr();
+                    for (i, v) in a.iter().enumerate() {
+                        // SAFETY: `saved` holds 2*PB2 vectors of 8.
+                        unsafe { _mm256_storeu_ps(sp.add(8 * i), *v) };
+                    }
+                    self.store(y, &saved, CB2, b, first, count);
+                }
+                first += count;
+            }
+        }
+        debug_assert_eq!(k, self.c * self.geo.kernel.0 * self.geo.kernel.1);
+    }
+
+    /// AVX-512F: 32 channels x 8 points per block, 16 accumulators.
+    ///
+    /// # Safety
+    /// As [`Self::avx2`], with AVX-512F and `packed5` (`o/CB5` blocks of `k*CB5`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn avx512(&self, x: &[f32], y: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let k = self.reads.len();
+        let n = self.points.len();
+        let xp = x.as_ptr();
+        let mut saved = [0.0f32; CB5 * PB5];
+        for b in 0..self.o / CB5 {
+            let wb = self.packed5.as_ptr().wrapping_add(b * k * CB5);
+            let mut first = 0;
+            while first < n {
+                let count = PB5.min(n - first);
+                let pts: [*const f32; PB5] =
+                    std::array::from_fn(|i| xp.wrapping_add(self.points[first + i.min(count - 1)]));
+                let mut a = [_mm512_setzero_ps(); 2 * PB5];
+                let mut wp = wb;
+                for &read in &self.reads {
+                    // SAFETY: see the function's contract.
+                    unsafe {
+                        let w0 = _mm512_loadu_ps(wp);
+                        let w1 = _mm512_loadu_ps(wp.add(16));
+                        for (i, p) in pts.iter().enumerate() {
+                            let v = _mm512_set1_ps(*p.wrapping_add(read));
+                            a[2 * i] = _mm512_fmadd_ps(w0, v, a[2 * i]);
+                            a[2 * i + 1] = _mm512_fmadd_ps(w1, v, a[2 * i + 1]);
+                        }
+                    }
+                    wp = wp.wrapping_add(CB5);
+                }
+                if self.out_hwc {
+                    let zero = _mm512_setzero_ps();
+                    let bp = self.bias.as_ptr().wrapping_add(b * CB5);
+                    for i in 0..count {
+                        // SAFETY: as in `avx2`, with blocks of CB5.
+                        unsafe {
+                            let d = y.as_mut_ptr().add((first + i) * self.o + b * CB5);
+                            for h in 0..2 {
+                                let mut v =
+                                    _mm512_add_ps(a[2 * i + h], _mm512_loadu_ps(bp.add(16 * h)));
+                                if self.relu {
+                                    v = _mm512_max_ps(v, zero);
+                                }
+                                _mm512_storeu_ps(d.add(16 * h), v);
+                            }
+                        }
+                    }
+                } else {
+                    let sp = saved.as_mut_ptr();
+                    for (i, v) in a.iter().enumerate() {
+                        // SAFETY: `saved` holds 2*PB5 vectors of 16.
+                        unsafe { _mm512_storeu_ps(sp.add(16 * i), *v) };
+                    }
+                    self.store(y, &saved, CB5, b, first, count);
+                }
+                first += count;
+            }
+        }
+    }
+}
+
+impl PartialEq for PointConv {
+    fn eq(&self, other: &Self) -> bool {
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        (self.geo, self.o, self.relu) == (other.geo, other.o, other.relu)
+            && (self.in_hwc, self.out_hwc) == (other.in_hwc, other.out_hwc)
+            && bits(&self.weights) == bits(&other.weights)
+            && bits(&self.bias) == bits(&other.bias)
+    }
+}
+
+impl Eq for PointConv {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random(rng: &mut rand::rngs::StdRng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
+    }
+
+    /// The convolution the plain way (f64), for the geometry.
+    fn plain(x: &[f32], w: &[f32], b: &[f32], o: usize, g: Conv2dGeometry, relu: bool) -> Vec<f32> {
+        let (c, h, wd) = g.input;
+        let (kh, kw) = g.kernel;
+        let (t, _, l, _) = g.pad;
+        let (oh, ow) = g.output_hw().unwrap();
+        let mut y = vec![0.0; o * oh * ow];
+        for oc in 0..o {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut acc = 0.0f64;
+                    for ic in 0..c {
+                        for ky in 0..kh {
+                            for kx in 0..kw {
+                                let iy = (g.stride * oy + ky) as isize - t as isize;
+                                let ix = (g.stride * ox + kx) as isize - l as isize;
+                                if iy < 0 || ix < 0 || iy >= h as isize || ix >= wd as isize {
+                                    continue;
+                                }
+                                acc += f64::from(w[((oc * c + ic) * kh + ky) * kw + kx])
+                                    * f64::from(x[(ic * h + iy as usize) * wd + ix as usize]);
+                            }
+                        }
+                    }
+                    let v = acc as f32 + b[oc];
+                    y[(oc * oh + oy) * ow + ox] = if relu { v.max(0.0) } else { v };
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn every_path_matches_the_scalar_reference_and_the_plain_convolution() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(23);
+        let g = |input, kernel, stride, pad| Conv2dGeometry {
+            input,
+            kernel: (kernel, kernel),
+            stride,
+            pad,
+        };
+        // The small network's layers, then random shapes (channels 16/32/48/64 and others,
+        // point counts that leave partial blocks, asymmetric padding).
+        let mut cases = vec![
+            (32, g((3, 101, 101), 3, 2, (1, 1, 1, 1))),
+            (64, g((32, 51, 51), 3, 2, (1, 1, 1, 1))),
+            (64, g((64, 26, 26), 3, 2, (1, 1, 1, 1))),
+            (128, g((64, 13, 13), 3, 2, (1, 1, 1, 1))),
+            (128, g((128, 7, 7), 3, 2, (1, 1, 1, 1))),
+            (128, g((128, 4, 4), 3, 1, (1, 1, 1, 1))),
+        ];
+        for _ in 0..30 {
+            let k = rng.gen_range(1..4);
+            cases.push((
+                [16, 32, 48, 64, 8, 5][rng.gen_range(0..6)],
+                g(
+                    (
+                        rng.gen_range(1..9),
+                        rng.gen_range(3..20),
+                        rng.gen_range(3..20),
+                    ),
+                    k,
+                    rng.gen_range(1..4),
+                    (
+                        rng.gen_range(0..2),
+                        rng.gen_range(0..2),
+                        rng.gen_range(0..2),
+                        rng.gen_range(0..2),
+                    ),
+                ),
+            ));
+        }
+        for (i, (o, geo)) in cases.into_iter().enumerate() {
+            let (c, h, wd) = geo.input;
+            let (kh, kw) = geo.kernel;
+            let x = random(&mut rng, c * h * wd);
+            let w = random(&mut rng, o * c * kh * kw);
+            let b = random(&mut rng, o);
+            let relu = i % 2 == 0;
+            let conv = PointConv::conv2d(&w, &b, o, geo, relu).unwrap();
+            let mut padded = Vec::new();
+            conv.pad_into(&x, &mut padded).unwrap();
+            let n = conv.output_shape().1;
+            let mut reference = vec![f32::NAN; o * n];
+            conv.run_with(Isa::Scalar, &padded, &mut reference).unwrap();
+            let want = plain(&x, &w, &b, o, geo, relu);
+            for (a, e) in reference.iter().zip(&want) {
+                assert!(
+                    (a - e).abs() <= 1e-4 * (1.0 + e.abs()),
+                    "{geo:?}: {a} vs {e}"
+                );
+            }
+            // The input in HWC order, and the reference output in HWC order.
+            let x_hwc: Vec<f32> = (0..h * wd)
+                .flat_map(|p| (0..c).map(move |ic| (ic, p)))
+                .map(|(ic, p)| x[ic * h * wd + p])
+                .collect();
+            let r = &reference;
+            let ref_hwc: Vec<f32> = (0..n)
+                .flat_map(|p| (0..o).map(move |oc| r[oc * n + p]))
+                .collect();
+            for (in_hwc, out_hwc) in [(false, false), (false, true), (true, true), (true, false)] {
+                let conv = conv.clone().with_layout(in_hwc, out_hwc).unwrap();
+                assert_eq!(conv.layout(), (in_hwc, out_hwc));
+                let input = if in_hwc { &x_hwc } else { &x };
+                conv.pad_into(input, &mut padded).unwrap();
+                let want = if out_hwc { &ref_hwc } else { &reference };
+                for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512, Isa::detected()] {
+                    let mut y = vec![f32::NAN; o * n];
+                    conv.run_with(isa, &padded, &mut y).unwrap();
+                    for (j, (a, e)) in y.iter().zip(want).enumerate() {
+                        assert_eq!(
+                            a.to_bits(),
+                            e.to_bits(),
+                            "{isa:?} o={o} {geo:?} layout {in_hwc}/{out_hwc} at {j}: {a} vs {e}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bad_geometry_and_lengths_are_errors() {
+        let geo = Conv2dGeometry {
+            input: (1, 4, 4),
+            kernel: (3, 3),
+            stride: 2,
+            pad: (1, 1, 1, 1),
+        };
+        assert!(PointConv::conv2d(&[0.0; 9], &[0.0], 2, geo, false).is_err());
+        let too_big = Conv2dGeometry {
+            kernel: (7, 7),
+            ..geo
+        };
+        assert!(PointConv::conv2d(&[0.0; 49], &[0.0], 1, too_big, false).is_err());
+        let conv = PointConv::conv2d(&[0.0; 9], &[0.0], 1, geo, true).unwrap();
+        let mut padded = Vec::new();
+        assert!(conv.pad_into(&[0.0; 15], &mut padded).is_err());
+        conv.pad_into(&[0.0; 16], &mut padded).unwrap();
+        assert_eq!(padded.len(), 36);
+        let mut y = vec![0.0; 4];
+        assert!(conv.run_with(Isa::Scalar, &padded[..35], &mut y).is_err());
+        assert!(conv.run_with(Isa::Scalar, &padded, &mut y[..3]).is_err());
+        assert!(conv.run_with(Isa::Scalar, &padded, &mut y).is_ok());
+    }
+}
