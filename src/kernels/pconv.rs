@@ -296,10 +296,11 @@ impl PointConv {
     #[inline(always)]
     fn finish(&self, acc: f32, oc: usize) -> f32 {
         let v = acc + self.bias[oc];
-        if self.relu && !(v > 0.0) {
-            0.0
-        } else {
+        // `v > 0 ? v : 0`, as `maxps(v, 0)` computes it (NaN and -0 give 0).
+        if !self.relu || v > 0.0 {
             v
+        } else {
+            0.0
         }
     }
 
