@@ -84,6 +84,11 @@ pub struct PointConv {
     in_hwc: bool,
     /// The output is `[points][o]` (HWC) instead of `[o][points]`.
     out_hwc: bool,
+    /// With `out_hwc`: a zero border (top, bottom, left, right) around the HWC output, left
+    /// untouched by the kernel (the next convolution's padding, so it reads this output as is).
+    out_pad: (usize, usize, usize, usize),
+    /// With `out_hwc`: where point `i`'s channel 0 goes in the output.
+    out_points: Vec<usize>,
     /// `[o / CB2][k][CB2]` (empty unless `o` is a multiple of `CB2`).
     packed2: Vec<f32>,
     /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
@@ -143,6 +148,8 @@ impl PointConv {
             relu,
             in_hwc: false,
             out_hwc: false,
+            out_pad: (0, 0, 0, 0),
+            out_points: Vec::new(),
             packed2: pack(weights, o, k, CB2),
             packed5: pack(weights, o, k, CB5),
         };
@@ -157,8 +164,38 @@ impl PointConv {
     pub fn with_layout(mut self, in_hwc: bool, out_hwc: bool) -> Result<Self, PointConvError> {
         self.in_hwc = in_hwc;
         self.out_hwc = out_hwc;
+        if !out_hwc {
+            self.out_pad = (0, 0, 0, 0);
+        }
         self.tables()?;
         Ok(self)
+    }
+
+    /// With an HWC output: writes it inside a border `pad` (top, bottom, left, right) of an
+    /// `[oh + t + b][ow + l + r][o]` buffer, whose border the kernel leaves as it is (the caller
+    /// zeroes it): the zero-padded input of a next convolution with that padding.
+    pub fn with_output_padding(
+        mut self,
+        pad: (usize, usize, usize, usize),
+    ) -> Result<Self, PointConvError> {
+        if !self.out_hwc {
+            return Err(PointConvError("output padding needs the HWC output".into()));
+        }
+        self.out_pad = pad;
+        self.tables()?;
+        Ok(self)
+    }
+
+    /// The output's `(height, width)` including the output padding.
+    pub fn output_hw_padded(&self) -> Option<(usize, usize)> {
+        let (oh, ow) = self.geo.output_hw()?;
+        let (t, b, l, r) = self.out_pad;
+        Some((oh + t + b, ow + l + r))
+    }
+
+    /// Output length: `o * points`, plus the output padding's border.
+    pub fn output_len(&self) -> usize {
+        self.output_hw_padded().map_or(0, |(h, w)| h * w * self.o)
     }
 
     /// Whether the input / the output is HWC ([`Self::with_layout`]).
@@ -188,6 +225,12 @@ impl PointConv {
             .collect();
         self.reads = (0..c)
             .flat_map(|ic| (0..kh).flat_map(move |ky| (0..kw).map(move |kx| at(ic, ky, kx))))
+            .collect();
+        let (t, _, l, _) = self.out_pad;
+        let owp = ow + l + self.out_pad.3;
+        let o = self.o;
+        self.out_points = (0..oh)
+            .flat_map(|oy| (0..ow).map(move |ox| ((oy + t) * owp + ox + l) * o))
             .collect();
         let last = self.points.iter().max().copied().unwrap_or(0)
             + self.reads.iter().max().copied().unwrap_or(0);
@@ -265,13 +308,13 @@ impl PointConv {
     /// ([`Self::pad_into`]), `y` is `[o][points]` (or `[points][o]`, see [`Self::with_layout`]).
     pub fn run_with(&self, isa: Isa, x: &[f32], y: &mut [f32]) -> Result<(), PointConvError> {
         let n = self.points.len();
-        if x.len() != self.input_len() || y.len() != self.o * n {
+        if x.len() != self.input_len() || y.len() != self.output_len() || n == 0 {
             return Err(PointConvError(format!(
                 "input {} (want {}), output {} (want {})",
                 x.len(),
                 self.input_len(),
                 y.len(),
-                self.o * n
+                self.output_len()
             )));
         }
         match isa.min(Isa::detected()) {
@@ -324,7 +367,7 @@ impl PointConv {
     #[inline(always)]
     fn out_index(&self, oc: usize, i: usize, n: usize) -> usize {
         if self.out_hwc {
-            i * self.o + oc
+            self.out_points[i] + oc
         } else {
             oc * n + i
         }
@@ -394,7 +437,7 @@ impl PointConv {
                         // SAFETY: bias holds o = (o/CB2)*CB2 values; point first + i < n, so
                         // its channels b*CB2..b*CB2+16 lie inside `y` ([n][o]).
                         unsafe {
-                            let d = y.as_mut_ptr().add((first + i) * self.o + b * CB2);
+                            let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB2);
                             for h in 0..2 {
                                 let mut v =
                                     _mm256_add_ps(a[2 * i + h], _mm256_loadu_ps(bp.add(8 * h)));
@@ -459,7 +502,7 @@ impl PointConv {
                     for i in 0..count {
                         // SAFETY: as in `avx2`, with blocks of CB5.
                         unsafe {
-                            let d = y.as_mut_ptr().add((first + i) * self.o + b * CB5);
+                            let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB5);
                             for h in 0..2 {
                                 let mut v =
                                     _mm512_add_ps(a[2 * i + h], _mm512_loadu_ps(bp.add(16 * h)));
@@ -489,6 +532,7 @@ impl PartialEq for PointConv {
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         (self.geo, self.o, self.relu) == (other.geo, other.o, other.relu)
             && (self.in_hwc, self.out_hwc) == (other.in_hwc, other.out_hwc)
+            && self.out_pad == other.out_pad
             && bits(&self.weights) == bits(&other.weights)
             && bits(&self.bias) == bits(&other.bias)
     }
@@ -623,6 +667,69 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    /// With output padding, the HWC output sits inside the border, the border is left alone,
+    /// and a next convolution reading that buffer as its padded input gives what it gives on
+    /// its own padding of the unpadded output.
+    #[test]
+    fn output_padding_is_the_next_convolutions_padded_input() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(29);
+        let geo = |input, stride| Conv2dGeometry {
+            input,
+            kernel: (3, 3),
+            stride,
+            pad: (1, 1, 1, 1),
+        };
+        for (c, h, o1, o2, s) in [(3, 21, 32, 64, 2), (16, 9, 16, 32, 2), (8, 7, 32, 16, 1)] {
+            let g1 = geo((c, h, h), s);
+            let (oh, ow) = g1.output_hw().unwrap();
+            let g2 = geo((o1, oh, ow), 2);
+            let (x, w1, b1) = (
+                random(&mut rng, c * h * h),
+                random(&mut rng, o1 * c * 9),
+                random(&mut rng, o1),
+            );
+            let (w2, b2) = (random(&mut rng, o2 * o1 * 9), random(&mut rng, o2));
+            let second = PointConv::conv2d(&w2, &b2, o2, g2, true)
+                .unwrap()
+                .with_layout(true, false)
+                .unwrap();
+            let plain = PointConv::conv2d(&w1, &b1, o1, g1, true)
+                .unwrap()
+                .with_layout(false, true)
+                .unwrap();
+            let padded_out = plain.clone().with_output_padding(g2.pad).unwrap();
+            assert!(plain
+                .clone()
+                .with_layout(false, false)
+                .unwrap()
+                .with_output_padding(g2.pad)
+                .is_err());
+            assert_eq!(padded_out.output_len(), second.input_len());
+            let mut xp = Vec::new();
+            plain.pad_into(&x, &mut xp).unwrap();
+            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512, Isa::detected()] {
+                let mut y1 = vec![0.0; plain.output_len()];
+                plain.run_with(isa, &xp, &mut y1).unwrap();
+                let mut want_in = Vec::new();
+                second.pad_into(&y1, &mut want_in).unwrap();
+                let mut y1p = vec![0.0; padded_out.output_len()];
+                padded_out.run_with(isa, &xp, &mut y1p).unwrap();
+                assert_eq!(
+                    y1p.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    want_in.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "{isa:?} c={c} h={h}"
+                );
+                let (mut a, mut e) = (
+                    vec![0.0; second.output_len()],
+                    vec![1.0; second.output_len()],
+                );
+                second.run_with(isa, &y1p, &mut a).unwrap();
+                second.run_with(Isa::Scalar, &want_in, &mut e).unwrap();
+                assert_eq!(a, e, "{isa:?}");
             }
         }
     }

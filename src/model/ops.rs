@@ -387,11 +387,16 @@ impl TypedOp for FlatConvOp {
 /// NCHW `[1, C, H, W]` -> `[1, O, OH, OW]` through [`PointConv`] (weights, bias, padding and
 /// stride inside the op, relu fused when `relu` was set on it): the input is copied once into a
 /// per-thread zero-bordered buffer, the output is NCHW directly. With the kernel's HWC layouts
-/// ([`PointConv::with_layout`]) the input is `[1, H, W, C]` and/or the output `[1, OH, OW, O]`:
-/// only between two of these ops, set by the `point-conv-hwc` rewrite.
+/// ([`PointConv::with_layout`]) the input is `[1, H, W, C]` and/or the output `[1, OH, OW, O]`,
+/// the output with the next op's zero border around it ([`PointConv::with_output_padding`]),
+/// which that op then reads as is: only between two of these ops, set by the `point-conv-hwc`
+/// rewrite.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PointConvOp {
     pub(crate) conv: std::sync::Arc<PointConv>,
+    /// The input is already the kernel's zero-padded input (the previous [`PointConvOp`]
+    /// wrote it with its output padding): no copy.
+    pub(crate) input_padded: bool,
 }
 
 impl Op for PointConvOp {
@@ -422,20 +427,22 @@ impl EvalOp for PointConvOp {
         let input = inputs.first().context("PointConvOp needs one input")?;
         let view = input.try_as_plain_ram()?;
         let x = view.as_slice::<f32>()?;
-        let (o, n) = self.conv.output_shape();
+        let (o, _) = self.conv.output_shape();
         let (oh, ow) = self
             .conv
-            .geometry()
-            .output_hw()
+            .output_hw_padded()
             .context("PointConvOp geometry")?;
-        anyhow::ensure!(oh * ow == n, "PointConvOp: {n} points for {oh}x{ow}");
-        let mut y = vec![0.0f32; o * n];
-        PAD_SCRATCH.with(|cell| -> TractResult<()> {
-            let mut padded = cell.borrow_mut();
-            self.conv.pad_into(x, &mut padded)?;
-            self.conv.run_with(Isa::selected(), &padded, &mut y)?;
-            Ok(())
-        })?;
+        let mut y = vec![0.0f32; self.conv.output_len()];
+        if self.input_padded {
+            self.conv.run_with(Isa::selected(), x, &mut y)?;
+        } else {
+            PAD_SCRATCH.with(|cell| -> TractResult<()> {
+                let mut padded = cell.borrow_mut();
+                self.conv.pad_into(x, &mut padded)?;
+                self.conv.run_with(Isa::selected(), &padded, &mut y)?;
+                Ok(())
+            })?;
+        }
         let shape = match self.conv.layout().1 {
             false => (1, o, oh, ow),
             true => (1, oh, ow, o),
@@ -453,8 +460,7 @@ impl TypedOp for PointConvOp {
         let (o, _) = self.conv.output_shape();
         let (oh, ow) = self
             .conv
-            .geometry()
-            .output_hw()
+            .output_hw_padded()
             .context("PointConvOp geometry")?;
         Ok(tvec!(match self.conv.layout().1 {
             false => x.datum_type.fact([1, o, oh, ow]),

@@ -768,6 +768,7 @@ pub(crate) fn point_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErr
         let x = patch.tap_model(model, node.inputs[0]).map_err(rt)?;
         let op = PointConvOp {
             conv: std::sync::Arc::new(conv),
+            input_padded: false,
         };
         let out = patch.wire_node(name, op, &[x]).map_err(rt)?[0];
         patch
@@ -781,8 +782,9 @@ pub(crate) fn point_conv(model: &mut TypedModel) -> Result<Vec<String>, ModelErr
 }
 
 /// Between two [`PointConvOp`]s (the first's only successor is the second), the tensor goes in
-/// HWC order: the first stores each point's channels as whole vectors and the second reads
-/// them so; the values are the same bits (the kernel sums in the same order in every layout).
+/// HWC order: the first stores each point's channels as whole vectors, inside the zero border
+/// of the second's padding, and the second reads that buffer as its padded input (no copy); the
+/// values are the same bits (the kernel sums in the same order in every layout).
 fn point_conv_hwc(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
     let mut applied = Vec::new();
     let outputs = model.output_outlets().map_err(rt)?.to_vec();
@@ -801,18 +803,29 @@ fn point_conv_hwc(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
         if succ.slot != 0 || outputs.contains(&OutletId::new(id, 0)) {
             continue;
         }
-        let relayout = |op: &PointConvOp, in_hwc: Option<bool>, out_hwc: Option<bool>| {
-            let (i, o) = op.conv.layout();
-            (*op.conv)
-                .clone()
-                .with_layout(in_hwc.unwrap_or(i), out_hwc.unwrap_or(o))
-                .map(|conv| PointConvOp {
-                    conv: std::sync::Arc::new(conv),
-                })
-        };
-        let (Ok(a), Ok(b)) = (relayout(a, None, Some(true)), relayout(b, Some(true), None)) else {
+        // The first writes HWC inside the second's zero border; the second reads it as is.
+        let next_pad = b.conv.geometry().pad;
+        let first = (*a.conv)
+            .clone()
+            .with_layout(a.conv.layout().0, true)
+            .and_then(|c| c.with_output_padding(next_pad))
+            .map(|conv| PointConvOp {
+                conv: std::sync::Arc::new(conv),
+                input_padded: a.input_padded,
+            });
+        let second = (*b.conv)
+            .clone()
+            .with_layout(true, b.conv.layout().1)
+            .map(|conv| PointConvOp {
+                conv: std::sync::Arc::new(conv),
+                input_padded: true,
+            });
+        let (Ok(a), Ok(b)) = (first, second) else {
             continue;
         };
+        if a.conv.output_len() != b.conv.input_len() {
+            continue;
+        }
         let line = format!(
             "point-conv-hwc: {} -> {}",
             node.name, model.nodes[next_id].name
