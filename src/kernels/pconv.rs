@@ -603,7 +603,7 @@ mod tests {
         for _ in 0..30 {
             let k = rng.gen_range(1..4);
             cases.push((
-                [16, 32, 48, 64, 8, 5][rng.gen_range(0..6)],
+                [16, 32, 48, 64, 128, 8, 5][rng.gen_range(0..7)],
                 g(
                     (
                         rng.gen_range(1..9),
