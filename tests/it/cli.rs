@@ -396,7 +396,7 @@ fn exit_codes_say_what_failed() {
 
 /// `TELLO_YAW_KERNELS` forces the project's own kernels down to their fallbacks (`scalar`: the
 /// model then runs tract's convolution kernel); the prediction `predict` reports is the same.
-/// (The kernel paths themselves agree bit for bit: `kernels::conv::tests`.)
+/// (The kernel paths themselves agree bit for bit: `kernels::conv::tests`, `kernels::pconv::tests`.)
 #[test]
 fn forced_kernel_fallbacks_predict_the_same() {
     let dir = bare_dir("kernels");
@@ -413,7 +413,7 @@ fn forced_kernel_fallbacks_predict_the_same() {
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/yaw.onnx");
     let args = ["predict", png.to_str().unwrap(), "--model", model, "--json"];
     let auto = run_json_env(bin, &dir, &args, &[("TELLO_YAW_KERNELS", None)]);
-    for forced in ["avx2", "scalar"] {
+    for forced in ["avx512", "avx2", "scalar"] {
         let v = run_json_env(
             bin,
             &dir,
