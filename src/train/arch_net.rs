@@ -1113,22 +1113,5 @@ mod tests {
             });
             println!("ArchNet {name}: batch {n}, {sps:.1} samples/s");
         }
-        let variant = super::super::net::Variant::parse("leaky0.05").unwrap();
-        let net = super::super::net::Net::init(variant, 1).unwrap();
-        let arch = Arch::preset("leaky0.05").unwrap();
-        let x = nhwc(&arch, &input(&arch, n, 2), n);
-        let t = Tensor::from_vec(rnd(n, 3, -1.0, 1.0), (n, 1), &Device::Cpu).unwrap();
-        let sps = time(n, steps, || {
-            let (out, _) = net.forward(&x, true, 7).unwrap();
-            let l = (out - &t).unwrap().sqr().unwrap().mean_all().unwrap();
-            let g = l.backward().unwrap();
-            for v in net.vars() {
-                if let Some(gv) = g.get(v.as_tensor()) {
-                    v.set(&(v.as_tensor() - (gv * 1e-4).unwrap()).unwrap())
-                        .unwrap();
-                }
-            }
-        });
-        println!("Net (hard-wired) leaky0.05: batch {n}, {sps:.1} samples/s");
     }
 }

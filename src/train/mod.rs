@@ -1,7 +1,8 @@
-//! Training TrailNet with candle on the CPU (feature `train`, on by default): the paper's nine
-//! variants and the 3-class sanity-check head ([`net`]), fast custom ops ([`ops`]), the paper's
+//! Training any network description ([`crate::model::arch::Arch`]: the paper's nine TrailNet
+//! variants, the 3-class and binned heads, the newer presets) with candle on the CPU (feature
+//! `train`, on by default): the trainable network ([`arch_net`]), fast custom ops ([`ops`]), the paper's
 //! and a fast recipe with resumable checkpoints, micro-batch parallelism and early stopping
-//! ([`trainer`]), ONNX export through [`crate::model::onnx::write_model`] with a filled-in sidecar,
+//! ([`trainer`]), ONNX export through [`crate::model::arch_onnx::write_arch_model`] with a filled-in sidecar,
 //! and a synthetic 360° dataset writer for tests and demos ([`synth`]).
 //!
 //! Data comes from [`crate::dataset::SampleStream`] (a manifest directory); metrics from
@@ -20,8 +21,6 @@ pub mod views;
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-
-pub use net::{Head, Net, Variant};
 
 /// Tells glibc's allocator to keep the memory a training step frees for the next step instead
 /// of returning it to the kernel, which then page-faults it back in: the step's buffers (im2col
