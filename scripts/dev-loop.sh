@@ -21,6 +21,10 @@
 #             kept, and training continues from the previous round for one more epoch.
 #   TRAIN_ARGS  passed to `tello-yaw train` (e.g. --lr 3e-3 --batch 32)
 #
+# Environment: RUNS (default runs) is where runs/exp and runs/views go; DAGGER_WORLDS (default
+# 60) the collection worlds per family and round; TEST_WORLDS (default min(WORLDS, 20)) the
+# offline test view sets per family; TELLO_YAW the binary.
+#
 # Writes runs/exp/NAME/summary.txt: one line per family (success, interval, crash places) and
 # the offline split; paste it with the one change into docs/EXPERIMENTS.md.
 set -euo pipefail
@@ -36,8 +40,11 @@ done
 train_args=("$@")
 bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
-out=runs/exp/$name
-views=runs/views/$(basename "$arch" .json)
+runs=${RUNS:-runs}
+out=$runs/exp/$name
+views=$runs/views/$(basename "$arch" .json)
+dworlds=${DAGGER_WORLDS:-60}
+tworlds=${TEST_WORLDS:-$(( worlds < 20 ? worlds : 20 ))}
 mkdir -p "$out"
 export RAYON_NUM_THREADS=1
 export MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=8589934592 MALLOC_TOP_PAD_=268435456
@@ -54,7 +61,7 @@ data=()
 for fam in $families; do
   record "$fam" 1000 "$worlds" "" "$views/$fam"
   # Unseen development worlds for the offline figures (never trained on).
-  record "$fam" 9000 $(( worlds < 20 ? worlds : 20 )) test "$views/$fam-test"
+  record "$fam" 9000 "$tworlds" test "$views/$fam-test"
   data+=(--data "$views/$fam")
 done
 
@@ -70,7 +77,7 @@ for r in $(seq 1 "$rounds"); do
   beta=$(awk -v r="$r" -v n="$rounds" 'BEGIN { printf "%.3f", (n <= 1) ? 1 : 0.3 + 0.7 * (r - 1) / (n - 1) }')
   for fam in $families; do
     col=$out/collect-$r-$fam
-    [ -f "$col/views.json" ] || "$bin" sim-eval --family "$fam" --worlds 60 \
+    [ -f "$col/views.json" ] || "$bin" sim-eval --family "$fam" --worlds "$dworlds" \
       --seed $((2000 + 100 * r)) --policy model --model "$model" --network-share "$beta" \
       --collect "$col" --json > "$col.json"
   done

@@ -7,7 +7,10 @@
 #   scripts/eval-default.sh [MODEL] [OUT_DIR] [WORLDS]
 #
 # Writes OUT_DIR/<family>[-<condition>]-<policy>[-lat0].json, OUT_DIR/offline-<family>.json and
-# OUT_DIR/summary.md (success with its 95 % Wilson interval per cell).
+# OUT_DIR/summary.md (success with its 95 % Wilson interval per cell). The offline view sets are
+# recorded at the model's own input geometry (its sidecar's architecture). POLICIES (default
+# "model straight oracle") and LATENCY0 (default 1: also fly the model at 0 ms) choose the cells;
+# THREADS (default 1) flies that many worlds at once.
 set -euo pipefail
 model=${1:-models/yaw.onnx}
 out=${2:-runs/eval}
@@ -16,6 +19,14 @@ bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
 mkdir -p "$out"
 seed=10000
+policies=${POLICIES:-model straight oracle}
+threads=${THREADS:-1}
+# The model's architecture, so that the offline view sets are made at its input geometry.
+arch_file=$out/arch.json
+python3 -c 'import json,sys; a=json.load(open(sys.argv[1]))["architecture"]; json.dump(a,open(sys.argv[2],"w")) if isinstance(a,dict) else open(sys.argv[2],"w").write(json.dumps(a))' \
+  "${model%.onnx}.json" "$arch_file"
+arch_arg=(--arch "$arch_file")
+grep -q '^"' "$arch_file" && arch_arg=()   # a sidecar from before the Arch: the default geometry
 cell() { # family condition policy extra-args...
   local fam=$1 cond=$2 pol=$3; shift 3
   local name="$fam${cond:+-$cond}-$pol$*"
@@ -23,18 +34,18 @@ cell() { # family condition policy extra-args...
   name=${name//--latency0/-lat0}
   [ -s "$out/$name.json" ] && return 0
   "$bin" sim-eval --family "$fam" ${cond:+--condition "$cond"} --worlds "$worlds" --seed "$seed" \
-    --policy "$pol" --model "$model" "$@" --json > "$out/$name.json"
+    --policy "$pol" --model "$model" --threads "$threads" "$@" --json > "$out/$name.json"
 }
 for fam in tunnel rooms hall maze; do
-  for pol in model straight oracle; do cell "$fam" "" "$pol"; done
-  cell "$fam" "" model --latency 0
+  for pol in $policies; do cell "$fam" "" "$pol"; done
+  [ "${LATENCY0:-1}" = 1 ] && cell "$fam" "" model --latency 0
 done
-for pol in model straight oracle; do cell tunnel mixed "$pol"; done
+for pol in $policies; do cell tunnel mixed "$pol"; done
 for fam in tunnel rooms; do
   d="$out/views-$fam"
   if [ ! -d "$d" ]; then
     for s in $(seq "$seed" $((seed + 19))); do
-      "$bin" world record --family "$fam" --seed "$s" --out "$d" --split test >/dev/null
+      "$bin" world record --family "$fam" --seed "$s" --out "$d" --split test "${arch_arg[@]}" >/dev/null
     done
   fi
   [ -s "$out/offline-$fam.json" ] || "$bin" eval --model "$model" --data "$d" --json > "$out/offline-$fam.json"

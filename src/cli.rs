@@ -82,7 +82,8 @@ pub enum Cmd {
     World(WorldCmd),
     /// Complete flights in generated worlds, headless, faster than real time.
     SimEval(SimEvalArgs),
-    /// Train a TrailNet variant on a 360° dataset directory and export it as ONNX + sidecar
+    /// Train a network (a preset, an Arch file or a paper variant) on view sets or a 360° dataset
+    /// and export it as ONNX + sidecar
     /// (needs the `train` feature, on by default).
     Train(TrainArgs),
     /// Evaluate models on a dataset's test split (paper metrics, confusion matrix, scatter plot,
@@ -317,7 +318,8 @@ pub struct TrainArgs {
     #[arg(long, required = true)]
     pub data: Vec<PathBuf>,
     /// The paper's variant: tanh, relu, relu-dropout0.2/0.3/0.5, relu-bn, leaky0.01/0.05/0.1;
-    /// append -class3 for the 3-class head (default leaky0.05). Not with --arch.
+    /// append -class3 for the 3-class head. Not with --arch. With neither: the default model's
+    /// architecture on view sets, leaky0.05 on a 360° dataset.
     #[arg(long, conflicts_with = "arch")]
     pub variant: Option<String>,
     /// The network: a preset name (`tello-yaw model presets`) or an Arch JSON file. Not with

@@ -4,8 +4,7 @@ use super::*;
 
 /// The default model's input geometry (the built-in model's, whatever `--model` says).
 fn default_geometry() -> anyhow::Result<crate::model::arch::InputGeometry> {
-    let (_, c) = crate::model::contract::load(&crate::model::contract::built_in_path())?;
-    Ok(c.arch.input)
+    Ok(default_arch()?.input)
 }
 
 /// `tello-yaw world ...`.
@@ -302,7 +301,13 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
     {
         use crate::train::{Recipe, TrainConfig};
         crate::train::keep_freed_memory();
-        let arch = resolve_arch(a.variant.as_deref(), a.arch.as_deref())?;
+        // Neither flag: the paper's network on a 360° dataset, the default model's on view sets.
+        let arch = resolve_arch(a.variant.as_deref(), a.arch.as_deref(), || {
+            match a.data.first() {
+                Some(d) if d.join("manifest.json").exists() => paper_default_arch(),
+                _ => default_arch(),
+            }
+        })?;
         let mut recipe = Recipe::by_name(&a.recipe)?;
         if let Some(e) = a.epochs {
             recipe.epochs = e;

@@ -27,17 +27,34 @@ mod network;
 mod plots;
 
 /// The network a command trains or measures: `--arch NAME|FILE.json`, or the paper's
-/// `--variant V` (the preset trailnet-V), default the paper's best, leaky0.05.
+/// `--variant V` (the preset trailnet-V); with neither, `fallback()`.
 pub fn resolve_arch(
     variant: Option<&str>,
     arch: Option<&str>,
+    fallback: impl FnOnce() -> anyhow::Result<crate::model::arch::Arch>,
 ) -> anyhow::Result<crate::model::arch::Arch> {
     use crate::model::arch::{Arch, InputGeometry};
     Ok(match (variant, arch) {
         (Some(_), Some(_)) => usage!("--variant and --arch exclude each other"),
         (_, Some(a)) => Arch::from_name_or_file(a)?,
-        (v, None) => Arch::paper(v.unwrap_or("leaky0.05"), InputGeometry::centre_square(101))?,
+        (Some(v), None) => Arch::paper(v, InputGeometry::centre_square(101))?,
+        (None, None) => fallback()?,
     })
+}
+
+/// The paper's best variant (leaky0.05) at the centre square: `bench --train`'s default and
+/// `train`'s on a 360° dataset.
+pub fn paper_default_arch() -> anyhow::Result<crate::model::arch::Arch> {
+    use crate::model::arch::{Arch, InputGeometry};
+    Ok(Arch::paper("leaky0.05", InputGeometry::centre_square(101))?)
+}
+
+/// The default model's architecture (the built-in model's, whatever `--model` says): what
+/// `train` trains on view sets when neither `--arch` nor `--variant` is given, so that a view
+/// set recorded at the default geometry trains without flags.
+pub fn default_arch() -> anyhow::Result<crate::model::arch::Arch> {
+    let (_, c) = crate::model::contract::load(&crate::model::contract::built_in_path())?;
+    Ok(c.arch)
 }
 
 /// Turn commitment and confidence gating from the flags of `fly`, `demo` and `sim-eval`.

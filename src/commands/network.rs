@@ -357,7 +357,7 @@ pub(crate) fn bench_train(a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     );
     crate::train::keep_freed_memory();
     let r = crate::train::bench::bench_train(&crate::train::bench::TrainBenchConfig {
-        arch: resolve_arch(a.variant.as_deref(), a.arch.as_deref())?,
+        arch: resolve_arch(a.variant.as_deref(), a.arch.as_deref(), paper_default_arch)?,
         batch: usize::from(a.batch),
         threads,
         steps: a.steps as usize,

@@ -783,6 +783,115 @@ mod tests {
         }
     }
 
+    /// FNV-1a over a world's map: grid size and cells, start, route, exits, lamps, wall height,
+    /// and its look (the conditions change only that).
+    fn map_hash(w: &World) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for b in bytes {
+                h = (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        eat(&(w.grid.w as u64).to_le_bytes());
+        eat(&(w.grid.h as u64).to_le_bytes());
+        for c in w.grid.cells() {
+            eat(&match c {
+                Cell::Free => [0, 0],
+                Cell::Wall(m) => [1, *m],
+                Cell::Exit => [2, 0],
+            });
+        }
+        let mut floats = vec![w.start.x, w.start.y, w.start.yaw, w.params.wall_height_cm];
+        for p in w.path.points.iter().chain(&w.exits).chain(&w.lamps) {
+            floats.extend_from_slice(p);
+        }
+        for f in floats {
+            eat(&f.to_bits().to_le_bytes());
+        }
+        eat(format!("{:?}", w.appearance).as_bytes());
+        h
+    }
+
+    /// The maps of a few training, development and check seeds per family, pinned: a change
+    /// of a generator that moves them moves every figure measured on those seeds
+    /// (docs/EXPERIMENTS.md, docs/RESULTS.md), so it must show here and be re-measured.
+    #[test]
+    fn the_maps_of_training_development_and_check_seeds_are_pinned() {
+        let pinned: &[(Family, Option<Condition>, u64, u64)] = &[
+            // (family, condition, seed, hash)
+            (Family::Tunnel, None, 1000, 0xffd69ca49f462b99),
+            (Family::Tunnel, None, 5000, 0xed0b2e4a7a5353cc),
+            (Family::Tunnel, None, 10000, 0x899daabb659d19ed),
+            (Family::Tunnel, None, 10099, 0xbaa8a7362d33e0f3),
+            (Family::Rooms, None, 1000, 0xa981b6146439bf72),
+            (Family::Rooms, None, 5000, 0x37450ad5c6d2b919),
+            (Family::Rooms, None, 10000, 0xcd6bbb7f3fc237f4),
+            (Family::Rooms, None, 10099, 0x9742598436d7b677),
+            (Family::Hall, None, 1000, 0xdafe4e05199e3360),
+            (Family::Hall, None, 5000, 0x2a4f35bbb04e22b9),
+            (Family::Hall, None, 10000, 0x72ba06419fda526f),
+            (Family::Hall, None, 10099, 0x86b25135f071e5c8),
+            (Family::Maze, None, 1000, 0xe2b055c5d94e305f),
+            (Family::Maze, None, 5000, 0xeabf8ccd79e571ff),
+            (Family::Maze, None, 10000, 0x1cc2596ba6cb8f0f),
+            (Family::Maze, None, 10099, 0xe5d5a3388247d8cf),
+            (
+                Family::Tunnel,
+                Some(Condition::Mixed),
+                10000,
+                0x899daabb659d19ed,
+            ),
+            (
+                Family::Tunnel,
+                Some(Condition::Mixed),
+                10001,
+                0x5cb95cb53ccde2ce,
+            ),
+            (
+                Family::Tunnel,
+                Some(Condition::Mixed),
+                10002,
+                0x94f4a3ff774b199d,
+            ),
+            (
+                Family::Tunnel,
+                Some(Condition::Mixed),
+                10003,
+                0xbb339b2f97b97193,
+            ),
+        ];
+        let mut got = Vec::new();
+        for fam in [Family::Tunnel, Family::Rooms, Family::Hall, Family::Maze] {
+            for seed in [1000, 5000, 10000, 10099] {
+                got.push((
+                    fam,
+                    None,
+                    seed,
+                    map_hash(&World::generate_in(fam, None, seed).unwrap()),
+                ));
+            }
+        }
+        let mixed = Some(Condition::Mixed);
+        for seed in 10000..10004 {
+            let w = World::generate_in(Family::Tunnel, mixed, seed).unwrap();
+            got.push((Family::Tunnel, mixed, seed, map_hash(&w)));
+        }
+        for g in &got {
+            // The table's rows, to paste after a deliberate change of a generator.
+            let cond =
+                g.1.map_or("None".into(), |c| format!("Some(Condition::{c:?})"));
+            println!(
+                "            (Family::{:?}, {cond}, {}, {:#018x}),",
+                g.0, g.2, g.3
+            );
+        }
+        assert_eq!(
+            got.as_slice(),
+            pinned,
+            "a world map moved: re-measure the figures on these seeds"
+        );
+    }
+
     #[test]
     fn every_family_has_a_route_to_its_exit() {
         for fam in [Family::Tunnel, Family::Rooms, Family::Hall, Family::Maze] {

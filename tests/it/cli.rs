@@ -541,6 +541,67 @@ fn train_and_eval_show_bars_in_a_terminal_and_lines_otherwise() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// The experiment loop (`scripts/dev-loop.sh`) end to end on a tiny budget: view sets recorded
+/// at the network's geometry, a first training, one DAgger round (collection with the network's
+/// share of the steps, aggregation of every round's pictures, training continued from the
+/// previous round), the offline split and the development flights in its summary.
+#[test]
+fn the_experiment_loop_runs_end_to_end_on_a_tiny_budget() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    let dir = bare_dir("dev-loop");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/dev-loop.sh");
+    // NAME ARCH FAMILIES WORLDS EPOCHS FLIGHTS ROUNDS
+    let out = Process::new("bash")
+        .args([
+            script,
+            "tiny",
+            "small-bins-full-frame",
+            "tunnel",
+            "2",
+            "1",
+            "2",
+            "1",
+        ])
+        .env("TELLO_YAW", bin)
+        .env("RUNS", &dir)
+        .env("DAGGER_WORLDS", "1")
+        .env("TEST_WORLDS", "1")
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let exp = dir.join("exp/tiny");
+    let summary = std::fs::read_to_string(exp.join("summary.txt")).unwrap();
+    assert!(summary.starts_with("tiny tunnel: success "), "{summary}");
+    assert!(summary.contains(" of 2 flights"), "{summary}");
+    assert!(summary.contains("beyond-edge side right"), "{summary}");
+    assert!(summary.contains("round-1/yaw.onnx"), "{summary}");
+    // Round 1 collected with the network flying every step (one round: beta 1), labelled by
+    // the oracle, and trained one more epoch on the recordings and the collection together.
+    let col: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(exp.join("collect-1-tunnel.json")).unwrap())
+            .unwrap();
+    assert!(col["collected"].as_u64().unwrap() > 0, "{col}");
+    let ck: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(exp.join("round-1/checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        ck["epochs_done"], 2,
+        "one epoch in round 0, one more in round 1"
+    );
+    let side: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(exp.join("round-1/yaw.json")).unwrap())
+            .unwrap();
+    let data = side["provenance"]["data"].as_str().unwrap();
+    assert!(
+        data.contains("collect-1-tunnel") && data.contains("views/small-bins-full-frame/tunnel"),
+        "{data}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 /// The plots of a finished run: `train`'s own curves, `plot curves` from its summary, `eval
 /// --plots` (scatter and confusion matrix), `plot success` from sim-eval reports; a file that is
 /// not a report is a data error (exit 5) naming the file.
