@@ -8,7 +8,7 @@
 //! where `act` is the identity or relu (`v > 0 ? v : 0`). With `points[i] = s*oy*Wp + s*ox` and
 //! `offsets[t] = ky*Wp + kx` this is a stride-`s` convolution whose output is NCHW directly.
 //!
-//! Paths: the scalar reference; AVX2 + FMA with blocks of 16 channels (2 vectors) x 4 points;
+//! Paths: the scalar reference; AVX2 + FMA with blocks of 16 channels (2 vectors) x 6 points (12 accumulators);
 //! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators). Each input
 //! value is broadcast once per block for all its channels. Every path sums an output's terms in
 //! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
@@ -20,7 +20,7 @@ use super::Isa;
 const CB2: usize = 16;
 /// Points per block of the AVX2 kernel.
 #[cfg(target_arch = "x86_64")]
-const PB2: usize = 4;
+const PB2: usize = 6;
 /// Channels per block of the AVX-512 kernel.
 const CB5: usize = 32;
 /// Points per block of the AVX-512 kernel.
@@ -386,7 +386,7 @@ impl PointConv {
         }
     }
 
-    /// AVX2 + FMA: 16 channels x 4 points per block.
+    /// AVX2 + FMA: 16 channels x 6 points per block (12 of the 16 ymm registers accumulate).
     ///
     /// # Safety
     /// The CPU must support AVX2 and FMA; `x.len() == c*lin`, `y.len() == o*points` and
@@ -406,8 +406,8 @@ impl PointConv {
             let mut first = 0;
             while first < n {
                 let count = PB2.min(n - first);
-                let pt = |i: usize| xp.wrapping_add(self.points[first + i.min(count - 1)]);
-                let (x0, x1, x2, x3) = (pt(0), pt(1), pt(2), pt(3));
+                let pts: [*const f32; PB2] =
+                    std::array::from_fn(|i| xp.wrapping_add(self.points[first + i.min(count - 1)]));
                 let mut a = [_mm256_setzero_ps(); 2 * PB2];
                 let mut wp = wb;
                 for &read in &self.reads {
@@ -415,18 +415,11 @@ impl PointConv {
                     unsafe {
                         let w0 = _mm256_loadu_ps(wp);
                         let w1 = _mm256_loadu_ps(wp.add(8));
-                        let v = _mm256_broadcast_ss(&*x0.wrapping_add(read));
-                        a[0] = _mm256_fmadd_ps(w0, v, a[0]);
-                        a[1] = _mm256_fmadd_ps(w1, v, a[1]);
-                        let v = _mm256_broadcast_ss(&*x1.wrapping_add(read));
-                        a[2] = _mm256_fmadd_ps(w0, v, a[2]);
-                        a[3] = _mm256_fmadd_ps(w1, v, a[3]);
-                        let v = _mm256_broadcast_ss(&*x2.wrapping_add(read));
-                        a[4] = _mm256_fmadd_ps(w0, v, a[4]);
-                        a[5] = _mm256_fmadd_ps(w1, v, a[5]);
-                        let v = _mm256_broadcast_ss(&*x3.wrapping_add(read));
-                        a[6] = _mm256_fmadd_ps(w0, v, a[6]);
-                        a[7] = _mm256_fmadd_ps(w1, v, a[7]);
+                        for (i, p) in pts.iter().enumerate() {
+                            let v = _mm256_broadcast_ss(&*p.wrapping_add(read));
+                            a[2 * i] = _mm256_fmadd_ps(w0, v, a[2 * i]);
+                            a[2 * i + 1] = _mm256_fmadd_ps(w1, v, a[2 * i + 1]);
+                        }
                     }
                     wp = wp.wrapping_add(CB2);
                 }

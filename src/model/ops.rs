@@ -432,22 +432,27 @@ impl EvalOp for PointConvOp {
             .conv
             .output_hw_padded()
             .context("PointConvOp geometry")?;
-        let mut y = vec![0.0f32; self.conv.output_len()];
-        if self.input_padded {
-            self.conv.run_with(Isa::selected(), x, &mut y)?;
-        } else {
-            PAD_SCRATCH.with(|cell| -> TractResult<()> {
-                let mut padded = cell.borrow_mut();
-                self.conv.pad_into(x, &mut padded)?;
-                self.conv.run_with(Isa::selected(), &padded, &mut y)?;
-                Ok(())
-            })?;
-        }
         let shape = match self.conv.layout().1 {
-            false => (1, o, oh, ow),
-            true => (1, oh, ow, o),
+            false => [1, o, oh, ow],
+            true => [1, oh, ow, o],
         };
-        let t = tract_ndarray::Array4::from_shape_vec(shape, y)?.into_tensor();
+        // The kernel writes straight into the tensor (zeroed, so an output border is zero)
+        // rather than into a Vec that tract would copy.
+        let mut t = Tensor::zero::<f32>(&shape)?;
+        {
+            let mut ram = t.try_as_plain_ram_mut()?;
+            let y = ram.as_slice_mut::<f32>()?;
+            if self.input_padded {
+                self.conv.run_with(Isa::selected(), x, y)?;
+            } else {
+                PAD_SCRATCH.with(|cell| -> TractResult<()> {
+                    let mut padded = cell.borrow_mut();
+                    self.conv.pad_into(x, &mut padded)?;
+                    self.conv.run_with(Isa::selected(), &padded, y)?;
+                    Ok(())
+                })?;
+            }
+        }
         Ok(tvec!(t.into_tvalue()))
     }
 }
