@@ -49,8 +49,27 @@ pub fn code(e: &anyhow::Error) -> u8 {
     1
 }
 
+/// Every message of `e`'s chain, outermost first, joined by ": ". Each of the project's errors
+/// says what failed and leaves the cause to `source()`, so each cause appears once.
+pub fn causes(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = String::new();
+    let mut next = Some(e);
+    while let Some(c) = next {
+        let s = c.to_string();
+        if !s.is_empty() {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&s);
+        }
+        next = c.source();
+    }
+    out
+}
+
+/// The class of one error of the chain, by its type and variant (a wrapper that only forwards
+/// its cause, `#[error(transparent)]`, is classified by what it wraps).
 fn class(e: &(dyn std::error::Error + 'static)) -> Option<u8> {
-    use crate::model::ModelError;
     if e.is::<Interrupted>() {
         return Some(INTERRUPTED);
     }
@@ -60,26 +79,109 @@ fn class(e: &(dyn std::error::Error + 'static)) -> Option<u8> {
     if e.is::<DroneError>() || e.is::<crate::link::LinkError>() {
         return Some(LINK);
     }
-    if let Some(m) = e.downcast_ref::<ModelError>() {
-        return Some(match m {
-            ModelError::Io { .. } => DATA,
-            ModelError::BadInput(_) | ModelError::BadArch(_) => USAGE,
-            _ => MODEL,
+    if let Some(m) = e.downcast_ref::<crate::model::ModelError>() {
+        return Some(model(m));
+    }
+    #[cfg(feature = "train")]
+    if let Some(t) = e.downcast_ref::<crate::train::TrainError>() {
+        return train(t);
+    }
+    if let Some(d) = e.downcast_ref::<crate::dataset::DatasetError>() {
+        return Some(dataset(d));
+    }
+    if let Some(v) = e.downcast_ref::<crate::eval::EvalError>() {
+        return Some(offline_eval(v));
+    }
+    if let Some(v) = e.downcast_ref::<crate::closedloop::eval::EvalError>() {
+        return Some(closed_loop(v));
+    }
+    if let Some(w) = e.downcast_ref::<crate::world::WorldError>() {
+        return Some(world(w));
+    }
+    if let Some(r) = e.downcast_ref::<crate::replay::ReplayError>() {
+        return Some(match r {
+            crate::replay::ReplayError::Model(m) => model(m),
+            _ => DATA,
         });
+    }
+    if let Some(r) = e.downcast_ref::<crate::closedloop::record::RecordError>() {
+        return Some(record(r));
     }
     let data = e.is::<std::io::Error>()
         || e.is::<serde_json::Error>()
-        || e.is::<crate::replay::ReplayError>()
         || e.is::<crate::video::record::RecordError>()
         || e.is::<crate::video::decode::DecodeError>()
-        || e.is::<crate::closedloop::record::RecordError>()
         || e.is::<crate::flightlog::LogError>()
         || e.is::<crate::flightlog::RerunError>()
-        || e.is::<crate::world::WorldError>()
         || e.is::<crate::pano::PanoError>()
-        || e.is::<crate::eval::EvalError>()
         || e.is::<crate::plot::PlotError>();
     data.then_some(DATA)
+}
+
+fn model(m: &crate::model::ModelError) -> u8 {
+    use crate::model::ModelError;
+    match m {
+        ModelError::Io { .. } => DATA,
+        ModelError::BadInput(_) | ModelError::BadArch(_) => USAGE,
+        _ => MODEL,
+    }
+}
+
+fn world(w: &crate::world::WorldError) -> u8 {
+    match w {
+        crate::world::WorldError::BadParams(_) => USAGE,
+        _ => DATA,
+    }
+}
+
+fn record(r: &crate::closedloop::record::RecordError) -> u8 {
+    use crate::closedloop::record::RecordError;
+    match r {
+        RecordError::World(w) => world(w),
+        RecordError::Settings(_) => USAGE,
+        _ => DATA,
+    }
+}
+
+fn dataset(d: &crate::dataset::DatasetError) -> u8 {
+    match d {
+        crate::dataset::DatasetError::Config(_) => USAGE,
+        _ => DATA,
+    }
+}
+
+fn offline_eval(v: &crate::eval::EvalError) -> u8 {
+    use crate::eval::EvalError;
+    match v {
+        EvalError::Dataset(d) => dataset(d),
+        EvalError::Model(m) => model(m),
+        _ => DATA,
+    }
+}
+
+fn closed_loop(v: &crate::closedloop::eval::EvalError) -> u8 {
+    use crate::closedloop::eval::EvalError;
+    match v {
+        EvalError::World(w) => world(w),
+        EvalError::Model(m) => model(m),
+        EvalError::Bad(_) => USAGE,
+        EvalError::Record(r) => record(r),
+    }
+}
+
+/// `None` for a failure of the tensor library itself (exit 1).
+#[cfg(feature = "train")]
+fn train(t: &crate::train::TrainError) -> Option<u8> {
+    use crate::train::TrainError;
+    match t {
+        TrainError::Config(_) => Some(USAGE),
+        TrainError::Dataset(d) => Some(dataset(d)),
+        TrainError::Candle(_) => None,
+        TrainError::Model(m) => Some(model(m)),
+        TrainError::Views { source, .. } => Some(record(source)),
+        TrainError::Io { .. } | TrainError::Checkpoint(_) => Some(DATA),
+        TrainError::Eval(v) => Some(offline_eval(v)),
+    }
 }
 
 #[cfg(test)]

@@ -134,7 +134,7 @@ pub enum Record {
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     /// Could not create the file.
-    #[error("cannot create flight log {path}: {source}")]
+    #[error("cannot create flight log {path}")]
     Create {
         /// Path.
         path: PathBuf,
@@ -301,7 +301,7 @@ pub struct Mismatch {
 #[derive(Debug, thiserror::Error)]
 pub enum RerunError {
     /// Unreadable file.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Io {
         /// The log.
         path: PathBuf,

@@ -51,7 +51,7 @@ pub enum ReplayError {
     #[error(transparent)]
     Model(#[from] crate::model::ModelError),
     /// Writing rows failed.
-    #[error("writing {path}: {source}")]
+    #[error("writing {path}")]
     Rows {
         /// Path.
         path: PathBuf,
@@ -218,7 +218,8 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                 } else {
                     ScaleAlgorithm::default()
                 });
-                let mut dec = H264Decoder::with_options(alg, fast).map_err(|e| e.to_string())?;
+                let mut dec =
+                    H264Decoder::with_options(alg, fast).map_err(|e| crate::exit::causes(&e))?;
                 let (mut errors, mut w, mut h) = (0u64, 0, 0);
                 let t0 = Instant::now();
                 loop {
@@ -276,7 +277,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
                 }
                 Ok((errors, w, h))
             })
-            .map_err(|e| ReplayError::Decoder(e.to_string()))?;
+            .map_err(|e| ReplayError::Decoder(crate::exit::causes(&e)))?;
         handles.push(h);
     }
     drop(tx);

@@ -151,7 +151,7 @@ impl ControlLoop {
                             link.send(Command::StreamOn).await
                         }
                         .await;
-                        let _ = tx.send(r.err().map(|e| e.to_string())).await;
+                        let _ = tx.send(r.err().map(|e| crate::exit::causes(&e))).await;
                     });
                 }
                 Output::Note { text, .. } => self.log.log(Record::Note {
@@ -200,7 +200,7 @@ impl ControlLoop {
                 _ = cancel.cancelled() => break "cancelled".to_string(),
                 Some((action, r)) = ch.done.recv() => Input::Done {
                     action,
-                    error: r.err().map(|e| e.to_string()),
+                    error: r.err().map(|e| crate::exit::causes(&e)),
                 },
                 Some(error) = ch.reconnected.recv() => Input::Reconnected { error },
                 Some(key) = ch.keys.recv() => Input::Key { key },

@@ -454,7 +454,9 @@ pub async fn fly_report_with_keys(
             tries += 1;
             match link.send(Command::StreamOn).await {
                 Ok(_) => break,
-                Err(e) if tries < 3 => tracing::warn!(%e, "streamon, trying again"),
+                Err(e) if tries < 3 => {
+                    tracing::warn!(e = %crate::exit::causes(&e), "streamon, trying again")
+                }
                 Err(e) => return Err(e).context("streamon"),
             }
         }
@@ -524,7 +526,9 @@ pub async fn fly_report_with_keys(
                 summary.recording = Some(format!("{} ({} frames)", o.path.display(), o.units));
                 summary.recording_drops = o.drops;
             }
-            Err(e) => tracing::warn!(%e, "recording could not be completed"),
+            Err(e) => {
+                tracing::warn!(e = %crate::exit::causes(&e), "recording could not be completed")
+            }
         }
     }
 
@@ -562,7 +566,7 @@ pub async fn fly_report_with_keys(
     drop(log);
     if let Some(w) = writer {
         if let Err(e) = w.finish() {
-            tracing::warn!(%e, "flight log could not be completed");
+            tracing::warn!(e = %crate::exit::causes(&e), "flight log could not be completed");
         }
     }
     Ok((summary, result))

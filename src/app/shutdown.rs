@@ -34,7 +34,10 @@ pub async fn safe_shutdown(link: &Link, airborne: bool, log: &FlightLog, t0: Ins
                     landed = true;
                     break;
                 }
-                Err(e) => note(format!("{attempt}: {e}"), &mut steps),
+                Err(e) => note(
+                    format!("{attempt}: {}", crate::exit::causes(&e)),
+                    &mut steps,
+                ),
             }
         }
         if !landed {
@@ -56,7 +59,10 @@ pub async fn safe_shutdown(link: &Link, airborne: bool, log: &FlightLog, t0: Ins
     link.set_in_control(false).await;
     match tokio::time::timeout(Duration::from_secs(3), link.send(Command::StreamOff)).await {
         Ok(Ok(_)) => note("streamoff: ok".into(), &mut steps),
-        Ok(Err(e)) => note(format!("streamoff: {e}"), &mut steps),
+        Ok(Err(e)) => note(
+            format!("streamoff: {}", crate::exit::causes(&e)),
+            &mut steps,
+        ),
         Err(_) => note("streamoff: no reply".into(), &mut steps),
     }
     // Let the link task flush, then stop it.

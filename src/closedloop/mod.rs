@@ -180,12 +180,12 @@ pub fn bench(seed: u64, frames: usize) -> Result<BenchReport, BenchError> {
         })
         .collect();
     let mut enc = crate::video::encode::H264Encoder::new(enc_cfg.clone())
-        .map_err(|e| BenchError::Encode(e.to_string()))?;
+        .map_err(|e| BenchError::Encode(crate::exit::causes(&e)))?;
     let encode_fps = rate(&mut |k| {
         let pic = &pictures[k % pictures.len()];
         enc.encode_rgb(pic, 960, 720)
             .map(|au| au.len())
-            .map_err(|e| BenchError::Encode(e.to_string()))
+            .map_err(|e| BenchError::Encode(crate::exit::causes(&e)))
     })?;
     let run_source = |scale: usize| -> Result<f64, BenchError> {
         use crate::sim::video::FrameSource;

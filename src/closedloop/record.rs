@@ -42,9 +42,12 @@ pub enum RecordError {
         /// What went wrong.
         err: String,
     },
-    /// Unusable settings.
+    /// A view set, manifest or buffer that is not what it should be.
     #[error("{0}")]
     Bad(String),
+    /// Unusable settings (a value out of range).
+    #[error("{0}")]
+    Settings(String),
 }
 
 fn io(path: &FsPath) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
@@ -161,7 +164,7 @@ pub fn default_split(seed: u64) -> &'static str {
 pub fn split_of(asked: Option<&str>, seed: u64) -> Result<String, RecordError> {
     let split = asked.unwrap_or_else(|| default_split(seed)).to_owned();
     if !["train", "val", "test"].contains(&split.as_str()) {
-        return Err(RecordError::Bad(format!(
+        return Err(RecordError::Settings(format!(
             "split {split} is not train/val/test"
         )));
     }
@@ -172,19 +175,23 @@ pub fn split_of(asked: Option<&str>, seed: u64) -> Result<String, RecordError> {
 pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     let t0 = std::time::Instant::now();
     if cfg.frames == 0 || cfg.frames > 100_000 {
-        return Err(RecordError::Bad("frames must be 1..=100000".into()));
+        return Err(RecordError::Settings("frames must be 1..=100000".into()));
     }
     if cfg
         .lookahead_cm
         .is_some_and(|l| !(l.is_finite() && (0.0..=2000.0).contains(&l)))
     {
-        return Err(RecordError::Bad("lookahead must be 0..=2000 cm".into()));
+        return Err(RecordError::Settings(
+            "lookahead must be 0..=2000 cm".into(),
+        ));
     }
     if !(cfg.lateral_cm.is_finite() && (0.0..=200.0).contains(&cfg.lateral_cm)) {
-        return Err(RecordError::Bad("lateral must be 0..=200 cm".into()));
+        return Err(RecordError::Settings("lateral must be 0..=200 cm".into()));
     }
     if cfg.width < 16 || cfg.width > 8192 || !cfg.width.is_multiple_of(2) {
-        return Err(RecordError::Bad("width must be even, 16..=8192".into()));
+        return Err(RecordError::Settings(
+            "width must be even, 16..=8192".into(),
+        ));
     }
     let split = split_of(cfg.split.as_deref(), cfg.seed)?;
     let world = World::generate(cfg.seed)?;

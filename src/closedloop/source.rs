@@ -49,7 +49,7 @@ impl WorldSource {
                 cfg.encoder.width, cfg.encoder.height
             ));
         }
-        let enc = H264Encoder::new(cfg.encoder.clone()).map_err(|e| e.to_string())?;
+        let enc = H264Encoder::new(cfg.encoder.clone()).map_err(|e| crate::exit::causes(&e))?;
         Ok(WorldSource { world, cfg, enc })
     }
 
@@ -79,7 +79,10 @@ impl FrameSource for WorldSource {
     fn frame(&mut self, _index: u64, pose: Pose) -> Result<Vec<Vec<u8>>, String> {
         let rgb = self.picture(pose);
         let (w, h) = (self.cfg.encoder.width, self.cfg.encoder.height);
-        let au = self.enc.encode_rgb(&rgb, w, h).map_err(|e| e.to_string())?;
+        let au = self
+            .enc
+            .encode_rgb(&rgb, w, h)
+            .map_err(|e| crate::exit::causes(&e))?;
         Ok(packetize_tello(&au).map(<[u8]>::to_vec).collect())
     }
 

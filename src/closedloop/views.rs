@@ -300,13 +300,17 @@ pub fn record_views_with_progress(
     progress: &dyn Fn(u64, u64),
 ) -> Result<ViewSet, RecordError> {
     if !(cfg.spacing_cm.is_finite() && (5.0..=500.0).contains(&cfg.spacing_cm)) {
-        return Err(RecordError::Bad("spacing must be 5..=500 cm".into()));
+        return Err(RecordError::Settings("spacing must be 5..=500 cm".into()));
     }
     if cfg.per_station == 0 || cfg.per_station > 64 {
-        return Err(RecordError::Bad("poses per station must be 1..=64".into()));
+        return Err(RecordError::Settings(
+            "poses per station must be 1..=64".into(),
+        ));
     }
     if !(cfg.max_yaw_off_deg.is_finite() && (0.0..=90.0).contains(&cfg.max_yaw_off_deg)) {
-        return Err(RecordError::Bad("yaw offset must be 0..=90 degrees".into()));
+        return Err(RecordError::Settings(
+            "yaw offset must be 0..=90 degrees".into(),
+        ));
     }
     let split = split_of(cfg.split.as_deref(), cfg.seed)?;
     let world = World::generate_in(cfg.family, cfg.condition, cfg.seed)?;

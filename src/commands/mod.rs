@@ -107,21 +107,10 @@ pub fn link_config(d: &DroneArgs) -> LinkConfig {
     }
 }
 
-/// An error and its causes on one line, each said once: a cause whose text its wrapper already
-/// ends with (`cannot read x: No such file...` over `No such file...`) is not repeated.
+/// An error and its causes on one line (each error says what failed and leaves its cause to
+/// `source()`, so nothing needs removing: [`crate::exit::causes`]).
 pub fn error_text(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let s = cause.to_string();
-        if s.is_empty() || out.ends_with(&s) {
-            continue;
-        }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(&s);
-    }
-    out
+    crate::exit::causes(e.as_ref())
 }
 
 /// Fills `fly`'s and `demo`'s options from the settings file where neither the command line nor

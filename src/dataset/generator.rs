@@ -456,7 +456,7 @@ fn worker(
                             r.skipped.push(Skipped {
                                 path: path.clone(),
                                 frame: Some(fi),
-                                reason: e.to_string(),
+                                reason: crate::exit::causes(&e),
                             })
                         });
                         return true;
@@ -500,7 +500,7 @@ fn worker(
                 r.skipped.push(Skipped {
                     path: path.clone(),
                     frame: None,
-                    reason: e.to_string(),
+                    reason: crate::exit::causes(&e),
                 })
             }),
         }

@@ -32,7 +32,7 @@ use crate::pano::PanoError;
 /// Errors of the dataset layer. Per-source errors inside a stream become [`Skipped`] entries.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -42,7 +42,7 @@ pub enum DatasetError {
     Image { path: PathBuf, reason: String },
     #[error("cannot decode video {path}: {reason}")]
     Video { path: PathBuf, reason: String },
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Pano {
         path: PathBuf,
         #[source]

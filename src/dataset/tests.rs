@@ -208,7 +208,7 @@ fn input_errors_are_clear() {
         ),
         "{e}"
     );
-    assert!(e.to_string().contains("2:1"));
+    assert!(crate::exit::causes(&e).contains("2:1"));
 
     let empty = d.join("empty.png");
     std::fs::write(&empty, b"").unwrap();
@@ -551,7 +551,7 @@ fn videos_are_decoded_every_nth_frame() {
         .is_ok_and(|s| s.success());
     if ok {
         let e = for_each_frame(&sq, 1, None, |_, _| true).unwrap_err();
-        assert!(e.to_string().contains("2:1"), "{e}");
+        assert!(crate::exit::causes(&e).contains("2:1"), "{e}");
     }
     let _ = std::fs::remove_dir_all(&d);
 }

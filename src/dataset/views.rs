@@ -147,7 +147,7 @@ pub fn run_views_with_progress(
     let table = RayTable::new(&spec)?;
     std::fs::create_dir_all(&args.out).map_err(|e| DatasetError::Write {
         path: args.out.clone(),
-        reason: e.to_string(),
+        reason: crate::exit::causes(&e),
     })?;
     let labels_csv = args.out.join("labels.csv");
     let mut csv = String::from(
@@ -170,7 +170,7 @@ pub fn run_views_with_progress(
                     skipped.push(Skipped {
                         path: input.clone(),
                         frame: Some(fi),
-                        reason: e.to_string(),
+                        reason: crate::exit::causes(&e),
                     });
                     return true;
                 }
@@ -244,7 +244,7 @@ pub fn run_views_with_progress(
             Err(e) => skipped.push(Skipped {
                 path: input.clone(),
                 frame: None,
-                reason: e.to_string(),
+                reason: crate::exit::causes(&e),
             }),
         }
         prog.inputs_done += 1;
@@ -252,7 +252,7 @@ pub fn run_views_with_progress(
     }
     std::fs::write(&labels_csv, csv).map_err(|e| DatasetError::Write {
         path: labels_csv.clone(),
-        reason: e.to_string(),
+        reason: crate::exit::causes(&e),
     })?;
     Ok(ViewsSummary {
         inputs: args.inputs.len(),

@@ -18,10 +18,10 @@ use crate::model::YawModel;
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     /// The dataset could not be read.
-    #[error("dataset: {0}")]
+    #[error("dataset")]
     Dataset(#[from] crate::dataset::DatasetError),
     /// The model could not be loaded or run.
-    #[error("model: {0}")]
+    #[error("model")]
     Model(#[from] crate::model::ModelError),
     /// Nothing to evaluate.
     #[error("{0}")]

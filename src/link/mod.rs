@@ -87,7 +87,7 @@ impl LinkConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
     /// A socket could not be bound or used.
-    #[error("{what} {addr}: {source}")]
+    #[error("{what} {addr}")]
     Io {
         /// Which socket.
         what: &'static str,

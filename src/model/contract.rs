@@ -662,7 +662,7 @@ mod tests {
         ));
         std::fs::write(dir.join("yaw.json"), "{\"format\": \"tello-yaw-model\"}").unwrap();
         let e = load(&p).unwrap_err();
-        assert!(e.to_string().contains("missing field"), "{e}");
+        assert!(crate::exit::causes(&e).contains("missing field"), "{e}");
     }
 
     #[test]

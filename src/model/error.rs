@@ -4,7 +4,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// A file could not be read or written.
-    #[error("cannot access {path}: {source}")]
+    #[error("cannot access {path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -21,7 +21,7 @@ pub enum ModelError {
         reason: String,
     },
     /// The sidecar JSON does not parse or misses a field.
-    #[error("bad model sidecar {path}: {source}")]
+    #[error("bad model sidecar {path}")]
     SidecarJson {
         /// The sidecar file.
         path: PathBuf,

@@ -31,7 +31,7 @@ pub fn test_pattern_source() -> VideoSource {
     Box::new(|| {
         TestPatternSource::new(crate::video::encode::EncoderConfig::default())
             .map(|s| Box::new(s) as Box<dyn FrameSource>)
-            .map_err(|e| e.to_string())
+            .map_err(|e| crate::exit::causes(&e))
     })
 }
 
@@ -223,7 +223,7 @@ impl FrameSource for TestPatternSource {
         let au = self
             .enc
             .encode_rgb(&rgb, self.w, self.h)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| crate::exit::causes(&e))?;
         Ok(crate::video::encode::packetize_tello(&au)
             .map(<[u8]>::to_vec)
             .collect())
@@ -249,9 +249,9 @@ impl LoopSource {
         let units = if is_raw {
             crate::video::record::read_recording(path)
                 .map(|r| r.units)
-                .map_err(|e| e.to_string())?
+                .map_err(|e| crate::exit::causes(&e))?
         } else {
-            crate::video::record::read_container(path).map_err(|e| e.to_string())?
+            crate::video::record::read_container(path).map_err(|e| crate::exit::causes(&e))?
         };
         let first_idr = units
             .iter()

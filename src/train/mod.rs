@@ -64,16 +64,16 @@ pub enum TrainError {
     #[error("bad training configuration: {0}")]
     Config(String),
     /// The dataset could not be opened or yielded nothing usable.
-    #[error("dataset: {0}")]
+    #[error("dataset")]
     Dataset(#[from] crate::dataset::DatasetError),
     /// A tensor operation failed.
-    #[error("tensor op: {0}")]
+    #[error("tensor op")]
     Candle(#[from] candle_core::Error),
     /// Export failed.
-    #[error("export: {0}")]
+    #[error("export")]
     Model(#[from] crate::model::ModelError),
     /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -84,8 +84,17 @@ pub enum TrainError {
     /// A checkpoint is unreadable or does not match the run.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// A view set could not be read.
+    #[error("view set {path}")]
+    Views {
+        /// The view set's directory.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: crate::closedloop::record::RecordError,
+    },
     /// Evaluation failed.
-    #[error("evaluation: {0}")]
+    #[error("evaluation")]
     Eval(#[from] crate::eval::EvalError),
 }
 

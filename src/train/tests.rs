@@ -243,10 +243,18 @@ fn bad_dataset_dirs_are_clear_errors() {
         1,
         dir.join("o"),
     );
-    let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
-    assert!(e.contains("does not exist"), "{e}");
+    let e = train(&cfg, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            TrainError::Dataset(crate::dataset::DatasetError::Io { .. })
+        ),
+        "{e:?}"
+    );
+    let e = crate::exit::causes(&e);
+    assert!(e.contains("nope") && e.contains("No such file"), "{e}");
     let cfg = TrainConfig::new(dir.clone(), v, Recipe::fast(), 1, dir.join("o"));
-    let e = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    let e = crate::exit::causes(&train(&cfg, &mut |_| {}).unwrap_err());
     assert!(e.contains("manifest.json"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

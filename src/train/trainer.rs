@@ -413,11 +413,14 @@ pub fn train(
             "batch, epochs and lr must be positive".into(),
         ));
     }
-    if !cfg.data.exists() {
-        return Err(TrainError::Config(format!(
-            "dataset directory {} does not exist",
-            cfg.data.display()
-        )));
+    for dir in std::iter::once(&cfg.data).chain(&cfg.extra_data) {
+        if let Err(source) = std::fs::metadata(dir) {
+            return Err(crate::dataset::DatasetError::Io {
+                path: dir.clone(),
+                source,
+            }
+            .into());
+        }
     }
     let contract0 = ModelContract::paper_defaults(String::new());
     cfg.arch.validate()?;
@@ -438,10 +441,13 @@ pub fn train(
             cfg.data.clone()
         };
         if !manifest.exists() {
-            return Err(TrainError::Config(format!(
-                "{} has neither manifest.json nor view sets (see docs/DATASET.md for the layout)",
-                cfg.data.display()
-            )));
+            return Err(crate::dataset::DatasetError::Manifest {
+                path: cfg.data.clone(),
+                reason: "it holds neither manifest.json nor view sets (see docs/DATASET.md for \
+                         the layout)"
+                    .into(),
+            }
+            .into());
         }
         if !cfg.extra_data.is_empty() {
             return Err(TrainError::Config(

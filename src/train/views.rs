@@ -57,7 +57,10 @@ impl ViewData {
                 )));
             }
             for p in found {
-                let s = ViewSet::load(&p).map_err(|e| TrainError::Config(e.to_string()))?;
+                let s = ViewSet::load(&p).map_err(|source| TrainError::Views {
+                    path: p.clone(),
+                    source,
+                })?;
                 let g = s.meta.geometry();
                 if !g.same_picture(&geometry) {
                     return Err(TrainError::Config(format!(

@@ -91,7 +91,7 @@ pub enum EncodeError {
     #[error("encoder produced no output for frame {0}")]
     NoOutput(i64),
     /// An FFmpeg call failed.
-    #[error("ffmpeg: {0}")]
+    #[error("ffmpeg")]
     Ffmpeg(#[from] ffmpeg::Error),
 }
 

@@ -321,10 +321,10 @@ fn bump(a: &AtomicU64) {
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     /// The thread could not be started.
-    #[error("cannot start the decode thread: {0}")]
+    #[error("cannot start the decode thread")]
     Spawn(#[from] std::io::Error),
     /// The decoder could not be opened, or the configured targets are unusable.
-    #[error("decoder: {0}")]
+    #[error("decoder")]
     Decoder(#[from] DecodeError),
     /// The decode thread panicked.
     #[error("decode thread panicked")]

@@ -30,7 +30,7 @@ pub const SIDECAR_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// File system error.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -70,7 +70,7 @@ pub enum RecordError {
         len: u64,
     },
     /// FFmpeg failed to open or demux a container.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Ffmpeg {
         /// The file.
         path: PathBuf,

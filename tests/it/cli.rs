@@ -394,6 +394,167 @@ fn exit_codes_say_what_failed() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
+/// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
+/// `train` writes its model, it reads none.)
+#[test]
+fn each_command_family_exits_with_the_code_of_its_failure() {
+    let dir = bare_dir("exit-families");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let bogus = dir.join("bogus.onnx");
+    std::fs::write(&bogus, b"this is not a protobuf").unwrap();
+    let bogus = bogus.to_str().unwrap();
+    let missing = dir.join("missing");
+    let missing = missing.to_str().unwrap();
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let empty = empty.to_str().unwrap();
+    let views = dir.join("views");
+    let stream = dir.join("s.h264");
+    let prep = |args: &[&str]| {
+        let out = Process::new(bin).args(args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    prep(&["make-stream", stream.to_str().unwrap(), "--frames", "4"]);
+    prep(&[
+        "world",
+        "record",
+        "--geometry",
+        "flight",
+        "--family",
+        "tunnel",
+        "--seed",
+        "3",
+        "--out",
+        views.to_str().unwrap(),
+    ]);
+    let set = views.join("views-tunnel-3");
+    let (set, stream) = (set.to_str().unwrap(), stream.to_str().unwrap());
+    let no_drone = "127.0.0.1:9";
+    let cases: &[(&str, &[&str], i32)] = &[
+        (
+            "fly",
+            &[
+                "fly",
+                "--faults",
+                "nonsense",
+                "--drone",
+                no_drone,
+                "--headless",
+            ],
+            2,
+        ),
+        (
+            "fly",
+            &["fly", "--model", bogus, "--drone", no_drone, "--headless"],
+            4,
+        ),
+        (
+            "fly",
+            &["fly", "--model", missing, "--drone", no_drone, "--headless"],
+            5,
+        ),
+        (
+            "sim-eval",
+            &["sim-eval", "--worlds", "1", "--latency", "5000"],
+            2,
+        ),
+        (
+            "sim-eval",
+            &[
+                "sim-eval", "--worlds", "1", "--policy", "model", "--model", bogus,
+            ],
+            4,
+        ),
+        (
+            "sim-eval",
+            &["sim-eval", "--worlds", "1", "--collect", "/proc/x/y"],
+            5,
+        ),
+        (
+            "train",
+            &["train", "--data", set, "--epochs", "0", "--out", empty],
+            2,
+        ),
+        ("train", &["train", "--data", missing, "--out", empty], 5),
+        ("train", &["train", "--data", empty, "--out", empty], 5),
+        (
+            "eval",
+            &["eval", "--model", "built-in", "--data", set, "--beta", "-5"],
+            2,
+        ),
+        ("eval", &["eval", "--model", bogus, "--data", set], 4),
+        (
+            "eval",
+            &["eval", "--model", "built-in", "--data", missing],
+            5,
+        ),
+        (
+            "world",
+            &[
+                "world",
+                "record",
+                "--family",
+                "tunnel",
+                "--seed",
+                "1",
+                "--per-station",
+                "0",
+                "--out",
+                empty,
+            ],
+            2,
+        ),
+        (
+            "world",
+            &[
+                "world",
+                "record",
+                "--family",
+                "maze",
+                "--seed",
+                "1",
+                "--frames",
+                "4",
+                "--width",
+                "64",
+                "--out",
+                "/proc/x/y",
+            ],
+            5,
+        ),
+        ("replay", &["replay", stream, "--scaler", "nonsense"], 2),
+        ("replay", &["replay", stream, "--model", bogus], 4),
+        ("replay", &["replay", missing], 5),
+    ];
+    for (family, args, want) in cases {
+        let out = Process::new(bin)
+            .args(*args)
+            .current_dir(&dir)
+            .env("XDG_CONFIG_HOME", dir.join("none"))
+            .env_remove("TELLO_YAW_MODEL")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(*want), "{family} {args:?}: {err}");
+        // Each cause once: no message of the chain repeats the one after it.
+        if let Some(line) = err.lines().find(|l| l.starts_with("error: ")) {
+            let parts: Vec<&str> = line["error: ".len()..].split(": ").collect();
+            for w in parts.windows(2) {
+                assert_ne!(w[0], w[1], "{family} {args:?}: {line}");
+            }
+            for os in ["No such file or directory", "buffer underflow"] {
+                assert!(line.matches(os).count() <= 1, "{family} {args:?}: {line}");
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// JSON values equal but for numbers, which may differ by `tol` (relative, with 1 as the floor).
 fn same_within(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> bool {
     use serde_json::Value;
