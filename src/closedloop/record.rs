@@ -171,8 +171,12 @@ pub fn split_of(asked: Option<&str>, seed: u64) -> Result<String, RecordError> {
     Ok(split)
 }
 
-/// Writes the drone and manual recordings of a world and updates the manifest.
-pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
+/// Writes the drone and manual recordings of a world and updates the manifest; `progress`
+/// gets `(frames written, frames in all)` after each frame.
+pub fn record(
+    cfg: &RecordConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<RecordReport, RecordError> {
     let t0 = std::time::Instant::now();
     if cfg.frames == 0 || cfg.frames > 100_000 {
         return Err(RecordError::Settings("frames must be 1..=100000".into()));
@@ -202,6 +206,8 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
     if split != "test" {
         kinds.push(("manual", (cfg.frames / 2).max(1)));
     }
+    let total: usize = kinds.iter().map(|(_, n)| n).sum();
+    let mut done = 0;
     let mut sources = Vec::new();
     for (kind, n) in kinds {
         let name = format!("{scenario}-{kind}");
@@ -252,6 +258,8 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordReport, RecordError> {
             let rgb = render::equirect(&world, &cam, w, h);
             let file = format!("frame-{k:05}.png");
             save_png(&dir.join(&file), &rgb, w, h)?;
+            done += 1;
+            progress(done, total);
             poses.push(FramePose {
                 file,
                 camera: cam,

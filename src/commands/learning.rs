@@ -85,16 +85,25 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                      manifest layout); use --geometry flight for tunnel, rooms and hall"
                 );
             }
-            let r = record::record(&record::RecordConfig {
-                seed,
-                out,
-                frames,
-                width,
-                split,
-                preview,
-                lookahead_cm: lookahead,
-                lateral_cm: lateral,
-            })?;
+            let bar = super::progress_bar(frames as u64, "frames", false);
+            let r = record::record(
+                &record::RecordConfig {
+                    seed,
+                    out,
+                    frames,
+                    width,
+                    split,
+                    preview,
+                    lookahead_cm: lookahead,
+                    lateral_cm: lateral,
+                },
+                &mut |done, total| {
+                    bar.set_length(total as u64);
+                    bar.set_position(done as u64);
+                },
+            );
+            bar.finish_and_clear();
+            let r = r?;
             for s in &r.sources {
                 println!(
                     "{}: {} frames {}x{}, {} / {}",

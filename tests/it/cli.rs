@@ -263,6 +263,20 @@ fn long_commands_show_progress_in_a_terminal_only() {
         .output()
         .unwrap();
     assert!(!String::from_utf8_lossy(&piped.stderr).contains("flights ["));
+    // The 360° recording of the paper's geometry too.
+    let dir = bare_dir("record-bar");
+    let out = dir.to_str().unwrap();
+    let rec =
+        format!("{bin} world record --family maze --seed 3 --frames 12 --width 256 --out {out}");
+    let tty = in_pty(&rec).unwrap_or_default();
+    assert!(tty.contains("frames [") && tty.contains("/18"), "{tty}");
+    let piped = Process::new(bin)
+        .args(rec.split(' ').skip(1))
+        .output()
+        .unwrap();
+    assert!(piped.status.success());
+    assert!(!String::from_utf8_lossy(&piped.stderr).contains("frames ["));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `bench --json` prints one JSON document on stdout and nothing else (the test stream it
