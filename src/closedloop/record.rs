@@ -359,8 +359,11 @@ mod tests {
             lookahead_cm: None,
             lateral_cm: 8.0,
         };
-        let r = record(&cfg).unwrap();
+        let mut calls = Vec::new();
+        let r = record(&cfg, &mut |done, total| calls.push((done, total))).unwrap();
         assert_eq!(r.sources.len(), 2);
+        // 3 drone frames and 1 manual one, counted frame by frame.
+        assert_eq!(calls, vec![(1, 4), (2, 4), (3, 4), (4, 4)]);
         let m: Manifest =
             serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap())
                 .unwrap();
@@ -369,7 +372,7 @@ mod tests {
         assert!(dir.join("world-4-manual/frame-00000.png").exists());
         assert!(dir.join("map.png").exists());
         // Recording again replaces, not duplicates.
-        record(&cfg).unwrap();
+        record(&cfg, &mut |_, _| {}).unwrap();
         let m: Manifest =
             serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap())
                 .unwrap();
@@ -391,7 +394,7 @@ mod tests {
             lookahead_cm: Some(150.0),
             lateral_cm: 8.0,
         };
-        record(&cfg).unwrap();
+        record(&cfg, &mut |_, _| {}).unwrap();
         let poses: Vec<FramePose> = serde_json::from_str(
             &std::fs::read_to_string(dir.join("world-5-drone/poses.json")).unwrap(),
         )
@@ -416,19 +419,19 @@ mod tests {
             lookahead_cm: Some(f32::NAN),
             ..cfg.clone()
         };
-        assert!(record(&bad).is_err());
+        assert!(record(&bad, &mut |_, _| {}).is_err());
         let bad = RecordConfig {
             lateral_cm: -1.0,
             ..cfg.clone()
         };
-        assert!(record(&bad).is_err());
+        assert!(record(&bad, &mut |_, _| {}).is_err());
         // Wide lateral offsets: the frames spread sideways but keep 30 cm from the walls, and
         // the point-ahead label turns back towards the path.
         let wide = RecordConfig {
             lateral_cm: 60.0,
             ..cfg
         };
-        record(&wide).unwrap();
+        record(&wide, &mut |_, _| {}).unwrap();
         let poses: Vec<FramePose> = serde_json::from_str(
             &std::fs::read_to_string(dir.join("world-5-drone/poses.json")).unwrap(),
         )
