@@ -10,7 +10,8 @@
 #
 #   scripts/train-default.sh [OUT_DIR] [TUNNELS] [EPOCHS] [DAGGER_ROUNDS] [DAGGER_WORLDS] [STOP_AFTER]
 #
-# Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, 60 rooms, 60 halls),
+# Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, ROOMS rooms (env,
+# default 180: E5 in docs/EXPERIMENTS.md), 60 halls),
 # 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
 # DAGGER_ROUNDS) ends after that round of the schedule. The shipped model is
 # `scripts/train-default.sh runs/default 150 2 4 40 1`: round 1 of a 4-round schedule (beta 0.3).
@@ -24,6 +25,7 @@ epochs=${3:-2}
 rounds=${4:-0}
 dworlds=${5:-40}
 stop_after=${6:-$rounds}
+rooms=${ROOMS:-180}
 arch=small-bins-full-frame
 bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
@@ -51,7 +53,7 @@ record() { # family first count conditions(nominal|cycle) dir
 }
 record tunnel 1000 "$tunnels" nominal "$views/tunnel"
 record tunnel 1200 60 cycle "$views/tunnel-mixed"
-record rooms 1000 60 nominal "$views/rooms"
+record rooms 1000 "$rooms" nominal "$views/rooms"
 record hall 1000 60 nominal "$views/hall"
 data=(--data "$views/tunnel" --data "$views/tunnel-mixed" --data "$views/rooms" --data "$views/hall")
 

@@ -12,10 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::onnx::Activation;
 use super::ModelError;
 
-/// Horizontal FOV of the Tello's camera (DJI's "82.6°" read as the diagonal of a 4:3 sensor).
-pub const CAMERA_HFOV_DEG: f64 = 70.0;
-/// The camera's frame aspect, height / width (960x720).
-pub const CAMERA_ASPECT: f64 = 0.75;
+pub use crate::tello::{CAMERA_ASPECT, CAMERA_HFOV_DEG};
 
 /// Which part of which picture becomes the network input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -441,7 +441,7 @@ pub fn load(onnx_path: &Path) -> Result<(Vec<u8>, LoadedContract), ModelError> {
                 .into(),
         );
     }
-    if let Some(w) = camera_mismatch(&contract, super::preprocess::TELLO_HFOV_DEG) {
+    if let Some(w) = camera_mismatch(&contract, crate::tello::CAMERA_HFOV_DEG) {
         warnings.push(w);
     }
     if let Some(w) = &contract.warning {

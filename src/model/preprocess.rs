@@ -13,10 +13,6 @@ use super::{ModelError, INPUT_CHANNELS, INPUT_SIDE};
 /// Raw pixel value of the padding outside the frame: mid-grey, 0.0 once normalised to [-1, 1].
 pub const PAD_VALUE: f32 = 127.5;
 
-/// Tello horizontal FOV assumed when a FOV-matching crop is asked for without a value: DJI's
-/// "82.6°" read as the diagonal of a 4:3 sensor gives 2*atan(0.8*tan(41.3°)) ≈ 70°.
-pub const TELLO_HFOV_DEG: f64 = 70.0;
-
 /// How a frame is cut to the square the network sees.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "snake_case")]

@@ -9,7 +9,7 @@
 /// The Tello camera has roughly 82.6° diagonal; about 70° of it is
 /// horizontal. The app should set [`View::view_fov_deg`] to the real value
 /// for the picture it passes.
-pub const DEFAULT_VIEW_FOV_DEG: f32 = 70.0;
+pub const DEFAULT_VIEW_FOV_DEG: f32 = crate::tello::CAMERA_HFOV_DEG as f32;
 
 /// How many log lines the app should keep in [`View::log`]; the renderer
 /// shows as many of the newest as fit.

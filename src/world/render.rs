@@ -11,10 +11,8 @@
 use super::map::{Cell, Grid, CELL_CM};
 use super::World;
 
-/// Horizontal FOV assumed for the Tello's 960x720 stream. DJI says "82.6°" without saying which;
-/// read as the diagonal of a 4:3 picture it gives 2·atan(0.8·tan(41.3°)) = 70.0° horizontal
-/// (vertical 55.3°), the same reading as `model::preprocess::TELLO_HFOV_DEG`.
-pub const TELLO_HFOV_DEG: f32 = 70.0;
+/// [`crate::tello::CAMERA_HFOV_DEG`] as the renderer's f32.
+pub const TELLO_HFOV_DEG: f32 = crate::tello::CAMERA_HFOV_DEG as f32;
 
 /// A camera pose: x east, y north, z up (cm), yaw degrees clockwise from north; level.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
