@@ -57,6 +57,110 @@ impl Policy {
     }
 }
 
+/// One flight's steering, behind the policy `sim-eval` flies: the stepping loop asks it for a
+/// heading per camera frame and knows nothing of which policy it is.
+pub trait Steer {
+    /// Whether it looks at the picture (the renderer runs only then, or when collecting).
+    fn needs_picture(&self) -> bool {
+        false
+    }
+    /// The heading for this frame (degrees, 90 = straight on) and its confidence, given the
+    /// oracle's heading (`None`: no visible target) and the picture at the model's geometry.
+    fn heading(
+        &mut self,
+        oracle: Option<f32>,
+        picture: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError>;
+}
+
+/// The recovery path's true heading (straight on when no target is visible).
+struct OracleSteer;
+
+impl Steer for OracleSteer {
+    fn heading(
+        &mut self,
+        oracle: Option<f32>,
+        _: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        Ok((oracle.unwrap_or(90.0), None))
+    }
+}
+
+/// Always straight on.
+struct StraightSteer;
+
+impl Steer for StraightSteer {
+    fn heading(
+        &mut self,
+        _: Option<f32>,
+        _: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        Ok((90.0, None))
+    }
+}
+
+/// Uniform 30..150° every frame, from the flight's own random stream.
+struct RandomSteer(ChaCha8Rng);
+
+impl Steer for RandomSteer {
+    fn heading(
+        &mut self,
+        _: Option<f32>,
+        _: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        Ok((self.0.gen_range(30.0..150.0), None))
+    }
+}
+
+/// The network on the rendered picture.
+struct ModelSteer<'a> {
+    model: &'a mut YawModel,
+    norm: crate::model::contract::Normalisation,
+    geometry: InputGeometry,
+}
+
+impl Steer for ModelSteer<'_> {
+    fn needs_picture(&self) -> bool {
+        true
+    }
+    fn heading(
+        &mut self,
+        _: Option<f32>,
+        picture: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        let Some(rgb) = picture else {
+            return Ok((90.0, None));
+        };
+        let g = self.geometry;
+        let x = rgb_to_tensor(rgb, g.width, g.height, self.norm)?;
+        let p = self.model.predict(x.as_slice())?;
+        Ok((p.degrees as f32, p.confidence.map(|c| c as f32)))
+    }
+}
+
+/// The steering of `policy` for one flight (`model`: the worker's loaded network, for
+/// [`Policy::Model`]; `rng`: the flight's random stream, for [`Policy::Random`]).
+fn steer_for<'a>(
+    policy: &Policy,
+    model: &'a mut Option<YawModel>,
+    rng: ChaCha8Rng,
+) -> Box<dyn Steer + 'a> {
+    match (policy, model.as_mut()) {
+        (Policy::Oracle, _) => Box::new(OracleSteer),
+        (Policy::Random, _) => Box::new(RandomSteer(rng)),
+        (Policy::Model(_), Some(m)) => {
+            let c = m.contract();
+            let (norm, geometry) = (c.contract.input.normalisation, c.arch.input);
+            Box::new(ModelSteer {
+                model: m,
+                norm,
+                geometry,
+            })
+        }
+        (Policy::Straight | Policy::Model(_), _) => Box::new(StraightSteer),
+    }
+}
+
 /// Settings of [`run`].
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
@@ -197,6 +301,14 @@ pub struct FlightRow {
     pub heading_mae_deg: f64,
     /// Mean |drone yaw - recovery path direction| over the flight, degrees.
     pub yaw_vs_path_mae_deg: f64,
+    /// Mean confidence of the policy's predictions (`None`: the policy gives none).
+    pub mean_confidence: Option<f64>,
+    /// Share of those predictions at or above turn commitment's default threshold (0.6).
+    pub confident_share: Option<f64>,
+    /// Predictions turn commitment overruled (`--commit-turns`).
+    pub overruled: u64,
+    /// Predictions the confidence gate held the forward speed for (`--gate`).
+    pub gated: u64,
     /// Collisions (more than one only with `continue_after_bump`).
     pub bumps: usize,
     /// Distance flown before the first collision (all of it without one), cm.
@@ -386,17 +498,13 @@ fn fly_one(
     // Time limit: 2.5x the path at the commanded speed, plus 20 s.
     let speed = f64::from(cfg.controller.forward.max(5));
     let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
-    let (norm, scale, geometry) = match model.as_ref() {
+    let (scale, geometry) = match model.as_ref() {
         Some(m) => {
             let c = m.contract();
             let (lo, hi) = c.arch.heading_map().heading_range();
-            (
-                Some(c.contract.input.normalisation),
-                ((hi - lo) / 2.0) as f32,
-                c.arch.input,
-            )
+            (((hi - lo) / 2.0) as f32, c.arch.input)
         }
-        None => (None, 60.0, cfg.geometry),
+        None => (60.0, cfg.geometry),
     };
     // The flight's own mission: take off, Auto until well past the limit (the world ends it).
     let flight_cfg = FlightConfig {
@@ -411,6 +519,7 @@ fn fly_one(
         }),
         steering: cfg.steering,
     };
+    let mut steer = steer_for(&cfg.policy, model, rng);
     let mut stack = Stack::new(flight_cfg, t0);
     stack.flush(&mut drone, t0);
     let mut t = t0;
@@ -429,6 +538,9 @@ fn fly_one(
     let mut policy_steps = 0usize;
     let mut bump_points = Vec::new();
     let mut first_bump_cm: Option<f64> = None;
+    // Confidence sum, predictions, those >= 0.6; steering counts of stacks replaced after a bump.
+    let (mut conf_sum, mut conf_n, mut conf_hi) = (0.0f64, 0usize, 0usize);
+    let (mut overruled, mut gated) = (0u64, 0u64);
     let outcome = loop {
         t += dt;
         step += 1;
@@ -459,6 +571,8 @@ fn fly_one(
                 yaw: world.path.heading_at(s),
             };
             drone = place_drone(world, cfg, &sim_cfg, t, pose);
+            let st = stack.flight().status(0);
+            (overruled, gated) = (overruled + st.overruled, gated + st.gated);
             stack = Stack::new(flight_cfg, t);
             stack.flush(&mut drone, t);
             pipe.clear();
@@ -494,23 +608,15 @@ fn fly_one(
             let mut confidence = None;
             if auto && flying {
                 let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
-                let needs_picture = matches!(cfg.policy, Policy::Model(_)) || collect.is_some();
+                let needs_picture = steer.needs_picture() || collect.is_some();
                 let rgb = needs_picture
                     .then(|| render::input_view(world, &super::camera(pose), &geometry, 2));
-                heading = match &cfg.policy {
-                    Policy::Oracle => oracle.unwrap_or(90.0),
-                    Policy::Straight => 90.0,
-                    Policy::Random => rng.gen_range(30.0..150.0),
-                    Policy::Model(_) => match (model.as_mut(), norm, rgb.as_ref()) {
-                        (Some(m), Some(norm), Some(rgb)) => {
-                            let x = rgb_to_tensor(rgb, geometry.width, geometry.height, norm)?;
-                            let p = m.predict(x.as_slice())?;
-                            confidence = p.confidence.map(|c| c as f32);
-                            p.degrees as f32
-                        }
-                        _ => 90.0,
-                    },
-                };
+                (heading, confidence) = steer.heading(oracle, rgb.as_deref())?;
+                if let Some(c) = confidence {
+                    conf_sum += f64::from(c);
+                    conf_n += 1;
+                    conf_hi += usize::from(c >= 0.6);
+                }
                 // DAgger's mixture: the network flies this step with probability β (its
                 // share), the oracle otherwise; the heading error is the network's either way.
                 let measured = heading;
@@ -570,6 +676,8 @@ fn fly_one(
         }
     };
     traj.push(last);
+    let st = stack.flight().status(0);
+    let share = |k: f64| (conf_n > 0).then(|| k / conf_n as f64);
     let secs = airborne_since.map_or(0.0, |a| t.saturating_duration_since(a).as_secs_f64());
     Ok(FlightRow {
         world: world.seed,
@@ -577,6 +685,10 @@ fn fly_one(
         path_cm,
         outcome,
         crash_place: bump_points.first().map(|b| crash_place(world, b[0], b[1])),
+        mean_confidence: share(conf_sum),
+        confident_share: share(conf_hi as f64),
+        overruled: overruled + st.overruled,
+        gated: gated + st.gated,
         bumps: bump_points.len(),
         collision_free_cm: first_bump_cm.unwrap_or(dist),
         bump_points,
