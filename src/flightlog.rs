@@ -22,7 +22,7 @@ use serde::Serialize;
 /// Format name in the header line.
 pub const FORMAT: &str = "tello-yaw-flight-log";
 /// Format version; bump on incompatible changes.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// One line of the log. `t_us` is microseconds since the flight started (monotonic clock).
 #[derive(Debug, Clone, Serialize)]
@@ -110,7 +110,8 @@ pub enum Record {
         /// Text.
         text: String,
     },
-    /// One input into the flight state machine and every decision it gave for it (version 2).
+    /// One input into the flight state machine and every decision it gave for it (since version
+    /// 2; version 3: typed notes, endings and operator requests).
     Step {
         /// Time of the input.
         t_us: u64,
@@ -314,7 +315,8 @@ pub enum RerunError {
     /// A flight log of another version.
     #[error(
         "{path}: flight log version {found}; this tello-yaw re-runs version {VERSION} \
-         (version 1 logs hold no flight inputs: record the flight again)"
+         (version 1 logs hold no flight inputs, version 2 logs hold notes and endings as text \
+         and keys instead of operator requests: record the flight again)"
     )]
     Version {
         /// The log.
@@ -371,7 +373,7 @@ pub fn rerun(path: &Path) -> Result<Rerun, RerunError> {
                 why: format!("flight settings: {e}"),
             }
         })?;
-    let mut flight = Flight::new(cfg, std::time::Instant::now());
+    let mut flight = Flight::new(cfg);
     let mut r = Rerun::default();
     let mut conf = (0.0f64, 0usize);
     let mut out = Vec::new();

@@ -44,8 +44,10 @@ pub mod replay;
 pub mod settings;
 pub mod sim;
 pub mod tello;
+pub mod time;
 #[cfg(feature = "train")]
 pub mod train;
 pub mod ui;
 pub mod video;
+pub mod viewset;
 pub mod world;

@@ -162,6 +162,93 @@ pub fn read_units(path: &Path) -> Result<(Vec<AccessUnit<Duration>>, bool), Repl
     }
 }
 
+/// One decoder thread of a replay: it takes whole GOPs from the shared counter, decodes them
+/// (paced by the recorded arrival times when `realtime`) and sends every unit on, decoded or not.
+struct DecodeJob {
+    tx: std::sync::mpsc::SyncSender<Decoded>,
+    units: std::sync::Arc<Vec<AccessUnit<Duration>>>,
+    gops: std::sync::Arc<Vec<std::ops::Range<usize>>>,
+    next_gop: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    geometry: crate::model::arch::InputGeometry,
+    realtime: bool,
+    scaler: ScaleAlgorithm,
+    fast: bool,
+}
+
+impl DecodeJob {
+    /// Decodes until the GOPs run out or the consumer hangs up: (errors, frame width, height).
+    fn run(self) -> Result<(u64, u32, u32), String> {
+        let mut dec = H264Decoder::with_options(self.scaler, self.fast)
+            .map_err(|e| crate::exit::causes(&e))?;
+        let (mut errors, mut w, mut h) = (0u64, 0, 0);
+        let t0 = Instant::now();
+        loop {
+            let g = self
+                .next_gop
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(range) = self.gops.get(g) else {
+                break;
+            };
+            for i in range.clone() {
+                let au = &self.units[i];
+                if self.realtime {
+                    let due = t0 + au.last_arrival;
+                    let now = Instant::now();
+                    if due > now {
+                        std::thread::sleep(due - now);
+                    }
+                }
+                let (d, ok) = self.decode(&mut dec, i, &au.data);
+                errors += u64::from(!ok);
+                if let Some((fw, fh)) = dec.frame_size() {
+                    (w, h) = (fw, fh);
+                }
+                if self.tx.send(d).is_err() {
+                    return Ok((errors, w, h));
+                }
+            }
+        }
+        Ok((errors, w, h))
+    }
+
+    /// One unit decoded and converted to the network's picture (`false`: it failed).
+    fn decode(&self, dec: &mut H264Decoder, index: usize, data: &[u8]) -> (Decoded, bool) {
+        let mut d = Decoded {
+            index: index as u64,
+            rgb: None,
+            decode_us: 0,
+            convert_us: 0,
+        };
+        let Ok(t) = dec.decode(data) else {
+            return (d, false);
+        };
+        d.decode_us = t.as_micros() as u64;
+        let Some((fw, fh)) = dec.frame_size() else {
+            return (d, true);
+        };
+        let (x, y, cw, ch) = self.geometry.camera_region(fw, fh);
+        let target = Target {
+            width: self.geometry.width as u32,
+            height: self.geometry.height as u32,
+            format: PixelFormat::Rgb24,
+            crop: Some(Rect {
+                x,
+                y,
+                width: cw,
+                height: ch,
+            }),
+        };
+        match dec.convert(&target) {
+            Ok((img, t)) => {
+                d.rgb = Some(img.data);
+                d.convert_us = t.as_micros() as u64;
+                (d, true)
+            }
+            Err(_) => (d, false),
+        }
+    }
+}
+
 /// Runs a replay.
 pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let (units, timed) = read_units(&cfg.file)?;
@@ -208,75 +295,23 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let start = Instant::now();
     let mut handles = Vec::new();
     for w in 0..workers {
-        let (tx, units, gops, next_gop) =
-            (tx.clone(), units.clone(), gops.clone(), next_gop.clone());
+        let job = DecodeJob {
+            tx: tx.clone(),
+            units: units.clone(),
+            gops: gops.clone(),
+            next_gop: next_gop.clone(),
+            geometry,
+            realtime,
+            scaler: scaler.unwrap_or(if fast {
+                ScaleAlgorithm::FastBilinear
+            } else {
+                ScaleAlgorithm::default()
+            }),
+            fast,
+        };
         let h = std::thread::Builder::new()
             .name(format!("replay-decode-{w}"))
-            .spawn(move || -> Result<(u64, u32, u32), String> {
-                let alg = scaler.unwrap_or(if fast {
-                    ScaleAlgorithm::FastBilinear
-                } else {
-                    ScaleAlgorithm::default()
-                });
-                let mut dec =
-                    H264Decoder::with_options(alg, fast).map_err(|e| crate::exit::causes(&e))?;
-                let (mut errors, mut w, mut h) = (0u64, 0, 0);
-                let t0 = Instant::now();
-                loop {
-                    let g = next_gop.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(range) = gops.get(g) else {
-                        break;
-                    };
-                    for i in range.clone() {
-                        let au = &units[i];
-                        if realtime {
-                            let due = t0 + au.last_arrival;
-                            let now = Instant::now();
-                            if due > now {
-                                std::thread::sleep(due - now);
-                            }
-                        }
-                        let mut d = Decoded {
-                            index: i as u64,
-                            rgb: None,
-                            decode_us: 0,
-                            convert_us: 0,
-                        };
-                        match dec.decode(&au.data) {
-                            Ok(t) => {
-                                d.decode_us = t.as_micros() as u64;
-                                if let Some((fw, fh)) = dec.frame_size() {
-                                    (w, h) = (fw, fh);
-                                    let (x, y, cw, ch) = geometry.camera_region(fw, fh);
-                                    let target = Target {
-                                        width: geometry.width as u32,
-                                        height: geometry.height as u32,
-                                        format: PixelFormat::Rgb24,
-                                        crop: Some(Rect {
-                                            x,
-                                            y,
-                                            width: cw,
-                                            height: ch,
-                                        }),
-                                    };
-                                    match dec.convert(&target) {
-                                        Ok((img, t)) => {
-                                            d.rgb = Some(img.data);
-                                            d.convert_us = t.as_micros() as u64;
-                                        }
-                                        Err(_) => errors += 1,
-                                    }
-                                }
-                            }
-                            Err(_) => errors += 1,
-                        }
-                        if tx.send(d).is_err() {
-                            return Ok((errors, w, h));
-                        }
-                    }
-                }
-                Ok((errors, w, h))
-            })
+            .spawn(move || job.run())
             .map_err(|e| ReplayError::Decoder(crate::exit::causes(&e)))?;
         handles.push(h);
     }

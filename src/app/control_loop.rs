@@ -14,6 +14,9 @@ pub(super) struct LoopOutput {
 
 type Done = (Action, Result<(), LinkError>);
 
+/// Lines the log pane keeps.
+const LOG_LINES: usize = 100;
+
 /// Feeds the [`Flight`] from channels on tokio's clock and carries out what it answers: rc to
 /// the link, commands on their own tasks, records to the flight log, status to the UI.
 pub(super) struct ControlLoop {
@@ -24,6 +27,9 @@ pub(super) struct ControlLoop {
     t0: Instant,
     status: watch::Sender<Option<Status>>,
     flight: Flight,
+    /// The log pane's lines, oldest first (at most [`LOG_LINES`]).
+    pane: std::collections::VecDeque<(LogLevel, String)>,
+    show_help: bool,
     frame_seq: u64,
     done_tx: mpsc::Sender<Done>,
     reconnect_tx: mpsc::Sender<Option<String>>,
@@ -58,7 +64,9 @@ impl ControlLoop {
             log,
             t0,
             status,
-            flight: Flight::new(cfg.flight(), t0),
+            flight: Flight::new(cfg.flight()),
+            pane: std::collections::VecDeque::new(),
+            show_help: false,
             frame_seq: 0,
             done_tx,
             reconnect_tx,
@@ -76,17 +84,33 @@ impl ControlLoop {
         micros(self.t0, now())
     }
 
-    /// A line from outside the flight (model warnings), in the log pane and the flight log.
-    pub(super) fn say(&mut self, level: crate::ui::view::LogLevel, text: String) {
-        let mut out = Vec::new();
-        self.flight.say(level, text, &mut out);
-        let t = self.now_us();
-        self.carry_out(t, &out);
+    /// A line in the log pane and the flight log (the flight's notes, model warnings).
+    pub(super) fn say(&mut self, level: LogLevel, text: String) {
+        self.log.log(Record::Note {
+            t_us: self.now_us(),
+            text: text.clone(),
+        });
+        self.pane.push_back((level, text));
+        if self.pane.len() > LOG_LINES {
+            self.pane.pop_front();
+        }
+    }
+
+    /// A key the UI handles itself: the help overlay, the recording key's hint.
+    fn ui_key(&mut self, key: Key) {
+        match key {
+            Key::Help => self.show_help = !self.show_help,
+            Key::ToggleRecording => {
+                self.say(LogLevel::Warn, crate::ui::words::RECORDING_IS_A_FLAG.into());
+            }
+            _ => {}
+        }
+        self.publish(self.now_us());
     }
 
     /// One input into the flight; its outputs carried out and logged with it. Returns the
     /// flight's ending, if this was it.
-    fn step(&mut self, t_us: u64, input: Input) -> Option<(String, Option<String>)> {
+    fn step(&mut self, t_us: u64, input: Input) -> Option<Ending> {
         let mut out = Vec::new();
         self.flight.step(t_us, input.clone(), &mut out);
         let end = self.carry_out(t_us, &out);
@@ -104,7 +128,7 @@ impl ControlLoop {
         end
     }
 
-    fn carry_out(&mut self, t_us: u64, out: &[Output]) -> Option<(String, Option<String>)> {
+    fn carry_out(&mut self, t_us: u64, out: &[Output]) -> Option<Ending> {
         let mut end = None;
         for o in out {
             match o {
@@ -154,18 +178,16 @@ impl ControlLoop {
                         let _ = tx.send(r.err().map(|e| crate::exit::causes(&e))).await;
                     });
                 }
-                Output::Note { text, .. } => self.log.log(Record::Note {
-                    t_us,
-                    text: text.clone(),
-                }),
+                Output::Note { note } => {
+                    let (level, text) = crate::ui::words::note(note);
+                    self.say(level, text);
+                }
                 Output::Request { request, refused } => self.log.log(Record::Key {
                     t_us,
                     action: format!("{request:?}"),
-                    refused: refused.clone(),
+                    refused: refused.map(|r| r.to_string()),
                 }),
-                Output::End { ended_by, failure } => {
-                    end = Some((ended_by.clone(), failure.clone()));
-                }
+                Output::End { ending } => end = Some(*ending),
             }
         }
         end
@@ -203,7 +225,13 @@ impl ControlLoop {
                     error: r.err().map(|e| crate::exit::causes(&e)),
                 },
                 Some(error) = ch.reconnected.recv() => Input::Reconnected { error },
-                Some(key) = ch.keys.recv() => Input::Key { key },
+                Some(key) = ch.keys.recv() => match key.operator() {
+                    Some(op) => Input::Operator { op },
+                    None => {
+                        self.ui_key(key);
+                        continue;
+                    }
+                },
                 r = state.changed(), if state_open => {
                     if r.is_err() {
                         state_open = false;
@@ -275,11 +303,8 @@ impl ControlLoop {
         }
     }
 
-    fn ending(
-        &self,
-        (ended_by, failure): (String, Option<String>),
-        result: &mut anyhow::Result<()>,
-    ) -> String {
+    fn ending(&self, ending: Ending, result: &mut anyhow::Result<()>) -> String {
+        let (ended_by, failure) = crate::ui::words::ending(ending);
         if let Some(f) = failure {
             *result = Err(anyhow::Error::new(crate::exit::DroneError(f)));
         }
@@ -287,6 +312,10 @@ impl ControlLoop {
     }
 
     fn publish(&self, t_us: u64) {
-        let _ = self.status.send(Some(self.flight.status(t_us)));
+        let _ = self.status.send(Some(Status {
+            flight: self.flight.status(t_us),
+            show_help: self.show_help,
+            log: self.pane.iter().cloned().collect(),
+        }));
     }
 }

@@ -31,14 +31,16 @@ use tokio_util::sync::CancellationToken;
 
 use crate::control::flight::{Flight, FlightConfig, Input, Output};
 pub use crate::control::flight::{Mission, Phase};
-use crate::control::{Action, ArbiterConfig, ControllerConfig};
+use crate::control::{Action, ArbiterConfig, ControllerConfig, Ending};
 use crate::flightlog::{FlightLog, LogWriter, Record};
 use crate::link::{Link, LinkConfig, LinkError, VideoSink};
 use crate::model::preprocess::rgb_to_tensor;
 use crate::model::runtime::YawModel;
 use crate::tello::command::Command;
 use crate::tello::Rc;
+use crate::time::now;
 use crate::ui::keymap::Action as Key;
+use crate::ui::view::LogLevel;
 use crate::video::annexb::{Reassembler, ReassemblerConfig};
 use crate::video::pipeline::{DecodeWorker, FrameSlot, PipelineConfig};
 use crate::video::record::{RecordWriter, Recorder};
@@ -183,15 +185,17 @@ struct Shared {
     airborne: AtomicBool,
 }
 
-/// What the control loop publishes to the UI.
-pub(crate) type Status = crate::control::flight::FlightStatus;
+/// What the control loop publishes to the UI: the flight's status, and the UI's own state the
+/// loop keeps (the help overlay, the log pane with the notes in words).
+#[derive(Debug, Clone)]
+pub(crate) struct Status {
+    pub(crate) flight: crate::control::flight::FlightStatus,
+    pub(crate) show_help: bool,
+    pub(crate) log: Vec<(crate::ui::view::LogLevel, String)>,
+}
 
 fn micros(t0: Instant, t: Instant) -> u64 {
     t.saturating_duration_since(t0).as_micros() as u64
-}
-
-fn now() -> Instant {
-    tokio::time::Instant::now().into_std()
 }
 
 /// Peak resident set size from /proc (Linux), MB.
@@ -205,6 +209,277 @@ pub fn peak_rss_mb() -> Option<f64> {
 /// The `p`-quantile of ascending microsecond samples, in milliseconds.
 fn percentile(sorted_us: &[u64], p: f64) -> Option<f64> {
     crate::numeric::rank(sorted_us.len(), p).map(|i| sorted_us[i] as f64 / 1000.0)
+}
+
+/// The flight log (and its writer) at `--log`, its header naming the settings `replay` needs
+/// to re-run the flight; a disabled log without `--log`.
+fn open_flight_log(
+    cfg: &FlyConfig,
+    model: &YawModel,
+) -> anyhow::Result<(FlightLog, Option<LogWriter>)> {
+    let Some(p) = &cfg.log_path else {
+        return Ok((FlightLog::disabled(), None));
+    };
+    let header = Record::Header {
+        format: crate::flightlog::FORMAT,
+        version: crate::flightlog::VERSION,
+        started_unix: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
+        config: serde_json::json!({
+            "drone": cfg.link.drone.to_string(),
+            "model": cfg.model.display().to_string(),
+            "model_sha256": model.contract().sha256,
+            "model_trained": model.contract().contract.trained,
+            "controller": cfg.controller,
+            "arbiter": cfg.arbiter,
+            "rc_hz": cfg.rc_hz,
+            // What `replay` needs to re-run the flight state machine.
+            "flight": cfg.flight(),
+        }),
+    };
+    let (l, w) = FlightLog::create(p, header)?;
+    Ok((l, Some(w)))
+}
+
+/// The inference thread: the latest frame in, its prediction out to the control loop (or a
+/// scripted heading, `--headings`). It keeps no clock of its own beyond the CPU time it
+/// measures; the control loop timestamps.
+struct InferenceJob {
+    slot: Arc<FrameSlot>,
+    shared: Arc<Shared>,
+    stop: Arc<AtomicBool>,
+    headings: Option<HeadingSource>,
+    model: YawModel,
+    heading_map: crate::model::arch::HeadingMap,
+    geometry: crate::model::arch::InputGeometry,
+    norm: crate::model::contract::Normalisation,
+    out: mpsc::Sender<PredSample>,
+}
+
+impl InferenceJob {
+    fn spawn(self) -> std::io::Result<std::thread::JoinHandle<()>> {
+        std::thread::Builder::new()
+            .name("inference".into())
+            .spawn(move || self.run())
+    }
+
+    fn run(mut self) {
+        let mut last = 0u64;
+        while !self.stop.load(Ordering::Relaxed) {
+            let Some(f) = self.slot.wait_newer(last, Duration::from_millis(100)) else {
+                continue;
+            };
+            last = f.seq;
+            let started = std::time::Instant::now();
+            let g = self.geometry;
+            let pred = match &self.headings {
+                Some(h) => {
+                    let degrees = (h.0)();
+                    let y = self.heading_map.regression_target(f64::from(degrees));
+                    Ok((y, degrees, None))
+                }
+                None => rgb_to_tensor(&f.model.data, g.width, g.height, self.norm)
+                    .and_then(|t| self.model.predict(t.as_slice()))
+                    .map(|p| (p.y, p.degrees as f32, p.confidence.map(|c| c as f32))),
+            };
+            let infer = started.elapsed();
+            let (y, degrees, confidence) = match pred {
+                Ok(p) => p,
+                Err(e) => {
+                    tracing::warn!(%e, "inference failed on a frame");
+                    continue;
+                }
+            };
+            let shared = &self.shared;
+            shared.predicted.fetch_add(1, Ordering::Relaxed);
+            if let Some(c) = confidence {
+                let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
+                shared
+                    .confidence_micros
+                    .fetch_add(micros, Ordering::Relaxed);
+                shared.confident_count.fetch_add(1, Ordering::Relaxed);
+                if c < 0.5 {
+                    shared.low_confidence.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            // Full only if the control loop is stuck: drop, never block.
+            let _ = self.out.try_send(PredSample {
+                seq: f.seq,
+                arrival: f.last_arrival,
+                y,
+                degrees,
+                confidence,
+                decode_us: f.decode.as_micros() as u64,
+                convert_us: f.convert.as_micros() as u64,
+                infer_us: infer.as_micros() as u64,
+            });
+        }
+    }
+}
+
+/// Link traffic and drone state into the flight log, until `cancel` or the link ends.
+fn spawn_link_log(
+    link: &Link,
+    log: FlightLog,
+    cancel: CancellationToken,
+    t0: Instant,
+) -> tokio::task::JoinHandle<()> {
+    let mut ev = link.events();
+    let mut st = link.state();
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                _ = cancel.cancelled() => break,
+                e = ev.recv() => match e {
+                    Ok(event) => log.log(Record::Link { t_us: micros(t0, now()), event }),
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
+                    Err(_) => break,
+                },
+                r = st.changed() => {
+                    if r.is_err() { break; }
+                    let s = st.borrow_and_update().as_ref().map(|s| (s.at, s.state.clone()));
+                    if let Some((at, state)) = s {
+                        log.log(Record::State { t_us: micros(t0, at), state });
+                    }
+                }
+            }
+        }
+    })
+}
+
+/// SDK mode and the video stream (`streamon` is idempotent: a lost reply is worth another
+/// try), then the link takes control.
+async fn connect(link: &Link, cfg: &FlyConfig) -> anyhow::Result<()> {
+    link.enter_sdk(cfg.link.connect_attempts)
+        .await
+        .with_context(|| format!("no answer from the drone at {}", cfg.link.drone))?;
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        match link.send(Command::StreamOn).await {
+            Ok(_) => break,
+            Err(e) if tries < 3 => {
+                tracing::warn!(e = %crate::exit::causes(&e), "streamon, trying again")
+            }
+            Err(e) => return Err(e).context("streamon"),
+        }
+    }
+    link.set_in_control(true).await;
+    Ok(())
+}
+
+/// The flight's figures from the video, inference and link counters, after the shutdown.
+fn fill_figures(
+    summary: &mut FlightSummary,
+    result: &anyhow::Result<()>,
+    shared: &Shared,
+    vstats: crate::video::pipeline::PipelineStats,
+    mut latencies: Vec<u64>,
+    link: &Link,
+) {
+    latencies.sort_unstable();
+    summary.frames_decoded = vstats.frames;
+    summary.decode_errors = vstats.decode_errors;
+    summary.frames_damaged = vstats.damaged;
+    summary.error = result.as_ref().err().map(|e| format!("{e:#}"));
+    summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
+    let confident = shared.confident_count.load(Ordering::Relaxed);
+    summary.mean_confidence = (confident > 0)
+        .then(|| shared.confidence_micros.load(Ordering::Relaxed) as f64 / 1e6 / confident as f64);
+    summary.low_confidence_frames = shared.low_confidence.load(Ordering::Relaxed);
+    summary.predicted_fraction = if vstats.frames > 0 {
+        summary.frames_predicted as f64 / vstats.frames as f64
+    } else {
+        0.0
+    };
+    summary.latency_p50_ms = percentile(&latencies, 0.5);
+    summary.latency_p99_ms = percentile(&latencies, 0.99);
+    summary.latency_samples = latencies.len();
+    summary.link = link.counters();
+    summary.rc_sent = summary.link.session.rc_sent;
+    summary.video_socket_drops = summary.link.video_socket_drops;
+    summary.video_socket = link.video_socket();
+    summary.udp_rcvbuf_errors_after = crate::link::video_rx::kernel_udp_rcvbuf_errors();
+    summary.peak_rss_mb = peak_rss_mb();
+}
+
+/// The link's video sink: the raw stream recorded exactly as received next to the flight log
+/// (on a thread of its own, not on the link task that calls the sink), then reassembled into
+/// access units for the decoder. Lossy Wi-Fi: only damaged units are dropped and the decoder
+/// conceals (docs/SAFETY.md).
+fn video_sink(
+    cfg: &FlyConfig,
+    worker: &DecodeWorker,
+    t0: Instant,
+) -> anyhow::Result<(VideoSink, Option<RecordWriter>)> {
+    let sender = worker.sender();
+    let mut reasm = Reassembler::new(ReassemblerConfig {
+        lenient: true,
+        ..ReassemblerConfig::default()
+    });
+    let mut aus = Vec::new();
+    let recorder = match &cfg.log_path {
+        Some(p) => {
+            let path = p.with_extension("h264");
+            let r = Recorder::create(&path, t0)
+                .with_context(|| format!("creating {}", path.display()))?;
+            Some(RecordWriter::spawn(r).with_context(|| format!("recording {}", path.display()))?)
+        }
+        None => None,
+    };
+    let rec = recorder.as_ref().map(RecordWriter::sender);
+    let sink: VideoSink = Box::new(move |t: Instant, d: &[u8]| {
+        if let Some(r) = &rec {
+            r.push(t, d);
+        }
+        reasm.push(t, d, &mut aus);
+        for au in aus.drain(..) {
+            let _ = sender.submit(au);
+        }
+    });
+    Ok((sink, recorder))
+}
+
+/// Closes the raw recording and names it in the summary.
+fn finish_recording(r: RecordWriter, summary: &mut FlightSummary) {
+    match r.finish() {
+        Ok(o) => {
+            summary.recording = Some(format!("{} ({} frames)", o.path.display(), o.units));
+            summary.recording_drops = o.drops;
+        }
+        Err(e) => {
+            tracing::warn!(e = %crate::exit::causes(&e), "recording could not be completed")
+        }
+    }
+}
+
+/// Checks the flight's settings and loads its model, with the model's warnings (none when the
+/// headings come from elsewhere); the controller's heading range becomes what the model's head
+/// can express.
+fn load_for_flight(cfg: &mut FlyConfig) -> anyhow::Result<(YawModel, Vec<String>)> {
+    cfg.controller
+        .validate()
+        .map_err(anyhow::Error::msg)
+        .context("controller settings")?;
+    if !(1.0..=100.0).contains(&cfg.rc_hz) {
+        return Err(anyhow::Error::new(crate::exit::UsageError(format!(
+            "--rc-hz must be within 1..=100, got {}",
+            cfg.rc_hz
+        ))));
+    }
+    let model = YawModel::load(&cfg.model)
+        .with_context(|| format!("loading model {}", cfg.model.display()))?;
+    let model_warnings = match cfg.headings {
+        None => model.contract().warnings.clone(),
+        Some(_) => Vec::new(),
+    };
+    for w in &model_warnings {
+        tracing::warn!("model: {w}");
+    }
+    let (lo, hi) = model.heading_map().heading_range();
+    cfg.controller.heading_range_deg = ((hi - lo) / 2.0) as f32;
+    Ok((model, model_warnings))
 }
 
 /// Runs a flight. Always ends with the drone commanded safe.
@@ -229,62 +504,16 @@ pub async fn fly_report_with_keys(
     cancel: CancellationToken,
     keys: Option<mpsc::Receiver<Key>>,
 ) -> anyhow::Result<(FlightSummary, anyhow::Result<()>)> {
-    cfg.controller
-        .validate()
-        .map_err(anyhow::Error::msg)
-        .context("controller settings")?;
-    if !(1.0..=100.0).contains(&cfg.rc_hz) {
-        return Err(anyhow::Error::new(crate::exit::UsageError(format!(
-            "--rc-hz must be within 1..=100, got {}",
-            cfg.rc_hz
-        ))));
-    }
-    let mut model = YawModel::load(&cfg.model)
-        .with_context(|| format!("loading model {}", cfg.model.display()))?;
+    let (model, model_warnings) = load_for_flight(&mut cfg)?;
     let trained = model.contract().contract.trained;
     let model_name = model.contract().onnx_path.display().to_string();
     let model_sha256 = model.contract().sha256.clone();
-    // Warnings about a model that does not steer (headings from elsewhere) are noise.
-    let model_warnings = match cfg.headings {
-        None => model.contract().warnings.clone(),
-        Some(_) => Vec::new(),
-    };
-    for w in &model_warnings {
-        tracing::warn!("model: {w}");
-    }
     let norm = model.contract().contract.input.normalisation;
     let geometry = model.contract().arch.input;
     let heading_map = model.heading_map();
-    // The controller clamps headings to what the model's head can express.
-    let (lo, hi) = heading_map.heading_range();
-    cfg.controller.heading_range_deg = ((hi - lo) / 2.0) as f32;
     let t0 = now();
 
-    let (log, writer): (FlightLog, Option<LogWriter>) = match &cfg.log_path {
-        Some(p) => {
-            let header = Record::Header {
-                format: crate::flightlog::FORMAT,
-                version: crate::flightlog::VERSION,
-                started_unix: std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0.0, |d| d.as_secs_f64()),
-                config: serde_json::json!({
-                    "drone": cfg.link.drone.to_string(),
-                    "model": cfg.model.display().to_string(),
-                    "model_sha256": model.contract().sha256,
-                    "model_trained": trained,
-                    "controller": cfg.controller,
-                    "arbiter": cfg.arbiter,
-                    "rc_hz": cfg.rc_hz,
-                    // What `replay` needs to re-run the flight state machine.
-                    "flight": cfg.flight(),
-                }),
-            };
-            let (l, w) = FlightLog::create(p, header)?;
-            (l, Some(w))
-        }
-        None => (FlightLog::disabled(), None),
-    };
+    let (log, writer) = open_flight_log(&cfg, &model)?;
 
     // Video: reassembly on the link task, decoding on its own thread.
     let mut pipeline = PipelineConfig {
@@ -298,34 +527,7 @@ pub async fn fly_report_with_keys(
     }
     let worker = DecodeWorker::spawn(pipeline).context("starting the decoder")?;
     let slot: Arc<FrameSlot> = worker.slot();
-    let sender = worker.sender();
-    // Lossy Wi-Fi: drop only damaged units and let the decoder conceal (docs/SAFETY.md).
-    let mut reasm = Reassembler::new(ReassemblerConfig {
-        lenient: true,
-        ..ReassemblerConfig::default()
-    });
-    let mut aus = Vec::new();
-    // The raw stream, exactly as received, next to the flight log.
-    let recorder = match &cfg.log_path {
-        Some(p) => {
-            let path = p.with_extension("h264");
-            let r = Recorder::create(&path, t0)
-                .with_context(|| format!("creating {}", path.display()))?;
-            // Disk writes on their own thread, not on the link task that calls the sink.
-            Some(RecordWriter::spawn(r).with_context(|| format!("recording {}", path.display()))?)
-        }
-        None => None,
-    };
-    let rec = recorder.as_ref().map(RecordWriter::sender);
-    let sink: VideoSink = Box::new(move |t: Instant, d: &[u8]| {
-        if let Some(r) = &rec {
-            r.push(t, d);
-        }
-        reasm.push(t, d, &mut aus);
-        for au in aus.drain(..) {
-            let _ = sender.submit(au);
-        }
-    });
+    let (sink, recorder) = video_sink(&cfg, &worker, t0)?;
     let udp_rcvbuf_errors_before = crate::link::video_rx::kernel_udp_rcvbuf_errors();
     let link = Link::start(cfg.link.clone(), Some(sink))
         .await
@@ -336,87 +538,21 @@ pub async fn fly_report_with_keys(
     let shared = Arc::new(Shared::default());
     let stop = Arc::new(AtomicBool::new(false));
     let (pred_tx, pred_rx) = mpsc::channel::<PredSample>(8);
-    let inference = {
-        let (slot, shared, stop) = (slot.clone(), shared.clone(), stop.clone());
-        let headings = cfg.headings.clone();
-        std::thread::Builder::new()
-            .name("inference".into())
-            .spawn(move || {
-                let mut last = 0u64;
-                while !stop.load(Ordering::Relaxed) {
-                    let Some(f) = slot.wait_newer(last, Duration::from_millis(100)) else {
-                        continue;
-                    };
-                    last = f.seq;
-                    let started = std::time::Instant::now();
-                    let pred = match &headings {
-                        Some(h) => {
-                            let degrees = (h.0)();
-                            let y = heading_map.regression_target(f64::from(degrees));
-                            Ok((y, degrees, None))
-                        }
-                        None => rgb_to_tensor(&f.model.data, geometry.width, geometry.height, norm)
-                            .and_then(|t| model.predict(t.as_slice()))
-                            .map(|p| (p.y, p.degrees as f32, p.confidence.map(|c| c as f32))),
-                    };
-                    let infer = started.elapsed();
-                    match pred {
-                        Ok((y, degrees, confidence)) => {
-                            shared.predicted.fetch_add(1, Ordering::Relaxed);
-                            if let Some(c) = confidence {
-                                let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
-                                shared
-                                    .confidence_micros
-                                    .fetch_add(micros, Ordering::Relaxed);
-                                shared.confident_count.fetch_add(1, Ordering::Relaxed);
-                                if c < 0.5 {
-                                    shared.low_confidence.fetch_add(1, Ordering::Relaxed);
-                                }
-                            }
-                            // Full only if the control loop is stuck: drop, never block.
-                            let _ = pred_tx.try_send(PredSample {
-                                seq: f.seq,
-                                arrival: f.last_arrival,
-                                y,
-                                degrees,
-                                confidence,
-                                decode_us: f.decode.as_micros() as u64,
-                                convert_us: f.convert.as_micros() as u64,
-                                infer_us: infer.as_micros() as u64,
-                            });
-                        }
-                        Err(e) => tracing::warn!(%e, "inference failed on a frame"),
-                    }
-                }
-            })?
-    };
+    let inference = InferenceJob {
+        slot: slot.clone(),
+        shared: shared.clone(),
+        stop: stop.clone(),
+        headings: cfg.headings.clone(),
+        model,
+        heading_map,
+        geometry,
+        norm,
+        out: pred_tx,
+    }
+    .spawn()?;
 
     // Link traffic -> flight log.
-    let log_task = {
-        let mut ev = link.events();
-        let mut st = link.state();
-        let log = log.clone();
-        let cancel = cancel.clone();
-        tokio::spawn(async move {
-            loop {
-                tokio::select! {
-                    _ = cancel.cancelled() => break,
-                    e = ev.recv() => match e {
-                        Ok(event) => log.log(Record::Link { t_us: micros(t0, now()), event }),
-                        Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
-                        Err(_) => break,
-                    },
-                    r = st.changed() => {
-                        if r.is_err() { break; }
-                        let s = st.borrow_and_update().as_ref().map(|s| (s.at, s.state.clone()));
-                        if let Some((at, state)) = s {
-                            log.log(Record::State { t_us: micros(t0, at), state });
-                        }
-                    }
-                }
-            }
-        })
-    };
+    let log_task = spawn_link_log(&link, log.clone(), cancel.clone(), t0);
 
     let (status_tx, status_rx) = watch::channel(None::<Status>);
     let (key_tx, key_rx) = mpsc::channel::<Key>(64);
@@ -444,25 +580,7 @@ pub async fn fly_report_with_keys(
         model_sha256,
         ..FlightSummary::default()
     };
-    let setup = async {
-        link.enter_sdk(cfg.link.connect_attempts)
-            .await
-            .with_context(|| format!("no answer from the drone at {}", cfg.link.drone))?;
-        // `streamon` is idempotent: a lost reply is worth another try.
-        let mut tries = 0;
-        loop {
-            tries += 1;
-            match link.send(Command::StreamOn).await {
-                Ok(_) => break,
-                Err(e) if tries < 3 => {
-                    tracing::warn!(e = %crate::exit::causes(&e), "streamon, trying again")
-                }
-                Err(e) => return Err(e).context("streamon"),
-            }
-        }
-        link.set_in_control(true).await;
-        anyhow::Ok(())
-    };
+    let setup = connect(&link, &cfg);
     let setup_result = tokio::select! {
         r = setup => r,
         _ = cancel.cancelled() => Err(anyhow::anyhow!("cancelled during connection")),
@@ -521,42 +639,10 @@ pub async fn fly_report_with_keys(
     let _ = log_task.await;
     let vstats = worker.shutdown().unwrap_or_default();
     if let Some(r) = recorder {
-        match r.finish() {
-            Ok(o) => {
-                summary.recording = Some(format!("{} ({} frames)", o.path.display(), o.units));
-                summary.recording_drops = o.drops;
-            }
-            Err(e) => {
-                tracing::warn!(e = %crate::exit::causes(&e), "recording could not be completed")
-            }
-        }
+        finish_recording(r, &mut summary);
     }
-
-    latencies.sort_unstable();
-    summary.frames_decoded = vstats.frames;
-    summary.decode_errors = vstats.decode_errors;
-    summary.frames_damaged = vstats.damaged;
-    summary.error = result.as_ref().err().map(|e| format!("{e:#}"));
-    summary.frames_predicted = shared.predicted.load(Ordering::Relaxed);
-    let confident = shared.confident_count.load(Ordering::Relaxed);
-    summary.mean_confidence = (confident > 0)
-        .then(|| shared.confidence_micros.load(Ordering::Relaxed) as f64 / 1e6 / confident as f64);
-    summary.low_confidence_frames = shared.low_confidence.load(Ordering::Relaxed);
-    summary.predicted_fraction = if vstats.frames > 0 {
-        summary.frames_predicted as f64 / vstats.frames as f64
-    } else {
-        0.0
-    };
-    summary.latency_p50_ms = percentile(&latencies, 0.5);
-    summary.latency_p99_ms = percentile(&latencies, 0.99);
-    summary.latency_samples = latencies.len();
-    summary.link = link.counters();
-    summary.rc_sent = summary.link.session.rc_sent;
-    summary.video_socket_drops = summary.link.video_socket_drops;
-    summary.video_socket = link.video_socket();
+    fill_figures(&mut summary, &result, &shared, vstats, latencies, &link);
     summary.udp_rcvbuf_errors_before = udp_rcvbuf_errors_before;
-    summary.udp_rcvbuf_errors_after = crate::link::video_rx::kernel_udp_rcvbuf_errors();
-    summary.peak_rss_mb = peak_rss_mb();
     summary.log = writer.as_ref().map(|w| w.path().display().to_string());
     log.log(Record::Summary {
         t_us: micros(t0, now()),

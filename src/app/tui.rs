@@ -12,6 +12,7 @@ use tokio_util::sync::CancellationToken;
 use super::{Phase, Status};
 use crate::control::Mode;
 use crate::link::Link;
+use crate::time::now;
 use crate::ui::keymap::{map_key, Action as Key};
 use crate::ui::view::{
     self, FlightPhase, LinkView, LogLine, Picture, Prediction, Telemetry, VideoStats, View,
@@ -108,10 +109,6 @@ pub(crate) fn spawn(
 }
 
 /// tokio's clock, the one the link stamps state lines and frames with.
-fn now() -> Instant {
-    tokio::time::Instant::now().into_std()
-}
-
 fn ms(d: Duration) -> u32 {
     d.as_millis().min(u128::from(u32::MAX)) as u32
 }
@@ -177,7 +174,12 @@ fn build_view(inp: &UiInputs) -> View {
             });
         }
     }
-    if let Some(s) = status {
+    if let Some(Status {
+        flight: s,
+        show_help,
+        log,
+    }) = status
+    {
         v.mode = match s.mode {
             Mode::Manual => view::Mode::Manual,
             Mode::Auto => view::Mode::Auto,
@@ -185,7 +187,7 @@ fn build_view(inp: &UiInputs) -> View {
             Mode::Landing => view::Mode::Landing,
             Mode::Emergency => view::Mode::Emergency,
         };
-        v.hold_reason = s.hold.map(str::to_owned);
+        v.hold_reason = s.hold.map(|h| crate::ui::words::hold(h).to_owned());
         v.phase = match s.phase {
             Phase::Grounded => FlightPhase::Grounded,
             Phase::TakingOff => FlightPhase::TakingOff,
@@ -206,9 +208,8 @@ fn build_view(inp: &UiInputs) -> View {
             });
         v.video.latency_p50_ms = s.latency_p50_ms;
         v.emergency_armed = s.emergency_armed;
-        v.show_help = s.show_help;
-        v.log = s
-            .log
+        v.show_help = show_help;
+        v.log = log
             .into_iter()
             .map(|(level, text)| LogLine { level, text })
             .collect();

@@ -15,6 +15,7 @@
 //! `straight` (90), `random` (uniform 30..150 each frame). `collect` keeps the policy's inputs
 //! labelled with the oracle's target (DAgger).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -23,13 +24,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::stack::Stack;
-use super::views::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
 use crate::control::flight::{FlightConfig, Input, Mission};
 use crate::control::{ArbiterConfig, ControllerConfig};
 use crate::model::arch::InputGeometry;
 use crate::model::preprocess::rgb_to_tensor;
 use crate::model::{ModelError, YawModel};
 use crate::sim::{FaultSpec, Phase, Pose, SimConfig, SimDrone};
+use crate::viewset::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
 use crate::world::{render, wrap_deg, Condition, Family, World, WorldError};
 
 /// Who steers.
@@ -464,6 +465,103 @@ fn place_drone(
     drone
 }
 
+/// The running figures of one flight.
+#[derive(Default)]
+struct Tally {
+    /// Distance flown, cm.
+    dist: f64,
+    /// Sums of the heading error against the oracle and of the yaw error against the route,
+    /// over `n` steps with a visible target.
+    herr: f64,
+    yerr: f64,
+    n: usize,
+    /// Confidence sum, predictions, those >= 0.6.
+    conf_sum: f64,
+    conf_n: usize,
+    conf_hi: usize,
+    /// Steering counts of the stacks replaced after a bump.
+    overruled: u64,
+    gated: u64,
+    /// Control steps under the policy (collection takes every `collect_every`-th).
+    policy_steps: usize,
+    bump_points: Vec<[f32; 2]>,
+    first_bump_cm: Option<f64>,
+    trajectory: Vec<[f32; 2]>,
+}
+
+/// A flight's fixed settings, from its start and the evaluation's configuration.
+struct Setup {
+    sim: SimConfig,
+    start: Pose,
+    path_cm: f32,
+    /// Time limit in Auto: 2.5x the path at the commanded speed, plus 20 s.
+    limit: Duration,
+    /// Half the heading range the network's output spans, degrees.
+    scale: f32,
+    geometry: crate::model::arch::InputGeometry,
+    flight: FlightConfig,
+}
+
+impl Setup {
+    fn new(
+        world: &World,
+        cfg: &EvalConfig,
+        model: Option<&YawModel>,
+        st: Start,
+        sim_seed: u64,
+    ) -> Self {
+        let s0 = st.s0;
+        let p = world.path.point_at(s0);
+        let yaw = wrap_deg(world.path.heading_at(s0) + st.dyaw);
+        let path_cm = world.path.length() - s0;
+        let drift = st.drift_dir.to_radians();
+        let sim = SimConfig {
+            takeoff_time: Duration::from_millis(500),
+            seed: sim_seed,
+            drift_cm_s: [cfg.drift_cm_s * drift.sin(), cfg.drift_cm_s * drift.cos()],
+            faults: cfg.faults.clone(),
+            ..SimConfig::default()
+        };
+        let speed = f64::from(cfg.controller.forward.max(5));
+        let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
+        let (scale, geometry) = match model {
+            Some(m) => {
+                let c = m.contract();
+                let (lo, hi) = c.arch.heading_map().heading_range();
+                (((hi - lo) / 2.0) as f32, c.arch.input)
+            }
+            None => (60.0, cfg.geometry),
+        };
+        // The flight's own mission: take off, Auto until well past the limit (the world ends it).
+        let flight = FlightConfig {
+            controller: ControllerConfig {
+                heading_range_deg: scale,
+                ..cfg.controller
+            },
+            arbiter: cfg.arbiter,
+            rc_hz: cfg.hz,
+            mission: Some(Mission {
+                auto_for: limit + Duration::from_secs(60),
+            }),
+            steering: cfg.steering,
+        };
+        Self {
+            sim,
+            start: Pose {
+                x: p[0],
+                y: p[1],
+                z: 0.0,
+                yaw,
+            },
+            path_cm,
+            limit,
+            scale,
+            geometry,
+            flight,
+        }
+    }
+}
+
 /// One flight in `world` from `st`; collected views go to `collect`.
 fn fly_one(
     world: &Arc<World>,
@@ -473,74 +571,26 @@ fn fly_one(
     collect: &mut Option<ViewSet>,
 ) -> Result<FlightRow, EvalError> {
     let mut rng = ChaCha8Rng::seed_from_u64(st.seed);
-    let s0 = st.s0;
-    let p = world.path.point_at(s0);
-    let yaw = wrap_deg(world.path.heading_at(s0) + st.dyaw);
-    let path_cm = world.path.length() - s0;
+    let setup = Setup::new(world, cfg, model.as_ref(), st, rng.gen());
+    let (limit, scale) = (setup.limit, setup.scale);
     let t0 = Instant::now();
-    let drift = st.drift_dir.to_radians();
-    let sim_cfg = SimConfig {
-        takeoff_time: Duration::from_millis(500),
-        seed: rng.gen(),
-        drift_cm_s: [cfg.drift_cm_s * drift.sin(), cfg.drift_cm_s * drift.cos()],
-        faults: cfg.faults.clone(),
-        ..SimConfig::default()
-    };
-    let start = Pose {
-        x: p[0],
-        y: p[1],
-        z: 0.0,
-        yaw,
-    };
-    let mut drone = place_drone(world, cfg, &sim_cfg, t0, start);
+    let mut drone = place_drone(world, cfg, &setup.sim, t0, setup.start);
     let dt = Duration::from_secs_f64(1.0 / cfg.hz);
     let latency = Duration::from_secs_f64(cfg.latency_ms.max(0.0) / 1000.0);
-    // Time limit: 2.5x the path at the commanded speed, plus 20 s.
-    let speed = f64::from(cfg.controller.forward.max(5));
-    let limit = Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
-    let (scale, geometry) = match model.as_ref() {
-        Some(m) => {
-            let c = m.contract();
-            let (lo, hi) = c.arch.heading_map().heading_range();
-            (((hi - lo) / 2.0) as f32, c.arch.input)
-        }
-        None => (60.0, cfg.geometry),
-    };
-    // The flight's own mission: take off, Auto until well past the limit (the world ends it).
-    let flight_cfg = FlightConfig {
-        controller: ControllerConfig {
-            heading_range_deg: scale,
-            ..cfg.controller
-        },
-        arbiter: cfg.arbiter,
-        rc_hz: cfg.hz,
-        mission: Some(Mission {
-            auto_for: limit + Duration::from_secs(60),
-        }),
-        steering: cfg.steering,
-    };
     let mut steer = steer_for(&cfg.policy, model, rng);
-    let mut stack = Stack::new(flight_cfg, t0);
+    let mut stack = Stack::new(setup.flight, t0);
     stack.flush(&mut drone, t0);
     let mut t = t0;
     let mut airborne_since = None;
     let mut auto_since: Option<Instant> = None;
-    let (mut dist, mut herr, mut yerr, mut n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
-    let mut traj = Vec::new();
-    let mut last = [p[0], p[1]];
+    let mut tally = Tally::default();
+    let mut last = [setup.start.x, setup.start.y];
     let mut step = 0u64;
-    // Frames on their way from the camera to the flight: (arrival, seq, heading).
-    let mut pipe: std::collections::VecDeque<(Instant, u64, f32, Option<f32>)> =
-        std::collections::VecDeque::new();
+    // Frames on their way from the camera to the flight: (arrival, seq, heading, confidence).
+    let mut pipe: VecDeque<(Instant, u64, f32, Option<f32>)> = VecDeque::new();
     let mut seq = 0u64;
     let mut video_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0x51DE0);
     let mut mix_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0xDA66E5);
-    let mut policy_steps = 0usize;
-    let mut bump_points = Vec::new();
-    let mut first_bump_cm: Option<f64> = None;
-    // Confidence sum, predictions, those >= 0.6; steering counts of stacks replaced after a bump.
-    let (mut conf_sum, mut conf_n, mut conf_hi) = (0.0f64, 0usize, 0usize);
-    let (mut overruled, mut gated) = (0u64, 0u64);
     let outcome = loop {
         t += dt;
         step += 1;
@@ -548,14 +598,14 @@ fn fly_one(
         stack.receive(&mut drone, t);
         let snap = drone.snapshot();
         let pose = snap.pose;
-        dist += f64::from(((pose.x - last[0]).powi(2) + (pose.y - last[1]).powi(2)).sqrt());
+        tally.dist += f64::from(((pose.x - last[0]).powi(2) + (pose.y - last[1]).powi(2)).sqrt());
         last = [pose.x, pose.y];
         if cfg.keep_trajectories && step.is_multiple_of(5) {
-            traj.push(last);
+            tally.trajectory.push(last);
         }
         if snap.collisions > 0 {
-            bump_points.push(last);
-            first_bump_cm.get_or_insert(dist);
+            tally.bump_points.push(last);
+            tally.first_bump_cm.get_or_insert(tally.dist);
             let out_of_time = auto_since.is_some_and(|a| t.saturating_duration_since(a) > limit);
             if !cfg.continue_after_bump || out_of_time {
                 break Outcome::Collision;
@@ -570,10 +620,11 @@ fn fly_one(
                 z: 0.0,
                 yaw: world.path.heading_at(s),
             };
-            drone = place_drone(world, cfg, &sim_cfg, t, pose);
+            drone = place_drone(world, cfg, &setup.sim, t, pose);
             let st = stack.flight().status(0);
-            (overruled, gated) = (overruled + st.overruled, gated + st.gated);
-            stack = Stack::new(flight_cfg, t);
+            tally.overruled += st.overruled;
+            tally.gated += st.gated;
+            stack = Stack::new(setup.flight, t);
             stack.flush(&mut drone, t);
             pipe.clear();
             airborne_since = None;
@@ -591,10 +642,8 @@ fn fly_one(
         if auto {
             auto_since.get_or_insert(t);
         }
-        if let Some(a) = auto_since {
-            if t.saturating_duration_since(a) > limit {
-                break Outcome::Timeout;
-            }
+        if auto_since.is_some_and(|a| t.saturating_duration_since(a) > limit) {
+            break Outcome::Timeout;
         }
         if !flying && (airborne_since.is_some() || stack.ending().is_some()) {
             break Outcome::Landed;
@@ -604,100 +653,160 @@ fn fly_one(
         let lost = cfg.faults.video_loss > 0.0 && video_rng.gen_bool(cfg.faults.video_loss);
         if !cfg.faults.video_stalled(ft) && !lost {
             seq += 1;
-            let mut heading = 90.0;
-            let mut confidence = None;
-            if auto && flying {
-                let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, scale);
-                let needs_picture = steer.needs_picture() || collect.is_some();
-                let rgb = needs_picture
-                    .then(|| render::input_view(world, &super::camera(pose), &geometry, 2));
-                (heading, confidence) = steer.heading(oracle, rgb.as_deref())?;
-                if let Some(c) = confidence {
-                    conf_sum += f64::from(c);
-                    conf_n += 1;
-                    conf_hi += usize::from(c >= 0.6);
-                }
-                // DAgger's mixture: the network flies this step with probability β (its
-                // share), the oracle otherwise; the heading error is the network's either way.
-                let measured = heading;
-                if cfg.network_share < 1.0 && !mix_rng.gen_bool(cfg.network_share.clamp(0.0, 1.0)) {
-                    if let Some(o) = oracle {
-                        heading = o;
-                        confidence = None;
-                    }
-                }
-                if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
-                    if policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
-                        set.push(
-                            ViewRecord {
-                                world: world.seed,
-                                x: pose.x,
-                                y: pose.y,
-                                yaw: pose.yaw,
-                                bearing_deg: 90.0 - o,
-                            },
-                            rgb,
-                        )?;
-                    }
-                }
-                policy_steps += 1;
-                if let Some(o) = oracle {
-                    herr += f64::from((measured - o).abs());
-                    if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
-                        yerr += f64::from(wrap_deg(pose.yaw - b).abs());
-                    }
-                    n += 1;
-                }
-            }
+            let (heading, confidence) = if auto && flying {
+                let mut frame = Frame {
+                    world,
+                    cfg,
+                    setup: &setup,
+                    tally: &mut tally,
+                };
+                frame.steer(pose, steer.as_mut(), collect, &mut mix_rng)?
+            } else {
+                (90.0, None)
+            };
             pipe.push_back((t + latency, seq, heading, confidence));
         }
-        while let Some(&(at, seq, heading, confidence)) = pipe.front() {
-            if at > t {
-                break;
-            }
-            pipe.pop_front();
-            let arrival_us = at.saturating_duration_since(t0).as_micros() as u64;
-            stack.feed(t, Input::Frame { seq, arrival_us });
-            stack.feed(
-                t,
-                Input::Prediction {
-                    seq,
-                    arrival_us,
-                    y: (heading - 90.0) / scale,
-                    degrees: heading,
-                    confidence,
-                },
-            );
-        }
+        deliver(&mut pipe, &mut stack, (t0, t), scale);
         stack.tick(t);
         stack.flush(&mut drone, t);
         if t.saturating_duration_since(t0) > limit + Duration::from_secs(30) {
             break Outcome::Timeout;
         }
     };
-    traj.push(last);
-    let st = stack.flight().status(0);
-    let share = |k: f64| (conf_n > 0).then(|| k / conf_n as f64);
+    tally.trajectory.push(last);
+    let status = stack.flight().status(0);
+    tally.overruled += status.overruled;
+    tally.gated += status.gated;
     let secs = airborne_since.map_or(0.0, |a| t.saturating_duration_since(a).as_secs_f64());
-    Ok(FlightRow {
-        world: world.seed,
-        start_s_cm: s0,
-        path_cm,
-        outcome,
-        crash_place: bump_points.first().map(|b| crash_place(world, b[0], b[1])),
-        mean_confidence: share(conf_sum),
-        confident_share: share(conf_hi as f64),
-        overruled: overruled + st.overruled,
-        gated: gated + st.gated,
-        bumps: bump_points.len(),
-        collision_free_cm: first_bump_cm.unwrap_or(dist),
-        bump_points,
-        seconds: secs,
-        distance_cm: dist,
-        heading_mae_deg: if n > 0 { herr / n as f64 } else { 0.0 },
-        yaw_vs_path_mae_deg: if n > 0 { yerr / n as f64 } else { 0.0 },
-        trajectory: traj,
-    })
+    Ok(tally.row(world, (st.s0, setup.path_cm), outcome, secs))
+}
+
+/// One camera frame while the flight is in Auto.
+struct Frame<'a> {
+    world: &'a World,
+    cfg: &'a EvalConfig,
+    setup: &'a Setup,
+    tally: &'a mut Tally,
+}
+
+impl Frame<'_> {
+    /// The heading and confidence flown for this frame (under DAgger the oracle's instead with
+    /// probability 1 - β), the picture collected and the heading errors tallied.
+    fn steer(
+        &mut self,
+        pose: Pose,
+        steer: &mut dyn Steer,
+        collect: &mut Option<ViewSet>,
+        mix_rng: &mut ChaCha8Rng,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        let (world, cfg, tally) = (self.world, self.cfg, &mut *self.tally);
+        let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, self.setup.scale);
+        let needs_picture = steer.needs_picture() || collect.is_some();
+        let rgb = needs_picture
+            .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2));
+        let (mut heading, mut confidence) = steer.heading(oracle, rgb.as_deref())?;
+        if let Some(c) = confidence {
+            tally.conf_sum += f64::from(c);
+            tally.conf_n += 1;
+            tally.conf_hi += usize::from(c >= 0.6);
+        }
+        // DAgger's mixture: the network flies this step with probability β (its share), the
+        // oracle otherwise; the heading error is the network's either way.
+        let measured = heading;
+        if cfg.network_share < 1.0 && !mix_rng.gen_bool(cfg.network_share.clamp(0.0, 1.0)) {
+            if let Some(o) = oracle {
+                heading = o;
+                confidence = None;
+            }
+        }
+        if let (Some(set), Some(rgb), Some(o)) = (collect.as_mut(), rgb.as_ref(), oracle) {
+            if tally.policy_steps.is_multiple_of(cfg.collect_every.max(1)) {
+                set.push(
+                    ViewRecord {
+                        world: world.seed,
+                        x: pose.x,
+                        y: pose.y,
+                        yaw: pose.yaw,
+                        bearing_deg: 90.0 - o,
+                    },
+                    rgb,
+                )?;
+            }
+        }
+        tally.policy_steps += 1;
+        if let Some(o) = oracle {
+            tally.herr += f64::from((measured - o).abs());
+            if let Some(b) = world.oracle_bearing(pose.x, pose.y, cfg.lookahead_cm) {
+                tally.yerr += f64::from(wrap_deg(pose.yaw - b).abs());
+            }
+            tally.n += 1;
+        }
+        Ok((heading, confidence))
+    }
+}
+
+/// Feeds the flight every frame and prediction whose arrival time (`t0`-based) has come by `t`.
+fn deliver(
+    pipe: &mut VecDeque<(Instant, u64, f32, Option<f32>)>,
+    stack: &mut Stack,
+    (t0, t): (Instant, Instant),
+    scale: f32,
+) {
+    while let Some(&(at, seq, heading, confidence)) = pipe.front() {
+        if at > t {
+            break;
+        }
+        pipe.pop_front();
+        let arrival_us = at.saturating_duration_since(t0).as_micros() as u64;
+        stack.feed(t, Input::Frame { seq, arrival_us });
+        stack.feed(
+            t,
+            Input::Prediction {
+                seq,
+                arrival_us,
+                y: (heading - 90.0) / scale,
+                degrees: heading,
+                confidence,
+            },
+        );
+    }
+}
+
+impl Tally {
+    /// The flight's row: from `s0_cm` along a route of `path_cm` cm to `outcome`, airborne for
+    /// `seconds`.
+    fn row(
+        self,
+        world: &World,
+        (s0_cm, path_cm): (f32, f32),
+        outcome: Outcome,
+        seconds: f64,
+    ) -> FlightRow {
+        let share = |k: f64| (self.conf_n > 0).then(|| k / self.conf_n as f64);
+        let per_step = |sum: f64| if self.n > 0 { sum / self.n as f64 } else { 0.0 };
+        FlightRow {
+            world: world.seed,
+            start_s_cm: s0_cm,
+            path_cm,
+            outcome,
+            crash_place: self
+                .bump_points
+                .first()
+                .map(|b| crash_place(world, b[0], b[1])),
+            mean_confidence: share(self.conf_sum),
+            confident_share: share(self.conf_hi as f64),
+            overruled: self.overruled,
+            gated: self.gated,
+            bumps: self.bump_points.len(),
+            collision_free_cm: self.first_bump_cm.unwrap_or(self.dist),
+            bump_points: self.bump_points,
+            seconds,
+            distance_cm: self.dist,
+            heading_mae_deg: per_step(self.herr),
+            yaw_vs_path_mae_deg: per_step(self.yerr),
+            trajectory: self.trajectory,
+        }
+    }
 }
 
 type WorkerOut = (Vec<(usize, FlightRow)>, Option<ViewSet>);

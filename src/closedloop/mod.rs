@@ -1,17 +1,16 @@
-//! Worlds meet the drone: the one module that imports both the simulator and the flight's control
-//! code. [`source`] streams a world's rendered front camera as the simulator's H.264 video;
-//! [`eval`] flies complete headless flights faster than real time (pure in-process loop:
-//! `SimDrone` kinematics in virtual time, render, preprocess, policy, the same `Controller` and
-//! `Arbiter` as `fly`); [`record`] writes equirect recordings along recovery paths with a dataset
-//! manifest, and top-down map and trajectory plots; [`views`] writes and reads view sets at the
-//! flight camera's geometry with visible-target labels (recorded along routes or collected in
-//! closed loop).
+//! Worlds meet the drone: the one module that imports both the simulator and the flight core.
+//! [`source`] streams a world's rendered front camera as the simulator's H.264 video; [`stack`]
+//! is the flight core without sockets: the same `control::flight::Flight` and command `Session`
+//! as `fly`, wired to a `SimDrone` in virtual time; [`eval`] (`sim-eval`) flies complete
+//! headless flights on it faster than real time (render, preprocess, a policy behind the
+//! `Steer` trait, latency and drift) and can collect the pictures it saw as view sets
+//! ([`crate::viewset`]); [`record`] writes equirect recordings along recovery paths with a
+//! dataset manifest, and top-down map and trajectory plots.
 
 pub mod eval;
 pub mod record;
 pub mod source;
 pub mod stack;
-pub mod views;
 
 use std::sync::Arc;
 

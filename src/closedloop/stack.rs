@@ -9,8 +9,10 @@ use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::time::Instant;
 
+use crate::time::{Clock, Micros};
+
 use crate::control::flight::{Flight, FlightConfig, Input, Output};
-use crate::control::Action;
+use crate::control::{Action, Ending, Note};
 use crate::sim::drone::Output as DroneOutput;
 use crate::sim::SimDrone;
 use crate::tello::command::Command;
@@ -33,10 +35,12 @@ enum Pending {
 pub struct Stack {
     flight: Flight,
     session: Session,
-    t0: Instant,
+    /// The flight's and the session's time line; its epoch is the stack's start.
+    clock: Clock,
     pending: HashMap<Tag, Pending>,
     out: Vec<Output>,
-    ending: Option<(String, Option<String>)>,
+    ending: Option<Ending>,
+    notes: Vec<Note>,
 }
 
 /// `command` at the start is tried this often before the flight gives up (as `fly`'s default
@@ -55,16 +59,17 @@ impl Stack {
         let mut session = Session::new(SessionConfig::default());
         session.set_in_control(true);
         let mut pending = HashMap::new();
-        if let Ok(tag) = session.submit(t0, Command::Command) {
+        if let Ok(tag) = session.submit(Micros::ZERO, Command::Command) {
             pending.insert(tag, Pending::Sdk(1));
         }
         Stack {
-            flight: Flight::new(cfg, t0),
+            flight: Flight::new(cfg),
             session,
-            t0,
+            clock: Clock::at(t0),
             pending,
             out: Vec::new(),
             ending: None,
+            notes: Vec::new(),
         }
     }
 
@@ -74,12 +79,21 @@ impl Stack {
     }
 
     /// How the flight ended, once it did.
-    pub fn ending(&self) -> Option<&(String, Option<String>)> {
-        self.ending.as_ref()
+    pub fn ending(&self) -> Option<Ending> {
+        self.ending
+    }
+
+    /// The flight's notes so far.
+    pub fn notes(&self) -> &[Note] {
+        &self.notes
     }
 
     fn us(&self, t: Instant) -> u64 {
-        t.saturating_duration_since(self.t0).as_micros() as u64
+        self.at(t).as_micros()
+    }
+
+    fn at(&self, t: Instant) -> Micros {
+        self.clock.micros(t)
     }
 
     /// Feeds one input at `t` and carries out the flight's answer (and the answers to
@@ -93,12 +107,12 @@ impl Stack {
             self.flight.step(now, input, &mut out);
             for o in &out {
                 match o {
-                    Output::Rc { rc, .. } => self.session.rc(t, *rc),
+                    Output::Rc { rc, .. } => self.session.rc(self.at(t), *rc),
                     // Sent ahead of everything, never answered (as `Link::emergency`).
                     Output::Send {
                         action: Action::Emergency,
                     } => {
-                        self.session.emergency(t);
+                        self.session.emergency(self.at(t));
                         inputs.push_back(Input::Done {
                             action: Action::Emergency,
                             error: None,
@@ -110,7 +124,7 @@ impl Stack {
                         } else {
                             Command::Land
                         };
-                        match self.session.submit(t, c) {
+                        match self.session.submit(self.at(t), c) {
                             Ok(tag) => {
                                 self.pending.insert(tag, Pending::Action(*action));
                             }
@@ -120,7 +134,7 @@ impl Stack {
                             }),
                         }
                     }
-                    Output::Reconnect => match self.session.submit(t, Command::Command) {
+                    Output::Reconnect => match self.session.submit(self.at(t), Command::Command) {
                         Ok(tag) => {
                             self.pending.insert(tag, Pending::Reconnect);
                         }
@@ -128,10 +142,9 @@ impl Stack {
                             error: Some(e.to_string()),
                         }),
                     },
-                    Output::End { ended_by, failure } => {
-                        self.ending = Some((ended_by.clone(), failure.clone()));
-                    }
-                    Output::Note { .. } | Output::Request { .. } => {}
+                    Output::End { ending } => self.ending = Some(*ending),
+                    Output::Note { note } => self.notes.push(note.clone()),
+                    Output::Request { .. } => {}
                 }
             }
             self.out = out;
@@ -143,7 +156,9 @@ impl Stack {
     pub fn receive(&mut self, drone: &mut SimDrone, t: Instant) {
         while let Some(o) = drone.poll_output(t) {
             match o {
-                DroneOutput::Reply { text, .. } => self.session.handle_datagram(t, text.as_bytes()),
+                DroneOutput::Reply { text, .. } => {
+                    self.session.handle_datagram(self.at(t), text.as_bytes())
+                }
                 DroneOutput::State { line, .. } => {
                     if let Some(s) = State::parse(line.as_bytes()) {
                         let at_us = self.us(t);
@@ -161,8 +176,8 @@ impl Stack {
                 DroneOutput::VideoOn { .. } | DroneOutput::VideoOff => {}
             }
         }
-        if self.session.poll_timeout().is_some_and(|d| d <= t) {
-            self.session.handle_timeout(t);
+        if self.session.poll_timeout().is_some_and(|d| d <= self.at(t)) {
+            self.session.handle_timeout(self.at(t));
         }
         while let Some(ev) = self.session.poll_event() {
             let (tag, error) = match ev {
@@ -179,14 +194,11 @@ impl Stack {
                 Some(Pending::Sdk(n)) => match error {
                     None => {}
                     Some(_) if n < SDK_ATTEMPTS => {
-                        if let Ok(tag) = self.session.submit(t, Command::Command) {
+                        if let Ok(tag) = self.session.submit(self.at(t), Command::Command) {
                             self.pending.insert(tag, Pending::Sdk(n + 1));
                         }
                     }
-                    Some(e) => {
-                        let why = format!("no answer from the drone ({n} x `command`: {e})");
-                        self.ending = Some(("setup failed".into(), Some(why)));
-                    }
+                    Some(_) => self.ending = Some(Ending::NoAnswer { attempts: n }),
                 },
                 None => {}
             }
@@ -202,7 +214,7 @@ impl Stack {
 
     /// What the session has to send by `t`, to the drone.
     pub fn flush(&mut self, drone: &mut SimDrone, t: Instant) {
-        while let Some(bytes) = self.session.poll_transmit(t) {
+        while let Some(bytes) = self.session.poll_transmit(self.at(t)) {
             drone.handle(t, CLIENT, &bytes);
         }
     }
@@ -213,8 +225,8 @@ mod tests {
     use super::*;
     use crate::control::flight::Phase as FlightPhase;
     use crate::control::{ArbiterConfig, ControllerConfig, HoldReason, Mode};
+    use crate::control::{Operator, Stick};
     use crate::sim::{FaultSpec, Phase, SimConfig};
-    use crate::ui::keymap::{Action as Key, Stick};
     use std::time::Duration;
 
     /// A whole flight in virtual time against the simulated drone, through the command session:
@@ -241,11 +253,11 @@ mod tests {
         let mut stack = Stack::new(cfg, t0);
         stack.flush(&mut drone, t0);
         let keys = [
-            (500, Key::Takeoff),
-            (1_500, Key::ToggleAuto),
-            (2_000, Key::Manual(Stick::YawLeft)),
-            (2_600, Key::ToggleAuto),
-            (7_000, Key::Land),
+            (500, Operator::Takeoff),
+            (1_500, Operator::ToggleAuto),
+            (2_000, Operator::Manual(Stick::YawLeft)),
+            (2_600, Operator::ToggleAuto),
+            (7_000, Operator::Land),
         ];
         let mut seen = Vec::new();
         let mut yaw_rc = Vec::new();
@@ -254,9 +266,9 @@ mod tests {
             let t = t0 + Duration::from_millis(ms);
             drone.step(t);
             stack.receive(&mut drone, t);
-            for (at, key) in keys {
+            for (at, op) in keys {
                 if at == ms {
-                    stack.feed(t, Input::Key { key });
+                    stack.feed(t, Input::Operator { op });
                 }
             }
             if ms.is_multiple_of(30) {
@@ -296,7 +308,7 @@ mod tests {
         // Takeoff at ~0.5 s starts the fault clock: state lines stop from ~3.5 s to ~5.5 s.
         let lost: Vec<_> = seen
             .iter()
-            .filter(|s| s.2 == Some(HoldReason::LinkLost.text()))
+            .filter(|s| s.2 == Some(HoldReason::LinkLost))
             .collect();
         assert!(!lost.is_empty());
         assert!(
@@ -315,15 +327,14 @@ mod tests {
         );
         assert_eq!(drone.snapshot().phase, Phase::Ground);
         assert_eq!(stack.flight().phase(), FlightPhase::Grounded);
-        let log: Vec<String> = stack
-            .flight()
-            .status(9_000_000)
-            .log
-            .into_iter()
-            .map(|(_, t)| t)
-            .collect();
-        for want in ["override", "LINK LOST", "link back", "Auto resumed"] {
-            assert!(log.iter().any(|l| l.contains(want)), "{want}: {log:?}");
+        let notes = stack.notes();
+        for want in [
+            Note::Override,
+            Note::LinkLost,
+            Note::LinkBack,
+            Note::AutoResumed,
+        ] {
+            assert!(notes.contains(&want), "{want:?}: {notes:?}");
         }
     }
 }

@@ -36,15 +36,15 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 }
             });
             if geometry == "flight" {
-                use crate::closedloop::views;
+                use crate::viewset;
                 let input = match &arch {
                     Some(a) => crate::model::arch::Arch::from_name_or_file(a)?.input,
                     None => default_geometry()?,
                 };
                 let t0 = std::time::Instant::now();
                 let bar = progress_bar(0, "route cm", false);
-                let set = views::record_views_with_progress(
-                    &views::ViewRecordConfig {
+                let set = viewset::record_views_with_progress(
+                    &viewset::ViewRecordConfig {
                         seed,
                         family,
                         condition,
@@ -52,7 +52,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                         split,
                         per_station,
                         geometry: input,
-                        ..views::ViewRecordConfig::default()
+                        ..viewset::ViewRecordConfig::default()
                     },
                     &|done, total| {
                         bar.set_length(total);
@@ -61,7 +61,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 );
                 bar.finish_and_clear();
                 let set = set?;
-                let dir = out.join(views::set_dir_name(family.resolve(seed), seed));
+                let dir = out.join(viewset::set_dir_name(family.resolve(seed), seed));
                 set.save(&dir)?;
                 println!(
                     "{}: {} views at {} ({} / {}, {} {}), {:.1} s",
@@ -367,7 +367,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
             eprintln!(
                 "training {} seed {seed}: {}",
                 arch.summary(),
-                recipe.describe_for(crate::closedloop::views::has_view_sets(&cfg.data))
+                recipe.describe_for(crate::viewset::has_view_sets(&cfg.data))
             );
             // In a terminal: a bar over the epochs, the step line as its message, each finished
             // epoch and note above it. Otherwise (a log file, CI): the lines as they come.

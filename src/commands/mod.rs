@@ -23,8 +23,9 @@ macro_rules! usage {
 mod flight;
 mod full_stack;
 mod learning;
-mod network;
+mod model;
 mod plots;
+mod recordings;
 
 /// The network a command trains or measures: `--arch NAME|FILE.json`, or the paper's
 /// `--variant V` (the preset trailnet-V); with neither, `fallback()`.
@@ -75,8 +76,9 @@ pub fn steering(
 
 pub use flight::*;
 pub use learning::*;
-pub use network::*;
+pub use model::*;
 pub use plots::plot;
+pub use recordings::*;
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()

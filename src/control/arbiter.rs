@@ -15,7 +15,9 @@
 //! Whatever the mode, the caller sends the returned `rc` at a fixed rate, which also keeps the
 //! drone from its own 15 s auto-land.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::time::Micros;
 
 use serde::{Deserialize, Serialize};
 
@@ -45,17 +47,6 @@ pub enum HoldReason {
     NoVideo,
     /// The newest prediction is too old.
     StalePrediction,
-}
-
-impl HoldReason {
-    /// Text for the UI.
-    pub fn text(self) -> &'static str {
-        match self {
-            HoldReason::LinkLost => "link lost",
-            HoldReason::NoVideo => "no video",
-            HoldReason::StalePrediction => "stale prediction",
-        }
-    }
 }
 
 /// One-off actions the caller must carry out.
@@ -132,13 +123,13 @@ pub struct Inputs {
     /// Battery % from the newest state line.
     pub battery: Option<i32>,
     /// When the newest state line arrived.
-    pub last_state: Option<Instant>,
+    pub last_state: Option<Micros>,
     /// When the newest decoded frame's last datagram arrived.
-    pub last_frame: Option<Instant>,
+    pub last_frame: Option<Micros>,
     /// The controller's `rc` for the newest prediction, and that prediction's frame arrival.
-    pub auto_rc: Option<(Rc, Instant)>,
+    pub auto_rc: Option<(Rc, Micros)>,
     /// When the drone took off.
-    pub airborne_since: Option<Instant>,
+    pub airborne_since: Option<Micros>,
 }
 
 /// The arbiter's verdict for one tick.
@@ -152,14 +143,12 @@ pub struct Decision {
     pub hold: Option<HoldReason>,
     /// A one-off action to carry out now.
     pub action: Option<Action>,
-    /// Why that action (e.g. "battery 9 % < 10 %").
-    pub why: Option<&'static str>,
-    /// The safety landing's cause, typed ([`Decision::why`] is its text).
+    /// Why that action (a safety landing's cause).
     pub cause: Option<LandCause>,
 }
 
 /// Why the arbiter lands on its own.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LandCause {
     /// Battery below `land_battery`.
@@ -172,20 +161,8 @@ pub enum LandCause {
     NoVideo,
 }
 
-impl LandCause {
-    /// What the log and the summary say.
-    pub fn text(self) -> &'static str {
-        match self {
-            LandCause::BatteryLow => "battery below the landing threshold",
-            LandCause::MaxFlightTime => "maximum flight time reached",
-            LandCause::LinkLost => "link lost for too long",
-            LandCause::NoVideo => "no video for too long in Auto",
-        }
-    }
-}
-
 /// Why a request was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
 pub enum Refusal {
     /// Battery too low.
     #[error("battery {0} % is below the takeoff minimum")]
@@ -211,9 +188,9 @@ pub struct Arbiter {
     auto: bool,
     landing: bool,
     emergency: bool,
-    sticks: Option<(Rc, Instant)>,
-    link_lost_since: Option<Instant>,
-    no_video_since: Option<Instant>,
+    sticks: Option<(Rc, Micros)>,
+    link_lost_since: Option<Micros>,
+    no_video_since: Option<Micros>,
 }
 
 impl Arbiter {
@@ -236,7 +213,6 @@ impl Arbiter {
         self.sticks = None;
         d.mode = Mode::Landing;
         d.action = Some(Action::Land);
-        d.why = Some(cause.text());
         d.cause = Some(cause);
     }
 
@@ -253,7 +229,7 @@ impl Arbiter {
     /// An operator request. Returns the action to carry out at once, if any.
     pub fn request(
         &mut self,
-        now: Instant,
+        now: Micros,
         req: Request,
         inp: &Inputs,
     ) -> Result<Option<Action>, Refusal> {
@@ -308,14 +284,13 @@ impl Arbiter {
     }
 
     /// One control tick: the `rc` to send now and the mode.
-    pub fn tick(&mut self, now: Instant, inp: &Inputs) -> Decision {
-        let age = |t: Option<Instant>| t.map(|t| now.saturating_duration_since(t));
+    pub fn tick(&mut self, now: Micros, inp: &Inputs) -> Decision {
+        let age = |t: Option<Micros>| t.map(|t| now.saturating_duration_since(t));
         let mut d = Decision {
             rc: Rc::HOVER,
             mode: Mode::Manual,
             hold: None,
             action: None,
-            why: None,
             cause: None,
         };
         if self.emergency {
@@ -431,7 +406,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn flying(now: Instant) -> Inputs {
+    fn flying(now: Micros) -> Inputs {
         Inputs {
             airborne: true,
             battery: Some(80),
@@ -444,7 +419,7 @@ mod tests {
 
     #[test]
     fn auto_follows_fresh_predictions_and_holds_on_stale() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let inp = flying(t0);
         a.request(t0, Request::ToggleAuto, &inp).unwrap();
@@ -466,7 +441,7 @@ mod tests {
 
     #[test]
     fn no_video_and_link_loss_hover() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let mut inp = flying(t0);
         a.request(t0, Request::ToggleAuto, &inp).unwrap();
@@ -486,7 +461,7 @@ mod tests {
 
     #[test]
     fn manual_key_overrides_auto_at_once_and_auto_does_not_resume_by_itself() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let inp = flying(t0);
         a.request(t0, Request::ToggleAuto, &inp).unwrap();
@@ -507,7 +482,7 @@ mod tests {
 
     #[test]
     fn land_and_emergency_win() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let inp = flying(t0);
         a.request(t0, Request::ToggleAuto, &inp).unwrap();
@@ -531,7 +506,7 @@ mod tests {
 
     #[test]
     fn battery_rules() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let mut ground = flying(t0);
         ground.airborne = false;
@@ -550,12 +525,12 @@ mod tests {
         let d = a.tick(t0, &low);
         assert_eq!((d.action, d.mode), (Some(Action::Land), Mode::Landing));
         assert_eq!(d.cause, Some(LandCause::BatteryLow));
-        assert_eq!(d.why, Some(LandCause::BatteryLow.text()));
+        assert_eq!(d.cause, Some(LandCause::BatteryLow));
     }
 
     #[test]
     fn long_link_loss_and_long_video_loss_land() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig::default());
         let mut inp = flying(t0);
         a.request(t0, Request::ToggleAuto, &inp).unwrap();
@@ -597,7 +572,7 @@ mod tests {
                 assert_eq!((d.rc, d.hold), (Rc::HOVER, Some(HoldReason::NoVideo)));
             }
         }
-        let waited = t.duration_since(t0);
+        let waited = t.saturating_duration_since(t0);
         assert!(
             (Duration::from_millis(10_200)..Duration::from_millis(10_500)).contains(&waited),
             "{waited:?}"
@@ -606,7 +581,7 @@ mod tests {
 
     #[test]
     fn max_flight_time_lands() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut a = Arbiter::new(ArbiterConfig {
             max_flight: Some(Duration::from_secs(60)),
             ..ArbiterConfig::default()
@@ -629,7 +604,7 @@ mod tests {
         #[test]
         fn stale_input_always_hovers(pred_age_ms in 301u64..5000, frame_age_ms in 0u64..5000,
                                      rc in rc_strategy(), bat in 11i32..100) {
-            let t0 = Instant::now();
+            let t0 = Micros::ZERO;
             let now = t0 + Duration::from_secs(10);
             let mut a = Arbiter::new(ArbiterConfig::default());
             let mut inp = flying(now);
@@ -645,7 +620,7 @@ mod tests {
         /// A manual key always wins over Auto, whatever the prediction.
         #[test]
         fn override_always_wins(keys in rc_strategy(), auto in rc_strategy(), ms in 0u64..500) {
-            let t0 = Instant::now();
+            let t0 = Micros::ZERO;
             let mut a = Arbiter::new(ArbiterConfig::default());
             let mut inp = flying(t0);
             a.request(t0, Request::ToggleAuto, &inp).unwrap();

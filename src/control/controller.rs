@@ -11,7 +11,7 @@
 //!
 //! Forward speed is constant (`forward`), lateral and vertical are 0, as in the paper's test.
 
-use std::time::Instant;
+use crate::time::Micros;
 
 use serde::{Deserialize, Serialize};
 
@@ -116,7 +116,7 @@ pub struct Controller {
     cfg: ControllerConfig,
     smoothed: Option<f32>,
     out: f32,
-    last: Option<Instant>,
+    last: Option<Micros>,
 }
 
 impl Controller {
@@ -148,7 +148,7 @@ impl Controller {
     }
 
     /// One prediction (heading in degrees, its frame's time) -> `rc` and the terms.
-    pub fn update(&mut self, heading_deg: f32, frame_time: Instant) -> (Rc, ControlTerms) {
+    pub fn update(&mut self, heading_deg: f32, frame_time: Micros) -> (Rc, ControlTerms) {
         let t = if heading_deg.is_finite() {
             let r = self.cfg.heading_range_deg.clamp(0.0, 180.0);
             heading_deg.clamp(90.0 - r, 90.0 + r)
@@ -198,7 +198,7 @@ mod tests {
     use std::time::Duration;
 
     fn run(c: &mut Controller, t: f32, frames: u32) -> Rc {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut rc = Rc::HOVER;
         for i in 0..frames {
             rc = c.update(t, t0 + Duration::from_millis(33 * u64::from(i))).0;
@@ -273,7 +273,7 @@ mod tests {
             smoothing: 1.0,
             ..ControllerConfig::default()
         });
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let (rc, _) = c.update(30.0, t0);
         assert!(rc.d.get() <= 10, "first frame moves at most 300/s * 33 ms");
         let (rc, _) = c.update(30.0, t0 + Duration::from_millis(100));
@@ -286,7 +286,7 @@ mod tests {
                                   gain in 0.0f32..10.0, fwd in -100i8..=100, max_yaw in 0i8..=100) {
             let cfg = ControllerConfig { gain, forward: fwd, max_yaw, ..ControllerConfig::default() };
             let mut c = Controller::new(cfg);
-            let t0 = Instant::now();
+            let t0 = Micros::ZERO;
             for (i, h) in heads.iter().enumerate() {
                 let (rc, terms) = c.update(*h, t0 + Duration::from_millis(33 * i as u64));
                 for v in rc.values() {

@@ -5,19 +5,20 @@
 //! [`Output`]s it answers with. The same inputs give the same outputs, which is what lets
 //! `replay` re-run a flight from its log and a test run a whole flight under paused time.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::time::Micros;
 
 use serde::{Deserialize, Serialize};
 
 use super::arbiter::LandCause;
 use super::commit::{gate, CommitConfig, TurnCommit};
+use super::vocabulary::{Ending, Note, Operator};
 use super::{
     Action, Arbiter, ArbiterConfig, ControlTerms, Controller, ControllerConfig, HoldReason, Inputs,
     Mode, Request,
 };
 use crate::tello::Rc;
-use crate::ui::keymap::Action as Key;
-use crate::ui::view::LogLevel;
 
 /// Time-of-flight height at or below which the drone sits on the ground, cm.
 pub const GROUND_TOF_CM: i32 = 15;
@@ -43,8 +44,6 @@ pub const MAX_LAND_ATTEMPTS: u32 = 5;
 pub const MAX_TAKEOFF_ATTEMPTS: u32 = 3;
 /// Manual stick speed at the start, percent.
 pub const MANUAL_SPEED: i8 = 40;
-/// Lines the log pane keeps.
-const LOG_LINES: usize = 100;
 
 /// A scripted flight for tests and automation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -123,7 +122,7 @@ pub struct FlightStatus {
     /// The arbiter's mode.
     pub mode: Mode,
     /// Why it hovers.
-    pub hold: Option<&'static str>,
+    pub hold: Option<HoldReason>,
     /// The phase.
     pub phase: Phase,
     /// The last rc decided.
@@ -138,10 +137,6 @@ pub struct FlightStatus {
     pub latency_p50_ms: Option<f32>,
     /// The first `!` was pressed and a second cuts the motors.
     pub emergency_armed: bool,
-    /// The help overlay is shown.
-    pub show_help: bool,
-    /// The log pane's lines, oldest first.
-    pub log: Vec<(LogLevel, String)>,
     /// Predictions the confidence gate held the forward speed for.
     pub gated: u64,
     /// Predictions turn commitment overruled.
@@ -152,8 +147,6 @@ pub struct FlightStatus {
 #[derive(Debug, Clone)]
 pub struct Flight {
     cfg: FlightConfig,
-    /// Where microsecond times are put on the arbiter's and controller's `Instant` line.
-    base: Instant,
     controller: Controller,
     arbiter: Arbiter,
     commit: TurnCommit,
@@ -163,8 +156,6 @@ pub struct Flight {
     airborne_since: Option<u64>,
     manual_speed: i8,
     emergency_armed: Option<u64>,
-    show_help: bool,
-    lines: Vec<(LogLevel, String)>,
     land_attempts: u32,
     takeoff_attempts: u32,
     down_since: Option<u64>,
@@ -190,13 +181,11 @@ pub struct Flight {
 }
 
 impl Flight {
-    /// A flight on the ground at time 0. `base` only anchors microseconds to `Instant`s for the
-    /// controller and the arbiter; any value gives the same decisions.
-    pub fn new(cfg: FlightConfig, base: Instant) -> Flight {
+    /// A flight on the ground at time 0.
+    pub fn new(cfg: FlightConfig) -> Flight {
         let period_us = (1e6 / cfg.rc_hz.clamp(0.1, 1000.0)) as u64;
         Flight {
             cfg,
-            base,
             controller: Controller::new(cfg.controller),
             arbiter: Arbiter::new(cfg.arbiter),
             commit: TurnCommit::new(cfg.steering.commit),
@@ -206,8 +195,6 @@ impl Flight {
             airborne_since: None,
             manual_speed: MANUAL_SPEED,
             emergency_armed: None,
-            show_help: false,
-            lines: Vec::new(),
             land_attempts: 0,
             takeoff_attempts: 0,
             down_since: None,
@@ -273,13 +260,8 @@ impl Flight {
         Duration::from_micros(self.auto_us)
     }
 
-    /// A line for the log pane, from outside the machine (model warnings): also logged.
-    pub fn say(&mut self, level: LogLevel, text: String, out: &mut Vec<Output>) {
-        self.lines.push((level, text.clone()));
-        if self.lines.len() > LOG_LINES {
-            self.lines.remove(0);
-        }
-        out.push(Output::Note { level, text });
+    fn note(note: Note, out: &mut Vec<Output>) {
+        out.push(Output::Note { note });
     }
 
     /// What the UI shows at `now_us`.
@@ -289,7 +271,7 @@ impl Flight {
         recent.sort_unstable();
         FlightStatus {
             mode: self.shown_mode.0,
-            hold: self.shown_mode.1.map(HoldReason::text),
+            hold: self.shown_mode.1,
             phase: self.phase,
             rc: self.last_rc,
             forward: self.controller.config().forward,
@@ -298,8 +280,6 @@ impl Flight {
             latency_p50_ms: crate::numeric::rank(recent.len(), 0.5)
                 .map(|i| recent[i] as f32 / 1000.0),
             emergency_armed: self.armed(now_us),
-            show_help: self.show_help,
-            log: self.lines.clone(),
             gated: self.gated,
             overruled: self.commit.overruled(),
         }
@@ -317,8 +297,8 @@ impl Flight {
         (rc, tm)
     }
 
-    fn at(&self, us: u64) -> Instant {
-        self.base + Duration::from_micros(us)
+    fn at(&self, us: u64) -> Micros {
+        Micros(us)
     }
 
     fn armed(&self, now: u64) -> bool {
@@ -339,8 +319,8 @@ impl Flight {
 
     fn set_phase(&mut self, now: u64, p: Phase, out: &mut Vec<Output>) {
         if p != self.phase {
-            let text = format!("phase: {:?} -> {p:?}", self.phase);
-            self.say(LogLevel::Info, text, out);
+            let from = self.phase;
+            Self::note(Note::Phase { from, to: p }, out);
         }
         self.phase = p;
         if p == Phase::Grounded {
@@ -362,9 +342,9 @@ impl Flight {
         })
     }
 
-    fn end(&mut self, ended_by: String, failure: Option<String>, out: &mut Vec<Output>) {
+    fn end(&mut self, ending: Ending, out: &mut Vec<Output>) {
         self.ended = true;
-        out.push(Output::End { ended_by, failure });
+        out.push(Output::End { ending });
     }
 
     fn start_action(&mut self, now: u64, a: Action, out: &mut Vec<Output>) {
@@ -382,7 +362,7 @@ impl Flight {
             }
             Action::Emergency => {
                 self.set_phase(now, Phase::Grounded, out);
-                self.say(LogLevel::Error, "EMERGENCY: motors cut".into(), out);
+                Self::note(Note::MotorsCut, out);
             }
         }
         out.push(Output::Send { action: a });
@@ -393,7 +373,7 @@ impl Flight {
         match (a, error) {
             (Action::Takeoff, None) => self.set_phase(now, Phase::Flying, out),
             (Action::Takeoff, Some(e)) => {
-                self.say(LogLevel::Error, format!("takeoff failed: {e}"), out);
+                Self::note(Note::TakeoffFailed { error: e }, out);
                 // A lost reply does not mean the drone stayed down: trust the height sensor.
                 let up = tof.is_some_and(|t| t > TOOK_OFF_TOF_CM);
                 let p = if up { Phase::Flying } else { Phase::Grounded };
@@ -401,13 +381,12 @@ impl Flight {
             }
             (Action::Land, None) => self.set_phase(now, Phase::Grounded, out),
             (Action::Land, Some(e)) => {
-                self.say(LogLevel::Error, format!("land: {e}"), out);
+                Self::note(Note::LandFailed { error: e }, out);
                 if tof.is_some_and(|t| t <= GROUND_TOF_CM) {
                     self.set_phase(now, Phase::Grounded, out);
                 } else if self.phase == Phase::Landing && self.land_attempts < MAX_LAND_ATTEMPTS {
-                    let n = self.land_attempts + 1;
-                    let text = format!("land again (attempt {n}): the drone still reports flying");
-                    self.say(LogLevel::Warn, text, out);
+                    let attempt = self.land_attempts + 1;
+                    Self::note(Note::LandAgain { attempt }, out);
                     self.start_action(now, Action::Land, out);
                 }
             }
@@ -415,16 +394,12 @@ impl Flight {
         }
     }
 
-    /// A key -> an arbiter request or a UI-only change. False for quit.
-    fn key(&mut self, now: u64, k: Key, out: &mut Vec<Output>) -> bool {
-        let req = match k {
-            Key::Quit => return false,
-            Key::Help => {
-                self.show_help = !self.show_help;
-                return true;
-            }
-            Key::SpeedUp | Key::SpeedDown => {
-                let step = if k == Key::SpeedUp { 10 } else { -10 };
+    /// An operator request -> an arbiter request, or a speed change. False for quit.
+    fn operator(&mut self, now: u64, op: Operator, out: &mut Vec<Output>) -> bool {
+        let req = match op {
+            Operator::Quit => return false,
+            Operator::SpeedUp | Operator::SpeedDown => {
+                let step = if op == Operator::SpeedUp { 10 } else { -10 };
                 if self.arbiter.auto_engaged() {
                     let f =
                         (i16::from(self.controller.config().forward) + step).clamp(0, 100) as i8;
@@ -434,39 +409,19 @@ impl Flight {
                 }
                 return true;
             }
-            Key::ToggleRecording => {
-                self.say(
-                    LogLevel::Warn,
-                    "recording is started with --record DIR".into(),
-                    out,
-                );
-                return true;
-            }
-            Key::Emergency if !self.armed(now) => {
+            Operator::Emergency if !self.armed(now) => {
                 self.emergency_armed = Some(now);
-                self.say(
-                    LogLevel::Warn,
-                    "press ! again to cut the motors".into(),
-                    out,
-                );
+                Self::note(Note::EmergencyArmed, out);
                 return true;
             }
-            Key::Emergency => {
+            Operator::Emergency => {
                 self.emergency_armed = None;
                 Request::Emergency
             }
-            Key::Takeoff => Request::Takeoff,
-            Key::Land => Request::Land,
-            Key::ToggleAuto => Request::ToggleAuto,
-            Key::Manual(s) => {
-                let v = s.rc(self.manual_speed.unsigned_abs());
-                Request::Sticks(Rc::saturating(
-                    v[0].into(),
-                    v[1].into(),
-                    v[2].into(),
-                    v[3].into(),
-                ))
-            }
+            Operator::Takeoff => Request::Takeoff,
+            Operator::Land => Request::Land,
+            Operator::ToggleAuto => Request::ToggleAuto,
+            Operator::Manual(s) => Request::Sticks(s.to_rc(self.manual_speed.unsigned_abs())),
         };
         let inp = self.inputs();
         let was_auto = self.arbiter.auto_engaged();
@@ -476,17 +431,16 @@ impl Flight {
             && r.is_ok()
             && !self.arbiter.auto_engaged()
         {
-            let text = "override: a stick key took control from the network".into();
-            self.say(LogLevel::Warn, text, out);
+            Self::note(Note::Override, out);
         }
         out.push(Output::Request {
             request: req,
-            refused: r.as_ref().err().map(|e| e.to_string()),
+            refused: r.as_ref().err().copied(),
         });
         match r {
             Ok(Some(a)) => self.start_action(now, a, out),
             Ok(None) => self.seed_auto(),
-            Err(e) => self.say(LogLevel::Warn, format!("{req:?} refused: {e}"), out),
+            Err(why) => Self::note(Note::Refused { request: req, why }, out),
         }
         true
     }
@@ -519,11 +473,7 @@ impl Flight {
             let since = *self.up_since.get_or_insert(now);
             if now - since >= UP_CONFIRM.as_micros() as u64 {
                 self.up_since = None;
-                self.say(
-                    LogLevel::Info,
-                    "the drone reports it is in the air".into(),
-                    out,
-                );
+                Self::note(Note::ReportsAirborne, out);
                 self.set_phase(now, Phase::Flying, out);
             }
             return;
@@ -535,11 +485,7 @@ impl Flight {
         }
         let since = *self.down_since.get_or_insert(now);
         if now - since >= DOWN_CONFIRM.as_micros() as u64 {
-            self.say(
-                LogLevel::Warn,
-                "the drone reports it is on the ground".into(),
-                out,
-            );
+            Self::note(Note::ReportsGrounded, out);
             self.down_since = None;
             self.set_phase(now, Phase::Grounded, out);
         }
@@ -557,10 +503,7 @@ impl Flight {
                         self.step = Step::Rising;
                     }
                     Ok(None) => {}
-                    Err(e) => {
-                        let why = format!("takeoff refused: {e}");
-                        self.end("takeoff refused".into(), Some(why), out);
-                    }
+                    Err(why) => self.end(Ending::TakeoffRefused { why }, out),
                 }
             }
             Step::Rising if self.phase == Phase::Flying => {
@@ -578,25 +521,19 @@ impl Flight {
             Step::Rising if grounded => {
                 self.takeoff_attempts += 1;
                 if self.takeoff_attempts >= MAX_TAKEOFF_ATTEMPTS {
-                    let why = format!("takeoff failed {MAX_TAKEOFF_ATTEMPTS} times");
-                    self.end("takeoff failed".into(), Some(why), out);
+                    let attempts = self.takeoff_attempts;
+                    self.end(Ending::TakeoffFailed { attempts }, out);
                     return;
                 }
-                self.say(LogLevel::Warn, "takeoff failed: trying again".into(), out);
+                Self::note(Note::TakeoffRetry, out);
                 self.step = Step::TakeOff;
             }
             Step::Auto(_) | Step::Down if grounded && self.safety_landing.is_some() => {
-                let cause = self.safety_landing.map_or("", |c| c.text());
-                // Down safely, but the link is gone: a link failure for the caller (exit 3).
-                // Battery, flight time and video landings are successes.
-                let failure = (self.safety_landing == Some(LandCause::LinkLost))
-                    .then(|| format!("safety landing: {cause}"));
-                self.end(format!("safety landing: {cause}"), failure, out);
+                if let Some(cause) = self.safety_landing {
+                    self.end(Ending::SafetyLanding { cause }, out);
+                }
             }
-            Step::Auto(_) if grounded => {
-                let why = "the drone came down during the mission".to_string();
-                self.end("drone down during the mission".into(), Some(why), out);
-            }
+            Step::Auto(_) if grounded => self.end(Ending::DroneDown, out),
             Step::Auto(since) if now.saturating_sub(since) >= m.auto_for.as_micros() as u64 => {
                 let inp = self.inputs();
                 if let Ok(Some(a)) = self.arbiter.request(self.at(now), Request::Land, &inp) {
@@ -604,7 +541,7 @@ impl Flight {
                 }
                 self.step = Step::Down;
             }
-            Step::Down if grounded => self.end("mission complete".into(), None, out),
+            Step::Down if grounded => self.end(Ending::MissionComplete, out),
             _ => {}
         }
     }
@@ -640,9 +577,9 @@ impl Flight {
             Input::State { at_us, tof, h, bat } => {
                 self.state = Some(StateLine { at_us, tof, h, bat });
             }
-            Input::Key { key } => {
-                if !self.key(now, key, out) {
-                    self.end("quit".into(), None, out);
+            Input::Operator { op } => {
+                if !self.operator(now, op, out) {
+                    self.end(Ending::Quit, out);
                     return;
                 }
                 self.next_tick = now;
@@ -650,11 +587,7 @@ impl Flight {
             Input::Done { action, error } => self.finish_action(now, action, error, out),
             Input::Reconnected { error } => {
                 self.reconnecting = false;
-                let text = match error {
-                    None => "link lost: `command` and `streamon` answered".into(),
-                    Some(e) => format!("link lost: reconnect attempt: {e}"),
-                };
-                self.say(LogLevel::Info, text, out);
+                Self::note(Note::Reconnected { error }, out);
             }
         }
         if !self.arbiter.auto_engaged() {
@@ -672,8 +605,8 @@ impl Flight {
     fn decide(&mut self, now: u64, answered: Option<(u64, u64)>, out: &mut Vec<Output>) {
         let inp = self.inputs();
         let d = self.arbiter.tick(self.at(now), &inp);
-        if let Some((level, text)) = mode_note(self.shown_mode, (d.mode, d.hold)) {
-            self.say(level, text, out);
+        if let Some(note) = mode_note(self.shown_mode, (d.mode, d.hold)) {
+            Self::note(note, out);
         }
         self.shown_mode = (d.mode, d.hold);
         let auto = d.mode == Mode::Auto;
@@ -705,11 +638,8 @@ impl Flight {
             if a == Action::Land {
                 self.safety_landing = d.cause;
             }
-            self.say(
-                LogLevel::Warn,
-                format!("{a:?}: {}", d.why.unwrap_or("")),
-                out,
-            );
+            let cause = d.cause;
+            Self::note(Note::SafetyAction { action: a, cause }, out);
             self.start_action(now, a, out);
         }
         // In Auto with frames flowing, predictions pace the rc; the tick is the fallback.
@@ -724,10 +654,10 @@ impl Flight {
         let heard = self.state.is_some();
         let lost = d.hold == Some(HoldReason::LinkLost) && heard;
         if lost && !self.link_alarm {
-            self.say(LogLevel::Error, "LINK LOST: hovering".into(), out);
+            Self::note(Note::LinkLost, out);
         }
         if !lost && self.link_alarm {
-            self.say(LogLevel::Info, "link back".into(), out);
+            Self::note(Note::LinkBack, out);
         }
         self.link_alarm = lost;
         let due = self
@@ -745,26 +675,23 @@ impl Flight {
     }
 }
 
-/// The log pane's line for a change of the arbiter's mode or hold reason, if it is one.
+/// The note for a change of the arbiter's mode or hold reason, if it is one.
 pub fn mode_note(
     before: (Mode, Option<HoldReason>),
     after: (Mode, Option<HoldReason>),
-) -> Option<(LogLevel, String)> {
+) -> Option<Note> {
     if before == after {
         return None;
     }
     Some(match after {
-        (Mode::Auto, _) if before.0 == Mode::Hold => (LogLevel::Info, "Auto resumed".into()),
-        (Mode::Auto, _) => (LogLevel::Info, "Auto on: the network steers yaw".into()),
-        (Mode::Hold, Some(why)) => (LogLevel::Warn, format!("hold: {}, hovering", why.text())),
-        (Mode::Hold, None) => (LogLevel::Warn, "hold: hovering".into()),
-        (Mode::Manual, _) if matches!(before.0, Mode::Auto | Mode::Hold) => {
-            (LogLevel::Info, "Auto off: manual control".into())
-        }
+        (Mode::Auto, _) if before.0 == Mode::Hold => Note::AutoResumed,
+        (Mode::Auto, _) => Note::AutoOn,
+        (Mode::Hold, why) => Note::Hold { why },
+        (Mode::Manual, _) if matches!(before.0, Mode::Auto | Mode::Hold) => Note::AutoOff,
         // Manual with a lost link, or back from it: the link alarm says so.
         (Mode::Manual, _) => return None,
-        (Mode::Landing, _) => (LogLevel::Info, "landing".into()),
-        (Mode::Emergency, _) => (LogLevel::Error, "EMERGENCY: motors cut".into()),
+        (Mode::Landing, _) => Note::Landing,
+        (Mode::Emergency, _) => Note::Emergency,
     })
 }
 

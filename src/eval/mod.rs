@@ -408,7 +408,7 @@ fn evaluate_views(
     cfg: &EvalConfig,
     progress: &dyn Fn(u64, Option<u64>),
 ) -> Result<EvalReport, EvalError> {
-    use crate::closedloop::views::{find_view_sets, ViewSet};
+    use crate::viewset::{find_view_sets, ViewSet};
     let mut m = YawModel::load(model)?;
     let c = m.contract().contract.clone();
     let arch = m.contract().arch.clone();
@@ -493,7 +493,7 @@ pub fn evaluate_model_with_progress(
     cfg: &EvalConfig,
     progress: &dyn Fn(u64, Option<u64>),
 ) -> Result<EvalReport, EvalError> {
-    if crate::closedloop::views::has_view_sets(data) {
+    if crate::viewset::has_view_sets(data) {
         return evaluate_views(model, data, cfg, progress);
     }
     let ds = Dataset::open(data)?;

@@ -22,6 +22,8 @@ use tokio::net::UdpSocket;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
+use crate::time::{now, Clock};
+
 pub mod video_rx;
 
 pub use video_rx::VideoSocketInfo;
@@ -257,10 +259,6 @@ async fn bind(what: &'static str, addr: SocketAddr) -> Result<UdpSocket, LinkErr
         .map_err(|source| LinkError::Io { what, addr, source })
 }
 
-fn now() -> Instant {
-    tokio::time::Instant::now().into_std()
-}
-
 impl Link {
     /// Binds the sockets and starts the link task. Sends nothing yet: call [`Link::enter_sdk`].
     pub async fn start(cfg: LinkConfig, video: Option<VideoSink>) -> Result<Link, LinkError> {
@@ -293,6 +291,7 @@ impl Link {
         let task = LinkTask {
             drone: cfg.drone,
             session: Session::new(cfg.session.clone()),
+            clock: Clock::start(),
             cmd,
             st,
             vid,
@@ -447,6 +446,8 @@ impl Link {
 struct LinkTask {
     drone: SocketAddr,
     session: Session,
+    /// The session's time line (its epoch: the link's start).
+    clock: Clock,
     cmd: UdpSocket,
     st: UdpSocket,
     vid: Option<mpsc::Receiver<video_rx::VideoDatagram>>,
@@ -476,7 +477,7 @@ impl LinkTask {
             let wake = self
                 .session
                 .poll_timeout()
-                .unwrap_or_else(|| now() + Duration::from_secs(1));
+                .map_or_else(|| now() + Duration::from_secs(1), |m| self.clock.instant(m));
             tokio::select! {
                 biased;
                 _ = cancel.cancelled() => break,
@@ -486,7 +487,7 @@ impl LinkTask {
                 },
                 r = self.cmd.recv_from(&mut cbuf) => if let Ok((n, from)) = r {
                     if from == self.drone {
-                        self.session.handle_datagram(now(), cbuf.get(..n).unwrap_or_default());
+                        self.session.handle_datagram(self.clock.now(), cbuf.get(..n).unwrap_or_default());
                     } else {
                         self.foreign(from, "command");
                     }
@@ -511,12 +512,12 @@ impl LinkTask {
                     None => self.vid = None,
                 },
                 _ = tokio::time::sleep_until(tokio::time::Instant::from_std(wake)) => {
-                    self.session.handle_timeout(now());
+                    self.session.handle_timeout(self.clock.now());
                 }
             }
         }
         // Flush what is queued (a final rc 0 0 0 0 or land must leave).
-        self.session.handle_timeout(now());
+        self.session.handle_timeout(self.clock.now());
         self.flush().await;
         for (_, tx) in self.pending.drain() {
             let _ = tx.send(Err(LinkError::Closed));
@@ -546,7 +547,7 @@ impl LinkTask {
     }
 
     fn request(&mut self, r: Request) {
-        let t = now();
+        let t = self.clock.now();
         match r {
             Request::Command(c, tx) => match self.session.submit(t, c) {
                 Ok(tag) => {
@@ -563,7 +564,7 @@ impl LinkTask {
     }
 
     async fn flush(&mut self) {
-        let t = now();
+        let t = self.clock.now();
         while let Some(bytes) = self.session.poll_transmit(t) {
             if let Err(e) = self.cmd.send_to(&bytes, self.drone).await {
                 tracing::warn!(%e, "command send failed");

@@ -333,151 +333,169 @@ pub(crate) fn flat_conv(
     band_bytes: usize,
     own_kernel: bool,
 ) -> Result<Vec<String>, ModelError> {
-    use tract_onnx::tract_core::ops::array::{Slice, TypedConcat};
-    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
     let mut applied = Vec::new();
     if tract_onnx::tract_core::tract_linalg::routines::conv_w4_f32().is_none() {
         return Ok(applied);
     }
-    let convs: Vec<usize> = ids_of::<Conv>(model);
-    for id in convs {
-        let node = &model.nodes[id];
-        let Some([c, h, w, o, kh, kw]) = plain_conv_geometry(model, node) else {
-            continue;
-        };
-        let Some(conv) = node.op_as::<Conv>() else {
-            continue;
-        };
-        let (oh, ow) = (h - kh + 1, w - kw + 1);
-        let lin = h * w;
-        let lout = oh * w - (kw - 1);
-        let Some(whole) = flat_direct_conv(c, lin, o, lout, (kh, kw), w)? else {
-            continue;
-        };
+    for id in ids_of::<Conv>(model) {
+        applied.extend(flat_conv_node(model, id, band_bytes, own_kernel)?);
+    }
+    applied.extend(fuse_flat_rows(model)?);
+    Ok(applied)
+}
 
-        // Banding: only when a 2x2 pool follows and the output would not stay in L2.
-        let pool_next = match node.outputs[0].successors.as_slice() {
-            [s] if model.nodes[s.node].op_is::<MaxPool2x2>() => Some(s.node),
-            _ => None,
-        };
-        let band_rows = {
-            let per_row = o * w * 4;
-            let rows = (band_bytes / per_row.max(1)) & !1; // even
-            rows.clamp(2, oh.max(2))
-        };
-        let banded =
-            band_bytes > 0 && pool_next.is_some() && o * lout * 4 > band_bytes && band_rows < oh;
+/// Rewrites one plain convolution as a flat-rows convolution (banded with its 2x2 pool when
+/// the output would not stay in L2), or leaves it (`None`) when its geometry does not fit.
+fn flat_conv_node(
+    model: &mut TypedModel,
+    id: usize,
+    band_bytes: usize,
+    own_kernel: bool,
+) -> Result<Option<String>, ModelError> {
+    use tract_onnx::tract_core::ops::array::{Slice, TypedConcat};
+    use tract_onnx::tract_core::ops::cnn::wire_reshape_bias_for_bin;
+    let node = &model.nodes[id];
+    let Some([c, h, w, o, kh, kw]) = plain_conv_geometry(model, node) else {
+        return Ok(None);
+    };
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let (oh, ow) = (h - kh + 1, w - kw + 1);
+    let lin = h * w;
+    let lout = oh * w - (kw - 1);
+    let Some(whole) = flat_direct_conv(c, lin, o, lout, (kh, kw), w)? else {
+        return Ok(None);
+    };
 
-        let mut patch = TypedModelPatch::new("flat-conv");
-        let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
-        let x = patch
-            .wire_node(
-                format!("{}.flatten_rows", node.name),
-                AxisOp::Reshape(
-                    2,
-                    tvec!(h.to_dim(), w.to_dim()),
-                    tvec!(1.to_dim(), lin.to_dim()),
-                ),
-                &[inputs[0]],
-            )
-            .map_err(rt)?[0];
-        let kernel = conv
-            .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
-            .map_err(rt)?;
-        let bias =
-            wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
-        if let (true, Some(pool_id)) = (banded, pool_next) {
-            // Each band: input rows [r0, r0 + rows + kh - 1) -> conv -> pool (+ act).
-            let act = following_act(model, &model.nodes[pool_id]);
-            let mut outs = TVec::new();
-            let mut r0 = 0;
-            while r0 < oh {
-                let rows = band_rows.min(oh - r0);
-                let (a, b) = (r0 * w, (r0 + rows + kh - 1) * w);
-                let blin = b - a;
-                let blout = rows * w - (kw - 1);
-                let Some(op) = flat_direct_conv(c, blin, o, blout, (kh, kw), w)? else {
-                    return Err(rt(format!("band geometry of {} does not fit", node.name)));
-                };
-                let xb = patch
-                    .wire_node(
-                        format!("{}.band{r0}.slice", node.name),
-                        Slice::new(3, a, b),
-                        &[x],
-                    )
-                    .map_err(rt)?[0];
-                let yb = patch
-                    .wire_node(
-                        format!("{}.band{r0}", node.name),
-                        op,
-                        &[xb, kernel[0], bias],
-                    )
-                    .map_err(rt)?[0];
-                let fr = FlatRows {
-                    rows,
-                    row_stride: w,
-                    width: ow,
-                    pool: true,
-                    act: act.as_ref().map(|(_, a)| a.clone()),
-                };
-                outs.push(
-                    patch
-                        .wire_node(format!("{}.band{r0}.pool", node.name), fr, &[yb])
-                        .map_err(rt)?[0],
-                );
-                r0 += rows;
-            }
-            let n_bands = outs.len();
-            let out = patch
-                .wire_node(format!("{}.bands", node.name), TypedConcat::new(2), &outs)
+    // Banding: only when a 2x2 pool follows and the output would not stay in L2.
+    let pool_next = match node.outputs[0].successors.as_slice() {
+        [s] if model.nodes[s.node].op_is::<MaxPool2x2>() => Some(s.node),
+        _ => None,
+    };
+    let band_rows = {
+        let per_row = o * w * 4;
+        let rows = (band_bytes / per_row.max(1)) & !1; // even
+        rows.clamp(2, oh.max(2))
+    };
+    let banded =
+        band_bytes > 0 && pool_next.is_some() && o * lout * 4 > band_bytes && band_rows < oh;
+
+    let mut patch = TypedModelPatch::new("flat-conv");
+    let inputs = patch.taps(model, &node.inputs).map_err(rt)?;
+    let x = patch
+        .wire_node(
+            format!("{}.flatten_rows", node.name),
+            AxisOp::Reshape(
+                2,
+                tvec!(h.to_dim(), w.to_dim()),
+                tvec!(1.to_dim(), lin.to_dim()),
+            ),
+            &[inputs[0]],
+        )
+        .map_err(rt)?[0];
+    let kernel = conv
+        .wire_kernel_as_g_o_ihw(&mut patch, &node.name, inputs[1])
+        .map_err(rt)?;
+    let bias =
+        wire_reshape_bias_for_bin(&mut patch, &node.name, inputs[2], 4, 1, o).map_err(rt)?[0];
+    let note;
+    if let (true, Some(pool_id)) = (banded, pool_next) {
+        // Each band: input rows [r0, r0 + rows + kh - 1) -> conv -> pool (+ act).
+        let act = following_act(model, &model.nodes[pool_id]);
+        let mut outs = TVec::new();
+        let mut r0 = 0;
+        while r0 < oh {
+            let rows = band_rows.min(oh - r0);
+            let (a, b) = (r0 * w, (r0 + rows + kh - 1) * w);
+            let blin = b - a;
+            let blout = rows * w - (kw - 1);
+            let Some(op) = flat_direct_conv(c, blin, o, blout, (kh, kw), w)? else {
+                return Err(rt(format!("band geometry of {} does not fit", node.name)));
+            };
+            let xb = patch
+                .wire_node(
+                    format!("{}.band{r0}.slice", node.name),
+                    Slice::new(3, a, b),
+                    &[x],
+                )
                 .map_err(rt)?[0];
-            let replaced = act.as_ref().map_or(pool_id, |(a, _)| *a);
-            patch
-                .shunt_outside(model, replaced.into(), out)
-                .map_err(rt)?;
-            applied.push(format!(
-                "flat-conv-banded: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}) + {}{} in {n_bands} bands of \
-                 {band_rows} rows",
-                node.name,
-                model.nodes[pool_id].name,
-                act.as_ref().map_or(String::new(), |(a, _)| format!(
-                    " + {}",
-                    model.nodes[*a].name
-                )),
-            ));
-        } else {
-            let own = own_kernel
-                .then(|| own_flat_conv(model, node, (c, lin), (o, lout), (kh, kw), w))
-                .flatten();
-            let used_own = own.is_some();
-            let y = match own {
-                Some(op) => patch.wire_node(format!("{}.flat", node.name), op, &[x]),
-                None => {
-                    patch.wire_node(format!("{}.flat", node.name), whole, &[x, kernel[0], bias])
-                }
-            }
-            .map_err(rt)?[0];
-            let unflat = FlatRows {
-                rows: oh,
+            let yb = patch
+                .wire_node(
+                    format!("{}.band{r0}", node.name),
+                    op,
+                    &[xb, kernel[0], bias],
+                )
+                .map_err(rt)?[0];
+            let fr = FlatRows {
+                rows,
                 row_stride: w,
                 width: ow,
-                pool: false,
-                act: None,
+                pool: true,
+                act: act.as_ref().map(|(_, a)| a.clone()),
             };
-            let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
-            patch.shunt_outside(model, id.into(), out).map_err(rt)?;
-            applied.push(format!(
-                "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points, {})",
-                node.name,
-                if used_own {
-                    format!("own {} kernel", Isa::selected().name())
-                } else {
-                    "tract's direct kernel".to_string()
-                }
-            ));
+            outs.push(
+                patch
+                    .wire_node(format!("{}.band{r0}.pool", node.name), fr, &[yb])
+                    .map_err(rt)?[0],
+            );
+            r0 += rows;
         }
-        patch.apply(model).map_err(rt)?;
+        let n_bands = outs.len();
+        let out = patch
+            .wire_node(format!("{}.bands", node.name), TypedConcat::new(2), &outs)
+            .map_err(rt)?[0];
+        let replaced = act.as_ref().map_or(pool_id, |(a, _)| *a);
+        patch
+            .shunt_outside(model, replaced.into(), out)
+            .map_err(rt)?;
+        note = format!(
+            "flat-conv-banded: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}) + {}{} in {n_bands} bands of \
+             {band_rows} rows",
+            node.name,
+            model.nodes[pool_id].name,
+            act.as_ref().map_or(String::new(), |(a, _)| format!(
+                " + {}",
+                model.nodes[*a].name
+            )),
+        );
+    } else {
+        let own = own_kernel
+            .then(|| own_flat_conv(model, node, (c, lin), (o, lout), (kh, kw), w))
+            .flatten();
+        let used_own = own.is_some();
+        let y = match own {
+            Some(op) => patch.wire_node(format!("{}.flat", node.name), op, &[x]),
+            None => patch.wire_node(format!("{}.flat", node.name), whole, &[x, kernel[0], bias]),
+        }
+        .map_err(rt)?[0];
+        let unflat = FlatRows {
+            rows: oh,
+            row_stride: w,
+            width: ow,
+            pool: false,
+            act: None,
+        };
+        let out = patch.wire_node(&node.name, unflat, &[y]).map_err(rt)?[0];
+        patch.shunt_outside(model, id.into(), out).map_err(rt)?;
+        note = format!(
+            "flat-conv: {} ({c}x{h}x{w} -> {o}x{oh}x{ow}, one run of {lout} points, {})",
+            node.name,
+            if used_own {
+                format!("own {} kernel", Isa::selected().name())
+            } else {
+                "tract's direct kernel".to_string()
+            }
+        );
     }
+    patch.apply(model).map_err(rt)?;
+    Ok(Some(note))
+}
+
+/// Fuses FlatRows with the 2x2 pool and the monotone activation that follow it, and each
+/// own-kernel convolution with its FlatRows.
+fn fuse_flat_rows(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+    let mut applied = Vec::new();
     // Fuse FlatRows + MaxPool2x2 into one strided pool.
     for id in ids_of::<FlatRows>(model) {
         let Some(fr) = model.nodes[id].op_as::<FlatRows>().cloned() else {

@@ -6,10 +6,11 @@
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Instant;
 
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
+
+use crate::time::now;
 
 use super::drone::{Output, SimConfig, SimDrone, SimSnapshot};
 use super::video::{VideoSource, VideoStreamer};
@@ -30,10 +31,6 @@ fn lock(d: &Mutex<SimDrone>) -> MutexGuard<'_, SimDrone> {
 }
 
 /// tokio's clock (the real one, or the test's paused one), as the client's link uses.
-fn now() -> Instant {
-    tokio::time::Instant::now().into_std()
-}
-
 impl SimServer {
     /// Binds `bind` (use port 0 in tests) and starts serving. `video` makes the pictures sent after
     /// `streamon`; `None` streams nothing.

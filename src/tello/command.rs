@@ -628,165 +628,203 @@ impl Command {
         let word = it
             .next()
             .ok_or_else(|| CommandError::Unknown(String::new()))?;
-        let args: Vec<&str> = it.collect();
-        let bad = |why: &str| CommandError::BadArgs {
-            cmd: word.to_owned(),
-            why: why.to_owned(),
-        };
-        let int = |s: &str| {
-            s.parse::<i64>()
-                .map_err(|_| bad(&format!("{s:?} is not an integer")))
-        };
-        let want = |n: usize| {
-            if args.len() == n {
-                Ok(())
-            } else {
-                Err(bad(&format!("expected {n} arguments, got {}", args.len())))
-            }
-        };
-        let dist = || -> Result<Distance, CommandError> {
-            want(1)?;
-            Distance::new(int(args[0])?)
-        };
-        let point = |i: usize| -> Result<Point, CommandError> {
-            Point::new(int(args[i])?, int(args[i + 1])?, int(args[i + 2])?)
+        let a = Args {
+            word,
+            args: it.collect(),
         };
         use Command as C;
+        if let Some((_, c)) = BARE.iter().find(|(w, _)| *w == word) {
+            return a.want(0).map(|()| c.clone());
+        }
         Ok(match word {
-            "command" => want(0).map(|_| C::Command)?,
-            "takeoff" => want(0).map(|_| C::Takeoff)?,
-            "land" => want(0).map(|_| C::Land)?,
-            "streamon" => want(0).map(|_| C::StreamOn)?,
-            "streamoff" => want(0).map(|_| C::StreamOff)?,
-            "emergency" => want(0).map(|_| C::Emergency)?,
-            "stop" => want(0).map(|_| C::Stop)?,
-            "motoron" => want(0).map(|_| C::MotorOn)?,
-            "motoroff" => want(0).map(|_| C::MotorOff)?,
-            "throwfly" => want(0).map(|_| C::ThrowFly)?,
-            "reboot" => want(0).map(|_| C::Reboot)?,
-            "mon" => want(0).map(|_| C::Mon)?,
-            "moff" => want(0).map(|_| C::Moff)?,
-            "keepalive" => want(0).map(|_| C::Keepalive)?,
-            "up" => C::Up(dist()?),
-            "down" => C::Down(dist()?),
-            "left" => C::Left(dist()?),
-            "right" => C::Right(dist()?),
-            "forward" => C::Forward(dist()?),
-            "back" => C::Back(dist()?),
+            "up" => C::Up(a.dist()?),
+            "down" => C::Down(a.dist()?),
+            "left" => C::Left(a.dist()?),
+            "right" => C::Right(a.dist()?),
+            "forward" => C::Forward(a.dist()?),
+            "back" => C::Back(a.dist()?),
             "cw" | "ccw" => {
-                want(1)?;
-                let a = Angle::new(int(args[0])?)?;
+                a.want(1)?;
+                let angle = Angle::new(a.int(0)?)?;
                 if word == "cw" {
-                    C::Cw(a)
+                    C::Cw(angle)
                 } else {
-                    C::Ccw(a)
+                    C::Ccw(angle)
                 }
             }
             "flip" => {
-                want(1)?;
-                C::Flip(match args[0] {
+                a.want(1)?;
+                C::Flip(match a.args[0] {
                     "l" => FlipDir::Left,
                     "r" => FlipDir::Right,
                     "f" => FlipDir::Forward,
                     "b" => FlipDir::Back,
-                    _ => return Err(bad("direction must be l, r, f or b")),
+                    _ => return Err(a.bad("direction must be l, r, f or b")),
                 })
             }
-            "go" => match args.len() {
-                4 => C::Go(point(0)?, Speed::new(int(args[3])?)?),
-                5 => C::GoPad(point(0)?, Speed::new(int(args[3])?)?, Pad::parse(args[4])?),
-                n => return Err(bad(&format!("expected 4 or 5 arguments, got {n}"))),
+            "go" => match a.args.len() {
+                4 => C::Go(a.point(0)?, Speed::new(a.int(3)?)?),
+                5 => C::GoPad(a.point(0)?, Speed::new(a.int(3)?)?, Pad::parse(a.args[4])?),
+                n => return Err(a.bad(&format!("expected 4 or 5 arguments, got {n}"))),
             },
-            "curve" => match args.len() {
-                7 => C::Curve(point(0)?, point(3)?, CurveSpeed::new(int(args[6])?)?),
+            "curve" => match a.args.len() {
+                7 => C::Curve(a.point(0)?, a.point(3)?, CurveSpeed::new(a.int(6)?)?),
                 8 => C::CurvePad(
-                    point(0)?,
-                    point(3)?,
-                    CurveSpeed::new(int(args[6])?)?,
-                    Pad::parse(args[7])?,
+                    a.point(0)?,
+                    a.point(3)?,
+                    CurveSpeed::new(a.int(6)?)?,
+                    Pad::parse(a.args[7])?,
                 ),
-                n => return Err(bad(&format!("expected 7 or 8 arguments, got {n}"))),
+                n => return Err(a.bad(&format!("expected 7 or 8 arguments, got {n}"))),
             },
             "jump" => {
-                want(7)?;
+                a.want(7)?;
                 C::Jump(
-                    point(0)?,
-                    Speed::new(int(args[3])?)?,
-                    JumpYaw::new(int(args[4])?)?,
-                    Pad::parse(args[5])?,
-                    Pad::parse(args[6])?,
+                    a.point(0)?,
+                    Speed::new(a.int(3)?)?,
+                    JumpYaw::new(a.int(4)?)?,
+                    Pad::parse(a.args[5])?,
+                    Pad::parse(a.args[6])?,
                 )
             }
-            "speed" => {
-                want(1)?;
-                C::SetSpeed(Speed::new(int(args[0])?)?)
-            }
             "rc" => {
-                want(4)?;
+                a.want(4)?;
                 C::Rc(Rc {
-                    a: Stick::new(int(args[0])?)?,
-                    b: Stick::new(int(args[1])?)?,
-                    c: Stick::new(int(args[2])?)?,
-                    d: Stick::new(int(args[3])?)?,
-                })
-            }
-            "wifi" | "ap" => {
-                want(2)?;
-                let (s, p) = (Word::new("ssid", args[0])?, Word::new("password", args[1])?);
-                if word == "wifi" {
-                    C::Wifi(s, p)
-                } else {
-                    C::Ap(s, p)
-                }
-            }
-            "mdirection" => {
-                want(1)?;
-                C::MDirection(match args[0] {
-                    "0" => PadDirection::Down,
-                    "1" => PadDirection::Forward,
-                    "2" => PadDirection::Both,
-                    _ => return Err(bad("direction must be 0, 1 or 2")),
-                })
-            }
-            "port" => {
-                want(2)?;
-                C::Port(Port::new(int(args[0])?)?, Port::new(int(args[1])?)?)
-            }
-            "setfps" => {
-                want(1)?;
-                C::SetFps(match args[0] {
-                    "high" => Fps::High,
-                    "middle" => Fps::Middle,
-                    "low" => Fps::Low,
-                    _ => return Err(bad("fps must be high, middle or low")),
-                })
-            }
-            "setbitrate" => {
-                want(1)?;
-                C::SetBitrate(Bitrate::new(int(args[0])?)?)
-            }
-            "setresolution" => {
-                want(1)?;
-                C::SetResolution(match args[0] {
-                    "high" => Resolution::High,
-                    "low" => Resolution::Low,
-                    _ => return Err(bad("resolution must be high or low")),
-                })
-            }
-            "downvision" => {
-                want(1)?;
-                C::DownVision(match args[0] {
-                    "0" => false,
-                    "1" => true,
-                    _ => return Err(bad("downvision takes 0 or 1")),
+                    a: Stick::new(a.int(0)?)?,
+                    b: Stick::new(a.int(1)?)?,
+                    c: Stick::new(a.int(2)?)?,
+                    d: Stick::new(a.int(3)?)?,
                 })
             }
             q => match QUERIES.iter().find(|(_, w)| *w == q) {
-                Some((query, _)) => want(0).map(|_| C::Query(*query))?,
-                None => return Err(CommandError::Unknown(q.to_owned())),
+                Some((query, _)) => a.want(0).map(|()| C::Query(*query))?,
+                None => parse_setting(&a)?,
             },
         })
     }
+}
+
+/// The commands that take no argument, by their word.
+const BARE: [(&str, Command); 14] = [
+    ("command", Command::Command),
+    ("takeoff", Command::Takeoff),
+    ("land", Command::Land),
+    ("streamon", Command::StreamOn),
+    ("streamoff", Command::StreamOff),
+    ("emergency", Command::Emergency),
+    ("stop", Command::Stop),
+    ("motoron", Command::MotorOn),
+    ("motoroff", Command::MotorOff),
+    ("throwfly", Command::ThrowFly),
+    ("reboot", Command::Reboot),
+    ("mon", Command::Mon),
+    ("moff", Command::Moff),
+    ("keepalive", Command::Keepalive),
+];
+
+/// One command's word and arguments, with the checks every parser shares.
+struct Args<'a> {
+    word: &'a str,
+    args: Vec<&'a str>,
+}
+
+impl Args<'_> {
+    fn bad(&self, why: &str) -> CommandError {
+        CommandError::BadArgs {
+            cmd: self.word.to_owned(),
+            why: why.to_owned(),
+        }
+    }
+
+    /// Argument `i` as an integer (the caller has checked the count).
+    fn int(&self, i: usize) -> Result<i64, CommandError> {
+        let s = self.args[i];
+        s.parse::<i64>()
+            .map_err(|_| self.bad(&format!("{s:?} is not an integer")))
+    }
+
+    fn want(&self, n: usize) -> Result<(), CommandError> {
+        if self.args.len() == n {
+            Ok(())
+        } else {
+            Err(self.bad(&format!("expected {n} arguments, got {}", self.args.len())))
+        }
+    }
+
+    fn dist(&self) -> Result<Distance, CommandError> {
+        self.want(1)?;
+        Distance::new(self.int(0)?)
+    }
+
+    fn point(&self, i: usize) -> Result<Point, CommandError> {
+        Point::new(self.int(i)?, self.int(i + 1)?, self.int(i + 2)?)
+    }
+
+    /// Argument 0 looked up in `table`, or `why` as the error.
+    fn pick<T: Copy>(&self, table: &[(&str, T)], why: &str) -> Result<T, CommandError> {
+        self.want(1)?;
+        table
+            .iter()
+            .find(|(w, _)| *w == self.args[0])
+            .map(|(_, v)| *v)
+            .ok_or_else(|| self.bad(why))
+    }
+}
+
+/// The settings (speed, Wi-Fi, mission-pad direction, ports, video): every word `parse` did not
+/// know, or `CommandError::Unknown`.
+fn parse_setting(a: &Args<'_>) -> Result<Command, CommandError> {
+    use Command as C;
+    Ok(match a.word {
+        "speed" => {
+            a.want(1)?;
+            C::SetSpeed(Speed::new(a.int(0)?)?)
+        }
+        "wifi" | "ap" => {
+            a.want(2)?;
+            let (s, p) = (
+                Word::new("ssid", a.args[0])?,
+                Word::new("password", a.args[1])?,
+            );
+            if a.word == "wifi" {
+                C::Wifi(s, p)
+            } else {
+                C::Ap(s, p)
+            }
+        }
+        "mdirection" => C::MDirection(a.pick(
+            &[
+                ("0", PadDirection::Down),
+                ("1", PadDirection::Forward),
+                ("2", PadDirection::Both),
+            ],
+            "direction must be 0, 1 or 2",
+        )?),
+        "port" => {
+            a.want(2)?;
+            C::Port(Port::new(a.int(0)?)?, Port::new(a.int(1)?)?)
+        }
+        "setfps" => C::SetFps(a.pick(
+            &[
+                ("high", Fps::High),
+                ("middle", Fps::Middle),
+                ("low", Fps::Low),
+            ],
+            "fps must be high, middle or low",
+        )?),
+        "setbitrate" => {
+            a.want(1)?;
+            C::SetBitrate(Bitrate::new(a.int(0)?)?)
+        }
+        "setresolution" => C::SetResolution(a.pick(
+            &[("high", Resolution::High), ("low", Resolution::Low)],
+            "resolution must be high or low",
+        )?),
+        "downvision" => {
+            C::DownVision(a.pick(&[("0", false), ("1", true)], "downvision takes 0 or 1")?)
+        }
+        q => return Err(CommandError::Unknown(q.to_owned())),
+    })
 }
 
 impl fmt::Display for Command {

@@ -14,7 +14,9 @@
 //! - `forced stop` is always unsolicited.
 
 use std::collections::VecDeque;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::time::Micros;
 
 use super::command::{Command, Rc, ReplyKind};
 use super::response::Reply;
@@ -169,8 +171,8 @@ pub struct SessionStats {
 struct InFlight {
     tag: Tag,
     command: Command,
-    sent_at: Instant,
-    deadline: Instant,
+    sent_at: Micros,
+    deadline: Micros,
 }
 
 /// The session state machine. See the module docs for the rules.
@@ -179,11 +181,11 @@ pub struct Session {
     cfg: SessionConfig,
     queue: VecDeque<(Tag, Command)>,
     in_flight: Option<InFlight>,
-    drain_until: Option<Instant>,
+    drain_until: Option<Micros>,
     expect_late: u32,
-    last_tx: Option<Instant>,
+    last_tx: Option<Micros>,
     last_rc: Rc,
-    last_rc_at: Option<Instant>,
+    last_rc_at: Option<Micros>,
     in_control: bool,
     outbox: VecDeque<Vec<u8>>,
     events: VecDeque<Event>,
@@ -213,7 +215,7 @@ impl Session {
 
     /// Queues a command. `rc` goes straight out (no reply); `emergency` goes straight out ahead of
     /// everything and cancels what waits.
-    pub fn submit(&mut self, now: Instant, command: Command) -> Result<Tag, SessionError> {
+    pub fn submit(&mut self, now: Micros, command: Command) -> Result<Tag, SessionError> {
         let tag = self.next_tag;
         match command {
             Command::Rc(rc) => {
@@ -239,12 +241,12 @@ impl Session {
     }
 
     /// Sends `rc` now (never replied to; values persist on the drone until the next `rc`).
-    pub fn rc(&mut self, now: Instant, rc: Rc) {
+    pub fn rc(&mut self, now: Micros, rc: Rc) {
         self.last_rc_at = Some(now);
         self.send_rc(now, rc);
     }
 
-    fn send_rc(&mut self, now: Instant, rc: Rc) {
+    fn send_rc(&mut self, now: Micros, rc: Rc) {
         self.last_rc = rc;
         self.outbox.push_back(Command::Rc(rc).encode().into_bytes());
         self.stats.rc_sent += 1;
@@ -252,7 +254,7 @@ impl Session {
     }
 
     /// Sends `emergency` ahead of everything, cancels the queue and abandons the command in flight.
-    pub fn emergency(&mut self, now: Instant) {
+    pub fn emergency(&mut self, now: Micros) {
         self.outbox
             .push_front(Command::Emergency.encode().into_bytes());
         self.stats.emergencies += 1;
@@ -296,7 +298,7 @@ impl Session {
     }
 
     /// A datagram from the drone's command port.
-    pub fn handle_datagram(&mut self, now: Instant, bytes: &[u8]) {
+    pub fn handle_datagram(&mut self, now: Micros, bytes: &[u8]) {
         let reply = Reply::parse(bytes);
         if reply == Reply::ForcedStop {
             self.stats.unsolicited += 1;
@@ -342,7 +344,7 @@ impl Session {
     }
 
     /// Advances timers: reply timeouts, the drain window, the keepalive.
-    pub fn handle_timeout(&mut self, now: Instant) {
+    pub fn handle_timeout(&mut self, now: Micros) {
         if let Some(f) = &self.in_flight {
             if now >= f.deadline {
                 if let Some(f) = self.in_flight.take() {
@@ -382,7 +384,7 @@ impl Session {
     }
 
     /// The next datagram to send, if any. Starts the next queued command when the slot is free.
-    pub fn poll_transmit(&mut self, now: Instant) -> Option<Vec<u8>> {
+    pub fn poll_transmit(&mut self, now: Micros) -> Option<Vec<u8>> {
         if let Some(b) = self.outbox.pop_front() {
             return Some(b);
         }
@@ -414,9 +416,9 @@ impl Session {
     }
 
     /// When [`Session::handle_timeout`] must be called next.
-    pub fn poll_timeout(&self) -> Option<Instant> {
-        let mut t: Option<Instant> = None;
-        let mut min = |x: Instant| t = Some(t.map_or(x, |t| t.min(x)));
+    pub fn poll_timeout(&self) -> Option<Micros> {
+        let mut t: Option<Micros> = None;
+        let mut min = |x: Micros| t = Some(t.map_or(x, |t| t.min(x)));
         if let Some(f) = &self.in_flight {
             min(f.deadline);
         }
@@ -432,7 +434,7 @@ impl Session {
         t
     }
 
-    fn watchdog_deadline(&self) -> Option<Instant> {
+    fn watchdog_deadline(&self) -> Option<Micros> {
         match (self.in_control, self.last_rc_at) {
             (true, Some(at)) if self.last_rc != Rc::HOVER => Some(at + self.cfg.rc_watchdog),
             _ => None,
@@ -455,7 +457,7 @@ mod tests {
 
     #[test]
     fn one_command_in_flight_and_matching() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         let a = s.submit(t0, Command::Command).unwrap();
         let b = s.submit(t0, Command::Query(Query::Battery)).unwrap();
@@ -477,7 +479,7 @@ mod tests {
 
     #[test]
     fn rc_needs_no_reply_and_does_not_block() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Takeoff).unwrap();
         assert_eq!(text(s.poll_transmit(t0).unwrap()), "takeoff");
@@ -493,7 +495,7 @@ mod tests {
 
     #[test]
     fn timeout_then_late_reply_is_drained_not_matched() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let cfg = SessionConfig::default();
         let mut s = Session::new(cfg.clone());
         s.submit(t0, Command::Query(Query::Battery)).unwrap();
@@ -524,7 +526,7 @@ mod tests {
 
     #[test]
     fn late_reply_while_idle_is_counted() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Query(Query::Battery)).unwrap();
         s.poll_transmit(t0).unwrap();
@@ -540,7 +542,7 @@ mod tests {
 
     #[test]
     fn unknown_command_echo_of_another_command_is_desync() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Query(Query::Sdk)).unwrap();
         s.poll_transmit(t0).unwrap();
@@ -559,7 +561,7 @@ mod tests {
 
     #[test]
     fn motion_commands_are_not_retried() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Forward(Distance::new(100).unwrap()))
             .unwrap();
@@ -573,7 +575,7 @@ mod tests {
 
     #[test]
     fn emergency_jumps_queue_and_is_not_awaited() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Takeoff).unwrap();
         s.poll_transmit(t0).unwrap();
@@ -598,7 +600,7 @@ mod tests {
 
     #[test]
     fn stalled_caller_gets_a_hover_then_keepalives() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let cfg = SessionConfig::default();
         let mut s = Session::new(cfg.clone());
         s.set_in_control(true);
@@ -626,7 +628,7 @@ mod tests {
         let mut prev = t0;
         for (at, _) in &sent {
             assert!(
-                at.duration_since(prev) < Duration::from_secs(15),
+                at.saturating_duration_since(prev) < Duration::from_secs(15),
                 "never 15 s without a command"
             );
             prev = *at;
@@ -640,7 +642,7 @@ mod tests {
 
     #[test]
     fn queue_is_bounded() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig {
             max_queue: 2,
             ..SessionConfig::default()
@@ -656,7 +658,7 @@ mod tests {
 
     #[test]
     fn forced_stop_is_unsolicited() {
-        let t0 = Instant::now();
+        let t0 = Micros::ZERO;
         let mut s = Session::new(SessionConfig::default());
         s.submit(t0, Command::Stop).unwrap();
         s.poll_transmit(t0).unwrap();

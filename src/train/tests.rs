@@ -262,7 +262,7 @@ fn bad_dataset_dirs_are_clear_errors() {
 #[test]
 fn collected_views_round_trip_into_train_and_eval() {
     use crate::closedloop::eval::{run, EvalConfig, Policy};
-    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig, ViewSet};
+    use crate::viewset::{record_views, set_dir_name, ViewRecordConfig, ViewSet};
     use crate::world::Family;
     let dir = tmpdir("collect");
     // A recorded set (train) and a test set, then the oracle's flights collected (DAgger).
@@ -302,8 +302,8 @@ fn collected_views_round_trip_into_train_and_eval() {
                 rec.x,
                 rec.y,
                 rec.yaw,
-                crate::closedloop::views::TARGET_RANGE_CM,
-                crate::closedloop::views::TARGET_RADIUS_CM,
+                crate::viewset::TARGET_RANGE_CM,
+                crate::viewset::TARGET_RADIUS_CM,
             )
             .unwrap();
         assert!(
@@ -344,8 +344,8 @@ fn collected_views_round_trip_into_train_and_eval() {
 
 #[test]
 fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
-    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig};
     use crate::model::arch::InputGeometry;
+    use crate::viewset::{record_views, set_dir_name, ViewRecordConfig};
     use crate::world::Family;
     let dir = tmpdir("geometry");
     // Centre-square pictures (the default geometry) ...
@@ -389,8 +389,8 @@ fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
 #[test]
 fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
     use crate::closedloop::eval::{run, EvalConfig, Policy};
-    use crate::closedloop::views::{record_views, set_dir_name, ViewRecordConfig};
     use crate::model::arch::InputGeometry;
+    use crate::viewset::{record_views, set_dir_name, ViewRecordConfig};
     use crate::world::Family;
     let square = InputGeometry::centre_square(101);
     let cases = [

@@ -51,7 +51,7 @@ pub struct TrainConfig {
     /// More data directories (view sets, e.g. collected in closed loop), read beside `data`.
     pub extra_data: Vec<PathBuf>,
     /// Label-true augmentation of view-set pictures (`recipe.augment` must be on too).
-    pub flight_augment: crate::closedloop::views::FlightAugment,
+    pub flight_augment: crate::viewset::FlightAugment,
 }
 
 impl TrainConfig {
@@ -71,7 +71,7 @@ impl TrainConfig {
             beta_deg: 15.0,
             test: true,
             extra_data: Vec::new(),
-            flight_augment: crate::closedloop::views::FlightAugment::ON,
+            flight_augment: crate::viewset::FlightAugment::ON,
         }
     }
 }
@@ -402,6 +402,20 @@ fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
     std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
 }
 
+/// What a run trains on: a 360° dataset (the paper's planar views, made per epoch) or view sets
+/// recorded at the flight geometry.
+enum Data {
+    Stream(Dataset),
+    Views(super::views::ViewData),
+}
+
+/// One epoch's training figures.
+struct EpochRun {
+    loss: f64,
+    seen: u64,
+    seconds: f64,
+}
+
 /// Trains one run; `progress` receives its progress, skipped files and notes.
 pub fn train(
     cfg: &TrainConfig,
@@ -413,106 +427,16 @@ pub fn train(
             "batch, epochs and lr must be positive".into(),
         ));
     }
-    for dir in std::iter::once(&cfg.data).chain(&cfg.extra_data) {
-        if let Err(source) = std::fs::metadata(dir) {
-            return Err(crate::dataset::DatasetError::Io {
-                path: dir.clone(),
-                source,
-            }
-            .into());
-        }
-    }
     let contract0 = ModelContract::paper_defaults(String::new());
     cfg.arch.validate()?;
     let mut arch = cfg.arch.clone();
-    let views = if crate::closedloop::views::has_view_sets(&cfg.data) {
-        let mut dirs = vec![cfg.data.clone()];
-        dirs.extend(cfg.extra_data.iter().cloned());
-        Some(super::views::ViewData::load(
-            &dirs,
-            arch.heading_map(),
-            arch.input,
-            contract0.input.normalisation,
-        )?)
-    } else {
-        let manifest = if cfg.data.is_dir() {
-            cfg.data.join("manifest.json")
-        } else {
-            cfg.data.clone()
-        };
-        if !manifest.exists() {
-            return Err(crate::dataset::DatasetError::Manifest {
-                path: cfg.data.clone(),
-                reason: "it holds neither manifest.json nor view sets (see docs/DATASET.md for \
-                         the layout)"
-                    .into(),
-            }
-            .into());
-        }
-        if !cfg.extra_data.is_empty() {
-            return Err(TrainError::Config(
-                "more than one --data needs view sets (world record --geometry flight, sim-eval --collect)".into(),
-            ));
-        }
-        None
-    };
-    let ds = match &views {
-        Some(_) => None,
-        None => Some(Dataset::open(&cfg.data)?),
-    };
-    if ds.is_some() {
-        // A 360° dataset makes the paper's square planar views: the network takes those.
-        let g = &cfg.generator;
-        if arch.input.width != arch.input.height {
-            return Err(TrainError::Config(format!(
-                "a 360° dataset makes square views; the network takes {}",
-                arch.input.describe()
-            )));
-        }
-        arch.input = crate::model::arch::InputGeometry::pano(arch.input.width, g.fov_deg);
-    }
+    let data = open_data(cfg, &mut arch, contract0.input.normalisation)?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| TrainError::io(&cfg.out, e))?;
     let ckpt_path = cfg.out.join("checkpoint.json");
 
     let map = arch.heading_map();
     let mut net = ArchNet::init(&arch, cfg.seed)?;
-    let mut ck = Checkpoint {
-        arch: arch.clone(),
-        recipe: r.clone(),
-        seed: cfg.seed,
-        epochs_done: 0,
-        net: net.state()?,
-        opt: OptState::new(r.optimiser),
-        best: None,
-        bad_epochs: 0,
-        history: Vec::new(),
-        skipped: Vec::new(),
-    };
-    if cfg.resume && ckpt_path.exists() {
-        let text =
-            std::fs::read_to_string(&ckpt_path).map_err(|e| TrainError::io(&ckpt_path, e))?;
-        let old: Checkpoint = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", ckpt_path.display())))?;
-        if old.arch != arch || old.seed != cfg.seed || old.recipe.name != r.name {
-            return Err(TrainError::Checkpoint(format!(
-                "{} is for network {} seed {} recipe {}, not this run",
-                ckpt_path.display(),
-                old.arch.name,
-                old.seed,
-                old.recipe.name
-            )));
-        }
-        net.load_state(&old.net)?;
-        progress(&Progress::Note(format!(
-            "resuming {} after epoch {}",
-            ckpt_path.display(),
-            old.epochs_done
-        )));
-        ck = Checkpoint {
-            recipe: r.clone(),
-            ..old
-        };
-    }
+    let mut ck = start_checkpoint(cfg, &arch, &mut net, &ckpt_path, progress)?;
 
     let mut gen = cfg.generator.clone();
     gen.seed = cfg.seed;
@@ -522,234 +446,397 @@ pub fn train(
     gen.val_fraction = r.val_fraction;
     let mut early_stopped = false;
     let mut samples_per_epoch: Option<u64> = ck.history.last().map(|h| h.samples);
-    let run_start = Instant::now();
-    let mut trained_samples = 0u64;
     let mut step_seed = cfg.seed.wrapping_mul(0x2545_f491_4f6c_dd1d);
     for epoch in ck.epochs_done..r.epochs {
-        if let Some(p) = r.patience {
-            if ck.bad_epochs >= p {
-                early_stopped = true;
-                break;
-            }
+        if r.patience.is_some_and(|p| ck.bad_epochs >= p) {
+            early_stopped = true;
+            break;
         }
         let lr = r.lr * r.lr_decay.powi(epoch as i32);
-        let mut g = gen.clone();
-        g.epoch = epoch as u64;
-        g.augment = if r.augment {
-            Augment::default()
-        } else {
-            Augment::off()
-        };
-        let mut stream_batches = None;
-        let mut view_batches = None;
-        match (&ds, &views) {
-            (Some(ds), _) => {
-                stream_batches =
-                    Some(SampleStream::spawn(ds, Subset::Train, &g)?.batches(r.batch, false));
-            }
-            (None, Some(v)) => {
-                let aug = if r.augment {
-                    cfg.flight_augment
-                } else {
-                    crate::closedloop::views::FlightAugment::OFF
-                };
-                view_batches = Some(v.epoch(cfg.seed, epoch as u64, r.batch, aug));
-            }
-            (None, None) => return Err(TrainError::Config("no data".into())),
-        }
-        let mut batches: Box<dyn Iterator<Item = Batch> + '_> =
-            match (stream_batches.as_mut(), view_batches) {
-                (Some(b), _) => Box::new(b.by_ref()),
-                (None, Some(v)) => Box::new(v),
-                (None, None) => return Err(TrainError::Config("no data".into())),
-            };
-        let t0 = Instant::now();
-        let (mut loss_sum, mut seen, mut steps) = (0.0f64, 0u64, 0usize);
-        let mut last_print = Instant::now();
-        let last_val = ck.history.last().and_then(|h| h.val_loss);
-        for batch in batches.by_ref() {
-            if cfg.max_steps_per_epoch.is_some_and(|m| steps >= m) {
-                break;
-            }
-            step_seed = step_seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let StepOutput {
-                loss,
-                grads,
-                bn: stats,
-            } = grad_step(&net, &batch, cfg.threads, step_seed)?;
-            if !loss.is_finite() {
-                return Err(TrainError::Config(format!(
-                    "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
-                )));
-            }
-            ck.opt.step(&net.vars(), &grads, lr)?;
-            net.update_bn(&stats);
-            loss_sum += loss * batch.n as f64;
-            seen += batch.n as u64;
-            steps += 1;
-            trained_samples += batch.n as u64;
-            if last_print.elapsed().as_secs_f64() >= 2.0 {
-                last_print = Instant::now();
-                let rate = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-                let eta_s = samples_per_epoch.map(|spe| {
-                    let left = spe.saturating_sub(seen) + spe * (r.epochs - epoch - 1) as u64;
-                    left as f64 / rate.max(1e-9)
-                });
-                progress(&Progress::Step {
-                    epoch,
-                    epochs: r.epochs,
-                    step: steps,
-                    loss: loss_sum / seen.max(1) as f64,
-                    val: last_val,
-                    samples_per_s: rate,
-                    eta_s,
-                });
-            }
-        }
-        drop(batches);
-        if let Some(b) = &stream_batches {
-            note_skipped(&mut ck.skipped, &b.report().skipped, progress);
-        }
-        drop(stream_batches);
-        if seen == 0 {
-            return Err(TrainError::Config(format!(
-                "{} yielded no training samples (no usable train sources?)",
-                cfg.data.display()
-            )));
-        }
-        let secs = t0.elapsed().as_secs_f64();
-        samples_per_epoch = Some(seen);
+        let run = train_epoch(
+            cfg,
+            &data,
+            &gen,
+            (epoch, lr, samples_per_epoch),
+            (&mut net, &mut ck, &mut step_seed),
+            progress,
+        )?;
+        samples_per_epoch = Some(run.seen);
         // Validation: held-out train sources (and val sources), no augmentation, fixed angles.
         let mut vg = gen.clone();
         vg.augment = Augment::off();
         vg.epoch = 0;
         vg.shuffle_buffer = 0;
-        let (vp, vt, vskip) = match (&ds, &views) {
-            (Some(ds), _) => evaluate_stream(
+        let (vp, vt, vskip) = match &data {
+            Data::Stream(ds) => evaluate_stream(
                 &net,
                 SampleStream::spawn(ds, Subset::Val, &vg)?,
                 cfg.max_val_samples,
                 false,
             )?,
-            (None, Some(v)) => {
+            Data::Views(v) => {
                 let (p, t) = evaluate_batches(&net, v.fixed(&v.val, cfg.max_val_samples))?;
                 (p, t, Vec::new())
             }
-            (None, None) => return Err(TrainError::Config("no data".into())),
         };
         note_skipped(&mut ck.skipped, &vskip, progress);
         let val_loss = loss_of(&map, &vp, &vt);
-        let train_loss = loss_sum / seen as f64;
-        ck.history.push(EpochRecord {
-            epoch,
-            lr,
-            train_loss,
-            val_loss,
-            samples: seen,
-            seconds: secs,
-            samples_per_s: seen as f64 / secs.max(1e-9),
-        });
-        let crit = val_loss.unwrap_or(train_loss);
-        if ck.best.as_ref().is_none_or(|(b, _)| crit < *b) {
-            ck.best = Some((crit, net.state()?));
-            ck.bad_epochs = 0;
-        } else {
-            ck.bad_epochs += 1;
-        }
-        ck.epochs_done = epoch + 1;
-        ck.net = net.state()?;
-        write_json(&ckpt_path, &ck)?;
-        if let Err(e) = crate::plot::write_training_curves(
-            &cfg.out.join("curves.png"),
-            &arch.name,
-            ck.history
-                .iter()
-                .map(|h| (h.epoch, h.train_loss, h.val_loss)),
-        ) {
-            progress(&Progress::Note(format!("training curves not drawn: {e}")));
-        }
-        let left = (r.epochs - epoch - 1) as f64 * secs;
-        progress(&Progress::Epoch {
-            epoch,
-            epochs: r.epochs,
-            train_loss,
-            val_loss,
-            lr,
-            samples: seen,
-            samples_per_s: seen as f64 / secs.max(1e-9),
-            eta_s: left,
-        });
+        end_epoch(
+            cfg,
+            &arch,
+            &net,
+            &mut ck,
+            EpochRecord {
+                epoch,
+                lr,
+                train_loss: run.loss,
+                val_loss,
+                samples: run.seen,
+                seconds: run.seconds,
+                samples_per_s: run.seen as f64 / run.seconds.max(1e-9),
+            },
+            progress,
+        )?;
     }
     if !early_stopped {
         early_stopped = r.patience.is_some_and(|p| ck.bad_epochs >= p) && ck.epochs_done < r.epochs;
     }
-    let _ = (run_start, trained_samples);
     if let Some((_, best)) = &ck.best {
         net.load_state(best)?;
     }
+    let (test, test_class3) = test_metrics(cfg, &net, &data, &gen, &mut ck, progress)?;
+    let described = describe_data(cfg, &data, &gen);
+    let views = matches!(data, Data::Views(_));
+    export(
+        cfg,
+        &net,
+        &ck,
+        (described, views),
+        early_stopped,
+        (test, test_class3),
+    )
+}
 
-    // Test metrics with the trainer's own forward (drone-only test sources, no augmentation).
-    let (mut test, mut test_class3) = (None, None);
-    let has_test = match (&ds, &views) {
-        (Some(ds), _) => ds
+/// Opens the training data: view sets when `cfg.data` holds them (every `--data` then must),
+/// else the 360° dataset, whose square planar views set the input geometry to `pano`.
+fn open_data(
+    cfg: &TrainConfig,
+    arch: &mut Arch,
+    norm: crate::model::contract::Normalisation,
+) -> Result<Data, TrainError> {
+    for dir in std::iter::once(&cfg.data).chain(&cfg.extra_data) {
+        if let Err(source) = std::fs::metadata(dir) {
+            return Err(crate::dataset::DatasetError::Io {
+                path: dir.clone(),
+                source,
+            }
+            .into());
+        }
+    }
+    if crate::viewset::has_view_sets(&cfg.data) {
+        let mut dirs = vec![cfg.data.clone()];
+        dirs.extend(cfg.extra_data.iter().cloned());
+        return Ok(Data::Views(super::views::ViewData::load(
+            &dirs,
+            arch.heading_map(),
+            arch.input,
+            norm,
+        )?));
+    }
+    let manifest = if cfg.data.is_dir() {
+        cfg.data.join("manifest.json")
+    } else {
+        cfg.data.clone()
+    };
+    if !manifest.exists() {
+        return Err(crate::dataset::DatasetError::Manifest {
+            path: cfg.data.clone(),
+            reason: "it holds neither manifest.json nor view sets (see docs/DATASET.md for \
+                     the layout)"
+                .into(),
+        }
+        .into());
+    }
+    if !cfg.extra_data.is_empty() {
+        return Err(TrainError::Config(
+            "more than one --data needs view sets (world record --geometry flight, sim-eval --collect)".into(),
+        ));
+    }
+    let ds = Dataset::open(&cfg.data)?;
+    // A 360° dataset makes the paper's square planar views: the network takes those.
+    if arch.input.width != arch.input.height {
+        return Err(TrainError::Config(format!(
+            "a 360° dataset makes square views; the network takes {}",
+            arch.input.describe()
+        )));
+    }
+    arch.input = crate::model::arch::InputGeometry::pano(arch.input.width, cfg.generator.fov_deg);
+    Ok(Data::Stream(ds))
+}
+
+/// A fresh checkpoint, or with `--resume` the one in the output directory (which must be for
+/// this network, seed and recipe; its weights are loaded into `net`).
+fn start_checkpoint(
+    cfg: &TrainConfig,
+    arch: &Arch,
+    net: &mut ArchNet,
+    ckpt_path: &Path,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Checkpoint, TrainError> {
+    let r = &cfg.recipe;
+    if !(cfg.resume && ckpt_path.exists()) {
+        return Ok(Checkpoint {
+            arch: arch.clone(),
+            recipe: r.clone(),
+            seed: cfg.seed,
+            epochs_done: 0,
+            net: net.state()?,
+            opt: OptState::new(r.optimiser),
+            best: None,
+            bad_epochs: 0,
+            history: Vec::new(),
+            skipped: Vec::new(),
+        });
+    }
+    let text = std::fs::read_to_string(ckpt_path).map_err(|e| TrainError::io(ckpt_path, e))?;
+    let old: Checkpoint = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", ckpt_path.display())))?;
+    if old.arch != *arch || old.seed != cfg.seed || old.recipe.name != r.name {
+        return Err(TrainError::Checkpoint(format!(
+            "{} is for network {} seed {} recipe {}, not this run",
+            ckpt_path.display(),
+            old.arch.name,
+            old.seed,
+            old.recipe.name
+        )));
+    }
+    net.load_state(&old.net)?;
+    progress(&Progress::Note(format!(
+        "resuming {} after epoch {}",
+        ckpt_path.display(),
+        old.epochs_done
+    )));
+    Ok(Checkpoint {
+        recipe: r.clone(),
+        ..old
+    })
+}
+
+/// One epoch of optimiser steps over a fresh pass of the data (new angles and augmentations).
+fn train_epoch(
+    cfg: &TrainConfig,
+    data: &Data,
+    gen: &GeneratorConfig,
+    (epoch, lr, samples_per_epoch): (usize, f32, Option<u64>),
+    (net, ck, step_seed): (&mut ArchNet, &mut Checkpoint, &mut u64),
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<EpochRun, TrainError> {
+    let r = &cfg.recipe;
+    let mut g = gen.clone();
+    g.epoch = epoch as u64;
+    g.augment = if r.augment {
+        Augment::default()
+    } else {
+        Augment::off()
+    };
+    let mut stream_batches = None;
+    let mut batches: Box<dyn Iterator<Item = Batch> + '_> = match data {
+        Data::Stream(ds) => {
+            let b = stream_batches
+                .insert(SampleStream::spawn(ds, Subset::Train, &g)?.batches(r.batch, false));
+            Box::new(b.by_ref())
+        }
+        Data::Views(v) => {
+            let aug = if r.augment {
+                cfg.flight_augment
+            } else {
+                crate::viewset::FlightAugment::OFF
+            };
+            Box::new(v.epoch(cfg.seed, epoch as u64, r.batch, aug))
+        }
+    };
+    let t0 = Instant::now();
+    let (mut loss_sum, mut seen, mut steps) = (0.0f64, 0u64, 0usize);
+    let mut last_print = Instant::now();
+    let last_val = ck.history.last().and_then(|h| h.val_loss);
+    for batch in batches.by_ref() {
+        if cfg.max_steps_per_epoch.is_some_and(|m| steps >= m) {
+            break;
+        }
+        *step_seed = step_seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let StepOutput {
+            loss,
+            grads,
+            bn: stats,
+        } = grad_step(net, &batch, cfg.threads, *step_seed)?;
+        if !loss.is_finite() {
+            return Err(TrainError::Config(format!(
+                "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
+            )));
+        }
+        ck.opt.step(&net.vars(), &grads, lr)?;
+        net.update_bn(&stats);
+        loss_sum += loss * batch.n as f64;
+        seen += batch.n as u64;
+        steps += 1;
+        if last_print.elapsed().as_secs_f64() >= 2.0 {
+            last_print = Instant::now();
+            let rate = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+            let eta_s = samples_per_epoch.map(|spe| {
+                let left = spe.saturating_sub(seen) + spe * (r.epochs - epoch - 1) as u64;
+                left as f64 / rate.max(1e-9)
+            });
+            progress(&Progress::Step {
+                epoch,
+                epochs: r.epochs,
+                step: steps,
+                loss: loss_sum / seen.max(1) as f64,
+                val: last_val,
+                samples_per_s: rate,
+                eta_s,
+            });
+        }
+    }
+    drop(batches);
+    if let Some(b) = &stream_batches {
+        note_skipped(&mut ck.skipped, &b.report().skipped, progress);
+    }
+    if seen == 0 {
+        return Err(TrainError::Config(format!(
+            "{} yielded no training samples (no usable train sources?)",
+            cfg.data.display()
+        )));
+    }
+    Ok(EpochRun {
+        loss: loss_sum / seen as f64,
+        seen,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Records an epoch: its figures, the best weights so far (by validation loss, else training
+/// loss), the checkpoint on disk and the training curves.
+fn end_epoch(
+    cfg: &TrainConfig,
+    arch: &Arch,
+    net: &ArchNet,
+    ck: &mut Checkpoint,
+    rec: EpochRecord,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(), TrainError> {
+    let r = &cfg.recipe;
+    let (epoch, lr, train_loss, val_loss, seen, secs) = (
+        rec.epoch,
+        rec.lr,
+        rec.train_loss,
+        rec.val_loss,
+        rec.samples,
+        rec.seconds,
+    );
+    ck.history.push(rec);
+    let crit = val_loss.unwrap_or(train_loss);
+    if ck.best.as_ref().is_none_or(|(b, _)| crit < *b) {
+        ck.best = Some((crit, net.state()?));
+        ck.bad_epochs = 0;
+    } else {
+        ck.bad_epochs += 1;
+    }
+    ck.epochs_done = epoch + 1;
+    ck.net = net.state()?;
+    write_json(&cfg.out.join("checkpoint.json"), ck)?;
+    if let Err(e) = crate::plot::write_training_curves(
+        &cfg.out.join("curves.png"),
+        &arch.name,
+        ck.history
+            .iter()
+            .map(|h| (h.epoch, h.train_loss, h.val_loss)),
+    ) {
+        progress(&Progress::Note(format!("training curves not drawn: {e}")));
+    }
+    let left = (r.epochs - epoch - 1) as f64 * secs;
+    progress(&Progress::Epoch {
+        epoch,
+        epochs: r.epochs,
+        train_loss,
+        val_loss,
+        lr,
+        samples: seen,
+        samples_per_s: seen as f64 / secs.max(1e-9),
+        eta_s: left,
+    });
+    Ok(())
+}
+
+/// Test metrics with the trainer's own forward (drone-only test sources, no augmentation), when
+/// asked for and the data has a test split.
+fn test_metrics(
+    cfg: &TrainConfig,
+    net: &ArchNet,
+    data: &Data,
+    gen: &GeneratorConfig,
+    ck: &mut Checkpoint,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(Option<RegressionMetrics>, Option<ClassMetrics>), TrainError> {
+    let has_test = match data {
+        Data::Stream(ds) => ds
             .sources()
             .iter()
             .any(|s| s.split == crate::dataset::Split::Test),
-        (None, Some(v)) => !v.test.is_empty(),
-        (None, None) => false,
+        Data::Views(v) => !v.test.is_empty(),
     };
-    if cfg.test && has_test {
-        let mut tg = gen.clone();
-        tg.augment = Augment::off();
-        tg.epoch = 0;
-        // The same test samples as `tello-yaw eval` (seed 0), whatever the training seed.
-        tg.seed = crate::eval::EvalConfig::default().generator.seed;
-        tg.shuffle_buffer = 0;
-        let (p, t, tskip) = match (&ds, &views) {
-            (Some(ds), _) => evaluate_stream(
-                &net,
-                SampleStream::spawn(ds, Subset::Test, &tg)?,
-                usize::MAX,
-                true,
-            )?,
-            (None, Some(v)) => {
-                let (p, t) = evaluate_batches(&net, v.fixed(&v.test, usize::MAX))?;
-                (p, t, Vec::new())
-            }
-            (None, None) => return Err(TrainError::Config("no data".into())),
-        };
-        note_skipped(&mut ck.skipped, &tskip, progress);
-        if !t.is_empty() {
-            match map.head() {
-                Head::Class3 { beta_deg } => {
-                    let pred_class: Vec<usize> = p
-                        .chunks(3)
-                        .map(|c| (0..3).max_by(|&a, &b| c[a].total_cmp(&c[b])).unwrap_or(1))
-                        .collect();
-                    test_class3 = Some(ClassMetrics::from_classes(
-                        &pred_class,
-                        &t.iter().map(|y| class_of(*y, beta_deg)).collect::<Vec<_>>(),
-                        beta_deg,
-                    ));
-                }
-                Head::Regression { .. } | Head::Bins { .. } => {
-                    let y = decoded_y(&map, &p);
-                    test = Some(regression_metrics(&y, &t));
-                    test_class3 = Some(class_metrics(&y, &t, cfg.beta_deg));
-                }
-            }
-        }
+    if !(cfg.test && has_test) {
+        return Ok((None, None));
     }
+    let mut tg = gen.clone();
+    tg.augment = Augment::off();
+    tg.epoch = 0;
+    // The same test samples as `tello-yaw eval` (seed 0), whatever the training seed.
+    tg.seed = crate::eval::EvalConfig::default().generator.seed;
+    tg.shuffle_buffer = 0;
+    let (p, t, tskip) = match data {
+        Data::Stream(ds) => evaluate_stream(
+            net,
+            SampleStream::spawn(ds, Subset::Test, &tg)?,
+            usize::MAX,
+            true,
+        )?,
+        Data::Views(v) => {
+            let (p, t) = evaluate_batches(net, v.fixed(&v.test, usize::MAX))?;
+            (p, t, Vec::new())
+        }
+    };
+    note_skipped(&mut ck.skipped, &tskip, progress);
+    if t.is_empty() {
+        return Ok((None, None));
+    }
+    let map = net.arch().heading_map();
+    Ok(match map.head() {
+        Head::Class3 { beta_deg } => {
+            let pred_class: Vec<usize> = p
+                .chunks(3)
+                .map(|c| (0..3).max_by(|&a, &b| c[a].total_cmp(&c[b])).unwrap_or(1))
+                .collect();
+            let classes = ClassMetrics::from_classes(
+                &pred_class,
+                &t.iter().map(|y| class_of(*y, beta_deg)).collect::<Vec<_>>(),
+                beta_deg,
+            );
+            (None, Some(classes))
+        }
+        Head::Regression { .. } | Head::Bins { .. } => {
+            let y = decoded_y(&map, &p);
+            (
+                Some(regression_metrics(&y, &t)),
+                Some(class_metrics(&y, &t, cfg.beta_deg)),
+            )
+        }
+    })
+}
 
-    let weights = net.to_weights()?;
-    let weights_path = cfg.out.join("weights.json");
-    write_json(&weights_path, &weights)?;
-    let path = cfg.out.join("yaw.onnx");
-    let mut c = ModelContract::for_arch(&arch, String::new());
-    c.input.normalisation = contract0.input.normalisation;
-    c.trained = true;
-    let data = match (&ds, &views) {
-        (Some(ds), _) => format!(
+/// The training data as the sidecar's provenance tells it.
+fn describe_data(cfg: &TrainConfig, data: &Data, gen: &GeneratorConfig) -> String {
+    match data {
+        Data::Stream(ds) => format!(
             "{} ({} sources; generator: {} views/frame, back views {}, back mapping {}, \
              frame step {})",
             cfg.data.display(),
@@ -759,7 +846,7 @@ pub fn train(
             gen.back_mapping.as_str(),
             gen.frame_step
         ),
-        (None, Some(v)) => format!(
+        Data::Views(v) => format!(
             "view sets at the flight geometry ({}, visible-target labels): {}{} ({} sets, {} \
              train / {} val / {} test pictures; augmentation {:?})",
             v.geometry.describe(),
@@ -774,13 +861,35 @@ pub fn train(
             v.test.len(),
             cfg.flight_augment
         ),
-        (None, None) => String::new(),
-    };
+    }
+}
+
+/// Writes the weights, the ONNX model with its filled-in sidecar (data described as given;
+/// `views`: trained on view sets), and the run's summary.
+fn export(
+    cfg: &TrainConfig,
+    net: &ArchNet,
+    ck: &Checkpoint,
+    (described, views): (String, bool),
+    early_stopped: bool,
+    (test, test_class3): (Option<RegressionMetrics>, Option<ClassMetrics>),
+) -> Result<RunSummary, TrainError> {
+    let r = &cfg.recipe;
+    let arch = net.arch();
+    let weights = net.to_weights()?;
+    let weights_path = cfg.out.join("weights.json");
+    write_json(&weights_path, &weights)?;
+    let path = cfg.out.join("yaw.onnx");
+    let mut c = ModelContract::for_arch(arch, String::new());
+    c.input.normalisation = ModelContract::paper_defaults(String::new())
+        .input
+        .normalisation;
+    c.trained = true;
     c.provenance = Provenance {
-        data: Some(data),
+        data: Some(described),
         recipe: Some(format!(
             "{}; network {}; {} epochs run{}",
-            r.describe_for(views.is_some()),
+            r.describe_for(views),
             arch.name,
             ck.epochs_done,
             if early_stopped { " (early stop)" } else { "" }
@@ -798,8 +907,7 @@ pub fn train(
     if let Some(m) = &test_class3 {
         c.metrics.insert("test_class3_accuracy".into(), m.accuracy);
     }
-    crate::model::arch_onnx::write_arch_model(&path, &arch, &weights, c)?;
-    let model = Some(path);
+    crate::model::arch_onnx::write_arch_model(&path, arch, &weights, c)?;
     let summary = RunSummary {
         variant: arch.name.clone(),
         arch: arch.clone(),
@@ -810,7 +918,7 @@ pub fn train(
         early_stopped,
         test,
         test_class3,
-        model,
+        model: Some(path),
         weights: weights_path,
         skipped: ck.skipped.clone(),
     };

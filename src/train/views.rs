@@ -1,4 +1,4 @@
-//! Training data from view sets (`crate::closedloop::views`): flight-geometry pictures with
+//! Training data from view sets (`crate::viewset`): flight-geometry pictures with
 //! visible-target labels, held in memory, shuffled per epoch, with label-true augmentation.
 //! Sets are split by their `split` field (recordings: by world seed hash; collected: train).
 
@@ -10,10 +10,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::TrainError;
-use crate::closedloop::views::{find_view_sets, FlightAugment, ViewSet};
 use crate::dataset::Batch;
 use crate::model::arch::{HeadingMap, InputGeometry};
 use crate::model::contract::Normalisation;
+use crate::viewset::{find_view_sets, FlightAugment, ViewSet};
 
 /// All view sets of a run.
 #[derive(Debug)]

@@ -19,98 +19,56 @@
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
+use crate::control::Operator;
+
 /// How long the app should keep a manual stick deflected after the last
 /// press or repeat of its key, in milliseconds. Long enough to bridge the
 /// terminal's initial auto-repeat delay (typically 250..500 ms).
 pub const SUGGESTED_STICK_HOLD_MS: u64 = 500;
 
-/// A manual stick direction.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-pub enum Stick {
-    /// All sticks to zero.
-    Hover,
-    /// Pitch forward (rc b > 0).
-    Forward,
-    /// Pitch back (rc b < 0).
-    Back,
-    /// Roll left (rc a < 0).
-    Left,
-    /// Roll right (rc a > 0).
-    Right,
-    /// Climb (rc c > 0).
-    Up,
-    /// Descend (rc c < 0).
-    Down,
-    /// Yaw counter-clockwise (rc d < 0).
-    YawLeft,
-    /// Yaw clockwise (rc d > 0).
-    YawRight,
-}
+pub use crate::control::Stick;
 
-impl Stick {
-    /// The rc `[a, b, c, d]` for this stick alone at `speed` percent (clamped to 100).
-    pub fn rc(self, speed: u8) -> [i8; 4] {
-        let s = i8::try_from(speed.min(100)).unwrap_or(100);
-        match self {
-            Stick::Hover => [0, 0, 0, 0],
-            Stick::Forward => [0, s, 0, 0],
-            Stick::Back => [0, -s, 0, 0],
-            Stick::Left => [-s, 0, 0, 0],
-            Stick::Right => [s, 0, 0, 0],
-            Stick::Up => [0, 0, s, 0],
-            Stick::Down => [0, 0, -s, 0],
-            Stick::YawLeft => [0, 0, 0, -s],
-            Stick::YawRight => [0, 0, 0, s],
-        }
-    }
-}
-
-/// What a key asks the app to do.
+/// What a key asks the app to do: a request for the flight, or one the UI keeps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum Action {
-    /// Take off.
-    Takeoff,
-    /// Land.
-    Land,
-    /// Emergency key pressed (the app arms on the first press, fires on the second).
-    Emergency,
-    /// Switch between Manual and Auto.
-    ToggleAuto,
-    /// Manual stick input (also leaves Auto).
-    Manual(Stick),
-    /// Increase the manual (or Auto forward) speed.
-    SpeedUp,
-    /// Decrease the manual (or Auto forward) speed.
-    SpeedDown,
+    /// A request for the flight (takeoff, land, emergency, Auto, sticks, speed, quit).
+    Fly(Operator),
     /// Start or stop recording.
     ToggleRecording,
-    /// Quit (landing first if airborne).
-    Quit,
     /// Show or hide the key help.
     Help,
 }
 
 impl Action {
+    /// The flight's request for this key; `None` for the keys the UI handles itself (help,
+    /// recording).
+    pub fn operator(self) -> Option<Operator> {
+        match self {
+            Action::Fly(op) => Some(op),
+            Action::ToggleRecording | Action::Help => None,
+        }
+    }
+
     /// The description used in [`KEYMAP`] for this action.
     pub fn description(self) -> &'static str {
         match self {
-            Action::Takeoff => "take off",
-            Action::Land => "land",
-            Action::Emergency => "EMERGENCY (press twice)",
-            Action::ToggleAuto => "auto on/off",
-            Action::Manual(Stick::Hover) => "hover",
-            Action::Manual(Stick::Forward) => "forward",
-            Action::Manual(Stick::Back) => "back",
-            Action::Manual(Stick::Left) => "left",
-            Action::Manual(Stick::Right) => "right",
-            Action::Manual(Stick::Up) => "up",
-            Action::Manual(Stick::Down) => "down",
-            Action::Manual(Stick::YawLeft) => "yaw left",
-            Action::Manual(Stick::YawRight) => "yaw right",
-            Action::SpeedUp => "faster",
-            Action::SpeedDown => "slower",
+            Action::Fly(Operator::Takeoff) => "take off",
+            Action::Fly(Operator::Land) => "land",
+            Action::Fly(Operator::Emergency) => "EMERGENCY (press twice)",
+            Action::Fly(Operator::ToggleAuto) => "auto on/off",
+            Action::Fly(Operator::Manual(Stick::Hover)) => "hover",
+            Action::Fly(Operator::Manual(Stick::Forward)) => "forward",
+            Action::Fly(Operator::Manual(Stick::Back)) => "back",
+            Action::Fly(Operator::Manual(Stick::Left)) => "left",
+            Action::Fly(Operator::Manual(Stick::Right)) => "right",
+            Action::Fly(Operator::Manual(Stick::Up)) => "up",
+            Action::Fly(Operator::Manual(Stick::Down)) => "down",
+            Action::Fly(Operator::Manual(Stick::YawLeft)) => "yaw left",
+            Action::Fly(Operator::Manual(Stick::YawRight)) => "yaw right",
+            Action::Fly(Operator::SpeedUp) => "faster",
+            Action::Fly(Operator::SpeedDown) => "slower",
             Action::ToggleRecording => "record",
-            Action::Quit => "quit",
+            Action::Fly(Operator::Quit) => "quit",
             Action::Help => "help",
         }
     }
@@ -156,7 +114,7 @@ pub fn map_key(event: &KeyEvent) -> Option<Action> {
         KeyEventKind::Release => return None,
         KeyEventKind::Press | KeyEventKind::Repeat => base_action(event.code, event.modifiers)?,
     };
-    if event.kind == KeyEventKind::Repeat && !matches!(action, Action::Manual(_)) {
+    if event.kind == KeyEventKind::Repeat && !matches!(action, Action::Fly(Operator::Manual(_))) {
         return None;
     }
     Some(action)
@@ -169,7 +127,7 @@ fn base_action(code: KeyCode, mods: KeyModifiers) -> Option<Action> {
         // The only control chord: Ctrl-C quits (raw mode delivers it as a key).
         return match code {
             KeyCode::Char('c' | 'C') if !mods.intersects(chorded - KeyModifiers::CONTROL) => {
-                Some(Action::Quit)
+                Some(Action::Fly(Operator::Quit))
             }
             _ => None,
         };
@@ -178,24 +136,24 @@ fn base_action(code: KeyCode, mods: KeyModifiers) -> Option<Action> {
         return None;
     }
     let action = match code {
-        KeyCode::Up => Action::Manual(Stick::Forward),
-        KeyCode::Down => Action::Manual(Stick::Back),
-        KeyCode::Left => Action::Manual(Stick::YawLeft),
-        KeyCode::Right => Action::Manual(Stick::YawRight),
+        KeyCode::Up => Action::Fly(Operator::Manual(Stick::Forward)),
+        KeyCode::Down => Action::Fly(Operator::Manual(Stick::Back)),
+        KeyCode::Left => Action::Fly(Operator::Manual(Stick::YawLeft)),
+        KeyCode::Right => Action::Fly(Operator::Manual(Stick::YawRight)),
         KeyCode::Char(c) => match c.to_ascii_lowercase() {
-            'q' => Action::Quit,
+            'q' => Action::Fly(Operator::Quit),
             '?' => Action::Help,
-            '!' => Action::Emergency,
-            't' => Action::Takeoff,
-            'l' => Action::Land,
-            'a' => Action::ToggleAuto,
-            ' ' => Action::Manual(Stick::Hover),
-            'w' => Action::Manual(Stick::Up),
-            's' => Action::Manual(Stick::Down),
-            'z' => Action::Manual(Stick::Left),
-            'x' => Action::Manual(Stick::Right),
-            '+' | '=' => Action::SpeedUp,
-            '-' | '_' => Action::SpeedDown,
+            '!' => Action::Fly(Operator::Emergency),
+            't' => Action::Fly(Operator::Takeoff),
+            'l' => Action::Fly(Operator::Land),
+            'a' => Action::Fly(Operator::ToggleAuto),
+            ' ' => Action::Fly(Operator::Manual(Stick::Hover)),
+            'w' => Action::Fly(Operator::Manual(Stick::Up)),
+            's' => Action::Fly(Operator::Manual(Stick::Down)),
+            'z' => Action::Fly(Operator::Manual(Stick::Left)),
+            'x' => Action::Fly(Operator::Manual(Stick::Right)),
+            '+' | '=' => Action::Fly(Operator::SpeedUp),
+            '-' | '_' => Action::Fly(Operator::SpeedDown),
             'r' => Action::ToggleRecording,
             _ => return None,
         },
@@ -264,24 +222,24 @@ mod tests {
             .filter_map(|(k, _)| map_key(&key_for_label(k)))
             .collect();
         let all = [
-            Action::Takeoff,
-            Action::Land,
-            Action::Emergency,
-            Action::ToggleAuto,
-            Action::SpeedUp,
-            Action::SpeedDown,
+            Action::Fly(Operator::Takeoff),
+            Action::Fly(Operator::Land),
+            Action::Fly(Operator::Emergency),
+            Action::Fly(Operator::ToggleAuto),
+            Action::Fly(Operator::SpeedUp),
+            Action::Fly(Operator::SpeedDown),
             Action::ToggleRecording,
-            Action::Quit,
+            Action::Fly(Operator::Quit),
             Action::Help,
-            Action::Manual(Stick::Hover),
-            Action::Manual(Stick::Forward),
-            Action::Manual(Stick::Back),
-            Action::Manual(Stick::Left),
-            Action::Manual(Stick::Right),
-            Action::Manual(Stick::Up),
-            Action::Manual(Stick::Down),
-            Action::Manual(Stick::YawLeft),
-            Action::Manual(Stick::YawRight),
+            Action::Fly(Operator::Manual(Stick::Hover)),
+            Action::Fly(Operator::Manual(Stick::Forward)),
+            Action::Fly(Operator::Manual(Stick::Back)),
+            Action::Fly(Operator::Manual(Stick::Left)),
+            Action::Fly(Operator::Manual(Stick::Right)),
+            Action::Fly(Operator::Manual(Stick::Up)),
+            Action::Fly(Operator::Manual(Stick::Down)),
+            Action::Fly(Operator::Manual(Stick::YawLeft)),
+            Action::Fly(Operator::Manual(Stick::YawRight)),
         ];
         for a in all {
             assert!(documented.contains(&a), "{a:?} has no key in KEYMAP");
@@ -310,7 +268,7 @@ mod tests {
             let press = map_key(&key_for_label(key));
             let repeat = map_key(&with_kind(key_for_label(key), KeyEventKind::Repeat));
             match press {
-                Some(Action::Manual(_)) => assert_eq!(repeat, press, "{key:?}"),
+                Some(Action::Fly(Operator::Manual(_))) => assert_eq!(repeat, press, "{key:?}"),
                 _ => assert_eq!(repeat, None, "{key:?}"),
             }
         }
@@ -320,11 +278,11 @@ mod tests {
     fn shift_and_caps_are_tolerated_but_chords_are_not() {
         assert_eq!(
             map_key(&KeyEvent::new(KeyCode::Char('T'), KeyModifiers::SHIFT)),
-            Some(Action::Takeoff)
+            Some(Action::Fly(Operator::Takeoff))
         );
         assert_eq!(
             map_key(&KeyEvent::new(KeyCode::Char('!'), KeyModifiers::NONE)),
-            Some(Action::Emergency)
+            Some(Action::Fly(Operator::Emergency))
         );
         assert_eq!(
             map_key(&KeyEvent::new(KeyCode::Char('t'), KeyModifiers::ALT)),
@@ -356,7 +314,7 @@ mod tests {
     fn event_state_does_not_matter() {
         let mut ev = KeyEvent::new(KeyCode::Char('l'), KeyModifiers::NONE);
         ev.state = KeyEventState::CAPS_LOCK;
-        assert_eq!(map_key(&ev), Some(Action::Land));
+        assert_eq!(map_key(&ev), Some(Action::Fly(Operator::Land)));
     }
 
     #[test]

@@ -2,17 +2,19 @@
 //!
 //! - [`view`]: [`View`] and its parts, built by the app from its own state.
 //! - [`mod@render`]: [`render::render`] draws a [`View`] into a ratatui frame; a pure function.
-//! - [`keymap`]: [`map_key`] turns crossterm key events into [`Action`]s; [`KEYMAP`]
-//!   documents the bindings (help line, help overlay, README).
+//! - [`keymap`]: [`map_key`] turns crossterm key events into [`Action`]s, and those into the
+//!   flight's operator requests; [`KEYMAP`] documents the bindings (help line, help overlay,
+//!   README).
+//! - [`words`]: the words of the flight's typed notes and endings.
 //!
-//! Nothing in this module does I/O, reads clocks or imports other project
-//! modules: the app converts into these types, owns the terminal and timers,
-//! and decides what actions mean (e.g. the double-press emergency window and
-//! the manual stick hold time).
+//! Nothing in this module does I/O or reads clocks, and it imports only the flight's vocabulary
+//! (`control`): the app converts into these types, owns the terminal and timers, and the flight
+//! decides what requests mean (e.g. the double-press emergency window).
 
 pub mod keymap;
 pub mod render;
 pub mod view;
+pub mod words;
 
 pub use keymap::{keymap_markdown, map_key, Action, Stick, KEYMAP};
 pub use render::render;

@@ -440,6 +440,70 @@ struct Room {
 const WALL_CM: f32 = 50.0;
 
 fn rooms(r: &mut ChaCha8Rng) -> Layout {
+    let (list, doors) = room_chain(r);
+    let (mut x0, mut y0, mut x1, mut y1) = (
+        f32::INFINITY,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NEG_INFINITY,
+    );
+    for m in &list {
+        x0 = x0.min(m.x0);
+        y0 = y0.min(m.y0);
+        x1 = x1.max(m.x1);
+        y1 = y1.max(m.y1);
+    }
+    let last = list[list.len() - 1];
+    // The exit: a door in the last room's north wall and a corridor to the top edge.
+    let ex = r.gen_range((last.x0 + 30.0)..(last.x1 - 140.0).max(last.x0 + 31.0));
+    let top = y1 + 200.0;
+    let (ox, oy) = (x0 - MARGIN_CM, y0 - MARGIN_CM);
+    let sh = |m: Room| Room {
+        x0: m.x0 - ox,
+        y0: m.y0 - oy,
+        x1: m.x1 - ox,
+        y1: m.y1 - oy,
+    };
+    let w = ((x1 - ox + MARGIN_CM) / CELL_CM).ceil() as usize;
+    let h = ((top - oy) / CELL_CM).ceil() as usize;
+    let mut g = Grid::solid(w, h);
+    let mut lamps = Vec::new();
+    let rooms: Vec<Room> = list.iter().map(|m| sh(*m)).collect();
+    for m in &rooms {
+        paint(&mut g, Cell::Free, |p| rect(p, m.x0, m.y0, m.x1, m.y1));
+        lamps.push([(m.x0 + m.x1) / 2.0, (m.y0 + m.y1) / 2.0]);
+    }
+    let mut openings: Vec<[f32; 4]> = doors
+        .iter()
+        .map(|d| [d[0] - ox, d[1] - oy, d[2] - ox, d[3] - oy])
+        .collect();
+    let lastr = rooms[rooms.len() - 1];
+    openings.push([ex - ox, lastr.y1 - 1.0, ex - ox + 110.0, top - oy + 100.0]);
+    for d in &openings {
+        paint(&mut g, Cell::Free, |p| rect(p, d[0], d[1], d[2], d[3]));
+    }
+    // Furniture keeps clear of the start (the first room's centre) as of the doorways.
+    let r0 = rooms[0];
+    let start = [(r0.x0 + r0.x1) / 2.0, (r0.y0 + r0.y1) / 2.0];
+    openings.push([
+        start[0] - 40.0,
+        start[1] - 40.0,
+        start[0] + 40.0,
+        start[1] + 40.0,
+    ]);
+    place_furniture(&mut g, &rooms, &openings, r);
+    open_top(&mut g);
+    Layout {
+        grid: g,
+        lamps,
+        start,
+    }
+}
+
+/// A chain of 4 to 6 rooms, each through a 110 cm door from the one before (north, east or
+/// west, never doubling back horizontally), in world centimetres, with the door openings as
+/// (x0, y0, x1, y1).
+fn room_chain(r: &mut ChaCha8Rng) -> (Vec<Room>, Vec<[f32; 4]>) {
     let n = r.gen_range(4..=6usize);
     let mut list = vec![Room {
         x0: 0.0,
@@ -521,58 +585,13 @@ fn rooms(r: &mut ChaCha8Rng) -> Layout {
         list.push(room);
         doors.push(door);
     }
-    let (mut x0, mut y0, mut x1, mut y1) = (
-        f32::INFINITY,
-        f32::INFINITY,
-        f32::NEG_INFINITY,
-        f32::NEG_INFINITY,
-    );
-    for m in &list {
-        x0 = x0.min(m.x0);
-        y0 = y0.min(m.y0);
-        x1 = x1.max(m.x1);
-        y1 = y1.max(m.y1);
-    }
-    let last = list[list.len() - 1];
-    // The exit: a door in the last room's north wall and a corridor to the top edge.
-    let ex = r.gen_range((last.x0 + 30.0)..(last.x1 - 140.0).max(last.x0 + 31.0));
-    let top = y1 + 200.0;
-    let (ox, oy) = (x0 - MARGIN_CM, y0 - MARGIN_CM);
-    let sh = |m: Room| Room {
-        x0: m.x0 - ox,
-        y0: m.y0 - oy,
-        x1: m.x1 - ox,
-        y1: m.y1 - oy,
-    };
-    let w = ((x1 - ox + MARGIN_CM) / CELL_CM).ceil() as usize;
-    let h = ((top - oy) / CELL_CM).ceil() as usize;
-    let mut g = Grid::solid(w, h);
-    let mut lamps = Vec::new();
-    let rooms: Vec<Room> = list.iter().map(|m| sh(*m)).collect();
-    for m in &rooms {
-        paint(&mut g, Cell::Free, |p| rect(p, m.x0, m.y0, m.x1, m.y1));
-        lamps.push([(m.x0 + m.x1) / 2.0, (m.y0 + m.y1) / 2.0]);
-    }
-    let mut openings: Vec<[f32; 4]> = doors
-        .iter()
-        .map(|d| [d[0] - ox, d[1] - oy, d[2] - ox, d[3] - oy])
-        .collect();
-    let lastr = rooms[rooms.len() - 1];
-    openings.push([ex - ox, lastr.y1 - 1.0, ex - ox + 110.0, top - oy + 100.0]);
-    for d in &openings {
-        paint(&mut g, Cell::Free, |p| rect(p, d[0], d[1], d[2], d[3]));
-    }
-    // Furniture: boxes and pillars, >= 70 cm from walls, each other and away from doorways and
-    // the start (the first room's centre).
-    let r0 = rooms[0];
-    let start = [(r0.x0 + r0.x1) / 2.0, (r0.y0 + r0.y1) / 2.0];
-    openings.push([
-        start[0] - 40.0,
-        start[1] - 40.0,
-        start[0] + 40.0,
-        start[1] + 40.0,
-    ]);
-    for m in &rooms {
+    (list, doors)
+}
+
+/// Furniture: one to three boxes and pillars per room, >= 70 cm from walls and each other and
+/// 160 cm from every opening (doorways and the start).
+fn place_furniture(g: &mut Grid, rooms: &[Room], openings: &[[f32; 4]], r: &mut ChaCha8Rng) {
+    for m in rooms {
         let mut placed: Vec<[f32; 4]> = Vec::new();
         for _ in 0..r.gen_range(1..=3) {
             for _try in 0..20 {
@@ -599,17 +618,11 @@ fn rooms(r: &mut ChaCha8Rng) -> Layout {
                 if b[2] > m.x1 - 70.0 || b[3] > m.y1 - 70.0 || near_door || near_box {
                     continue;
                 }
-                paint(&mut g, Cell::Wall(0), |p| rect(p, b[0], b[1], b[2], b[3]));
+                paint(g, Cell::Wall(0), |p| rect(p, b[0], b[1], b[2], b[3]));
                 placed.push(b);
                 break;
             }
         }
-    }
-    open_top(&mut g);
-    Layout {
-        grid: g,
-        lamps,
-        start,
     }
 }
 

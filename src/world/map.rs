@@ -207,68 +207,7 @@ pub fn generate_plan(p: &PlanParams, rng: &mut ChaCha8Rng, door_material: u8) ->
     let w = nx * s + 2 * MARGIN;
     let h = ny * s + 2 * MARGIN;
     let mut g = Grid::solid(w, h);
-    let idx = |a: usize, b: usize| b * nx + a;
-    // Spanning tree by randomised depth-first search: long winding corridors with junctions.
-    let mut visited = vec![false; nx * ny];
-    let mut edges: Vec<(usize, usize)> = Vec::new();
-    let mut stack = vec![(rng.gen_range(0..nx), rng.gen_range(0..ny))];
-    if let Some(&(a, b)) = stack.first() {
-        visited[idx(a, b)] = true;
-    }
-    while let Some(&(a, b)) = stack.last() {
-        let mut nbrs: Vec<(usize, usize)> = Vec::new();
-        if a > 0 {
-            nbrs.push((a - 1, b));
-        }
-        if a + 1 < nx {
-            nbrs.push((a + 1, b));
-        }
-        if b > 0 {
-            nbrs.push((a, b - 1));
-        }
-        if b + 1 < ny {
-            nbrs.push((a, b + 1));
-        }
-        nbrs.retain(|&(x, y)| !visited[idx(x, y)]);
-        // Sometimes back up early: more junctions and short dead ends.
-        if nbrs.is_empty() || (stack.len() > 2 && rng.gen_bool(0.15)) {
-            if nbrs.is_empty() {
-                stack.pop();
-            } else {
-                let i = rng.gen_range(0..stack.len());
-                let n = stack.remove(i);
-                stack.push(n);
-            }
-            continue;
-        }
-        let Some(&(x, y)) = nbrs.choose(rng) else {
-            continue;
-        };
-        visited[idx(x, y)] = true;
-        edges.push((idx(a, b), idx(x, y)));
-        stack.push((x, y));
-    }
-    // Extra edges: loops.
-    let mut tries = 0;
-    let mut added = 0;
-    while added < p.extra_loops && tries < 200 {
-        tries += 1;
-        let a = rng.gen_range(0..nx);
-        let b = rng.gen_range(0..ny);
-        let (x, y) = if rng.gen_bool(0.5) && a + 1 < nx {
-            (a + 1, b)
-        } else if b + 1 < ny {
-            (a, b + 1)
-        } else {
-            continue;
-        };
-        let e = (idx(a, b), idx(x, y));
-        if edges.iter().any(|&(u, v)| (u, v) == e || (v, u) == e) {
-            continue;
-        }
-        edges.push(e);
-        added += 1;
-    }
+    let edges = corridor_graph(nx, ny, p.extra_loops, rng);
     // Widths.
     let widths: Vec<i64> = edges.iter().map(|_| 2 * rng.gen_range(3..=6i64)).collect();
     let mut node_side = vec![0i64; nx * ny];
@@ -325,7 +264,108 @@ pub fn generate_plan(p: &PlanParams, rng: &mut ChaCha8Rng, door_material: u8) ->
             g.set(ci + di, cj + dj, Cell::Wall(0));
         }
     }
-    // Exits: boundary nodes, dead ends first, away from each other.
+    let exits = carve_exits(&mut g, &edges, (nx, ny, s), p.exits.max(1), rng);
+    let nodes = (0..nx * ny)
+        .map(|n| {
+            let (ci, cj) = corner(n);
+            [ci as f32 * CELL_CM, cj as f32 * CELL_CM]
+        })
+        .collect();
+    Plan {
+        grid: g,
+        nodes,
+        spacing: s,
+        exits,
+        door_material,
+    }
+}
+
+/// The corridor graph on an nx x ny lattice of nodes: a spanning tree by randomised depth-first
+/// search (long winding corridors with junctions and short dead ends), plus up to `extra_loops`
+/// edges that close loops. Edges join node indices `b * nx + a`.
+fn corridor_graph(
+    nx: usize,
+    ny: usize,
+    extra_loops: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, usize)> {
+    let idx = |a: usize, b: usize| b * nx + a;
+    // Spanning tree by randomised depth-first search: long winding corridors with junctions.
+    let mut visited = vec![false; nx * ny];
+    let mut edges: Vec<(usize, usize)> = Vec::new();
+    let mut stack = vec![(rng.gen_range(0..nx), rng.gen_range(0..ny))];
+    if let Some(&(a, b)) = stack.first() {
+        visited[idx(a, b)] = true;
+    }
+    while let Some(&(a, b)) = stack.last() {
+        let mut nbrs: Vec<(usize, usize)> = Vec::new();
+        if a > 0 {
+            nbrs.push((a - 1, b));
+        }
+        if a + 1 < nx {
+            nbrs.push((a + 1, b));
+        }
+        if b > 0 {
+            nbrs.push((a, b - 1));
+        }
+        if b + 1 < ny {
+            nbrs.push((a, b + 1));
+        }
+        nbrs.retain(|&(x, y)| !visited[idx(x, y)]);
+        // Sometimes back up early: more junctions and short dead ends.
+        if nbrs.is_empty() || (stack.len() > 2 && rng.gen_bool(0.15)) {
+            if nbrs.is_empty() {
+                stack.pop();
+            } else {
+                let i = rng.gen_range(0..stack.len());
+                let n = stack.remove(i);
+                stack.push(n);
+            }
+            continue;
+        }
+        let Some(&(x, y)) = nbrs.choose(rng) else {
+            continue;
+        };
+        visited[idx(x, y)] = true;
+        edges.push((idx(a, b), idx(x, y)));
+        stack.push((x, y));
+    }
+    // Extra edges: loops.
+    let mut tries = 0;
+    let mut added = 0;
+    while added < extra_loops && tries < 200 {
+        tries += 1;
+        let a = rng.gen_range(0..nx);
+        let b = rng.gen_range(0..ny);
+        let (x, y) = if rng.gen_bool(0.5) && a + 1 < nx {
+            (a + 1, b)
+        } else if b + 1 < ny {
+            (a, b + 1)
+        } else {
+            continue;
+        };
+        let e = (idx(a, b), idx(x, y));
+        if edges.iter().any(|&(u, v)| (u, v) == e || (v, u) == e) {
+            continue;
+        }
+        edges.push(e);
+        added += 1;
+    }
+    edges
+}
+
+/// Up to `want` exits at boundary nodes, dead ends first and at least three nodes apart: a
+/// corridor from the node through the margin, whose outer cells are `Cell::Exit`. Returns the
+/// exits' outer points in centimetres.
+fn carve_exits(
+    g: &mut Grid,
+    edges: &[(usize, usize)],
+    (nx, ny, s): (usize, usize, usize),
+    want: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<[f32; 2]> {
+    let (w, h) = (nx * s + 2 * MARGIN, ny * s + 2 * MARGIN);
+    let corner = |n: usize| (node_corner(n % nx, s), node_corner(n / nx, s));
     let degree = |n: usize| edges.iter().filter(|&&(u, v)| u == n || v == n).count();
     let mut boundary: Vec<usize> = (0..nx * ny)
         .filter(|&n| {
@@ -338,7 +378,7 @@ pub fn generate_plan(p: &PlanParams, rng: &mut ChaCha8Rng, door_material: u8) ->
     let mut exits = Vec::new();
     let mut used: Vec<usize> = Vec::new();
     for &n in &boundary {
-        if exits.len() >= p.exits.max(1) {
+        if exits.len() >= want {
             break;
         }
         let (a, b) = (n % nx, n / nx);
@@ -415,7 +455,7 @@ pub fn generate_plan(p: &PlanParams, rng: &mut ChaCha8Rng, door_material: u8) ->
                 [ci as f32, h as f32],
             ),
         };
-        carve_rect(&mut g, i0, j0, i1, j1);
+        carve_rect(g, i0, j0, i1, j1);
         for j in f0..f1 {
             for i in e0..e1 {
                 g.set(i, j, Cell::Exit);
@@ -423,19 +463,7 @@ pub fn generate_plan(p: &PlanParams, rng: &mut ChaCha8Rng, door_material: u8) ->
         }
         exits.push([out[0] * CELL_CM, out[1] * CELL_CM]);
     }
-    let nodes = (0..nx * ny)
-        .map(|n| {
-            let (ci, cj) = corner(n);
-            [ci as f32 * CELL_CM, cj as f32 * CELL_CM]
-        })
-        .collect();
-    Plan {
-        grid: g,
-        nodes,
-        spacing: s,
-        exits,
-        door_material,
-    }
+    exits
 }
 
 /// Clearance of every cell centre (cm, capped at `cap_cells` cells; 0 for walls).

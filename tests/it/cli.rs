@@ -408,21 +408,14 @@ fn exit_codes_say_what_failed() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
-/// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
-/// `train` writes its model, it reads none.)
-#[test]
-fn each_command_family_exits_with_the_code_of_its_failure() {
-    let dir = bare_dir("exit-families");
+/// The inputs of the exit-code cases in `dir`: a file that is not a model, a path that does not
+/// exist, an empty directory, a view set and a raw stream.
+fn exit_fixtures(dir: &Path) -> [String; 5] {
     let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
     let bogus = dir.join("bogus.onnx");
     std::fs::write(&bogus, b"this is not a protobuf").unwrap();
-    let bogus = bogus.to_str().unwrap();
-    let missing = dir.join("missing");
-    let missing = missing.to_str().unwrap();
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let empty = empty.to_str().unwrap();
     let views = dir.join("views");
     let stream = dir.join("s.h264");
     let prep = |args: &[&str]| {
@@ -446,8 +439,31 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         "--out",
         views.to_str().unwrap(),
     ]);
-    let set = views.join("views-tunnel-3");
-    let (set, stream) = (set.to_str().unwrap(), stream.to_str().unwrap());
+    [
+        bogus,
+        dir.join("missing"),
+        empty,
+        views.join("views-tunnel-3"),
+        stream,
+    ]
+    .map(|p| p.to_str().unwrap().to_owned())
+}
+
+/// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
+/// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
+/// `train` writes its model, it reads none.)
+#[test]
+fn each_command_family_exits_with_the_code_of_its_failure() {
+    let dir = bare_dir("exit-families");
+    let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
+    let [bogus, missing, empty, set, stream] = exit_fixtures(&dir);
+    let [bogus, missing, empty, set, stream] = [
+        bogus.as_str(),
+        missing.as_str(),
+        empty.as_str(),
+        set.as_str(),
+        stream.as_str(),
+    ];
     let no_drone = "127.0.0.1:9";
     let cases: &[(&str, &[&str], i32)] = &[
         (

@@ -1,6 +1,8 @@
 //! The fault matrix: headless flights against a simulator that injects faults (`--faults`),
 //! checking what docs/SAFETY.md promises: no panic, hover during outages, no stale non-zero
-//! `rc`, recovery, a valid flight log, and the drone on the ground at the end.
+//! `rc`, recovery, a valid flight log, and the drone on the ground at the end. The faults that
+//! need no pictures (reply faults, battery, state blackout, reboot) fly under tokio's paused
+//! clock, deterministic and without the lock; the video faults fly in real time.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -14,15 +16,34 @@ use tokio_util::sync::CancellationToken;
 
 use crate::flight::{sim_with, ONE_AT_A_TIME};
 
-async fn sim(faults: &str) -> SimServer {
-    sim_with(SimConfig {
+fn sim_config(faults: &str) -> SimConfig {
+    SimConfig {
         takeoff_time: Duration::from_millis(1500),
         land_time: Duration::from_millis(1500),
         seed: 7,
         faults: FaultSpec::parse(faults).unwrap(),
         ..SimConfig::default()
-    })
-    .await
+    }
+}
+
+/// A simulator with the H.264 test stream, in real time.
+async fn sim(faults: &str) -> SimServer {
+    sim_with(sim_config(faults)).await
+}
+
+/// A simulator without video, for flights under tokio's paused clock: the link, the control
+/// loop, the flight and the simulated drone then all keep virtual time (video would not: its
+/// encoder and decoder are threads on the wall clock), so these flights are deterministic and
+/// take a fraction of their flight time. Auto holds for the missing pictures, as in flight.
+async fn sim_paused(faults: &str) -> SimServer {
+    let cfg = SimConfig {
+        state_port: 1,
+        video_port: 1,
+        ..sim_config(faults)
+    };
+    SimServer::spawn("127.0.0.1:0".parse().unwrap(), cfg, None)
+        .await
+        .unwrap()
 }
 
 struct Flight {
@@ -31,14 +52,15 @@ struct Flight {
     log: Vec<Value>,
 }
 
-async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str) -> Flight {
+/// A headless mission against `sim` (`video`: it streams the test pattern).
+async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str, video: bool) -> Flight {
     let dir = std::env::temp_dir().join(format!("tello-yaw-faults-{}-{name}", std::process::id()));
     let log_path = dir.join("flight.jsonl");
     let mut link = LinkConfig::loopback(sim.addr());
     // A lost takeoff/land reply costs this long (20 s on a real drone); keeps CI bounded.
     link.session.timeouts.takeoff_land = Duration::from_secs(6);
     link.connect_attempts = 6;
-    let cfg = FlyConfig {
+    let mut cfg = FlyConfig {
         link,
         model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/yaw-untrained.onnx"),
         controller: ControllerConfig::default(),
@@ -52,6 +74,10 @@ async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str) -> Flight {
         panic_after: None,
         headings: None,
     };
+    if !video {
+        // No pictures (paused time): no landing for their lack.
+        cfg.arbiter.land_after_no_video = None;
+    }
     let (summary, r) = tokio::time::timeout(
         Duration::from_secs(150),
         fly_report(cfg, CancellationToken::new()),
@@ -116,7 +142,7 @@ fn assert_down(sim: &SimServer, f: &Flight) {
 async fn lossy_flight_hovers_through_outages_resumes_auto_and_lands() {
     let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim("loss=20%,state-blackout=8s+3s,video-stall=15s+2s,foreign=5hz,seed=3").await;
-    let f = fly_with(&sim, Duration::from_secs(20), "lossy").await;
+    let f = fly_with(&sim, Duration::from_secs(20), "lossy", true).await;
     assert_eq!(f.error, None, "{:?}", f.summary);
     assert_eq!(f.summary.ended_by, "mission complete");
     assert_down(&sim, &f);
@@ -183,21 +209,11 @@ async fn lossy_flight_hovers_through_outages_resumes_auto_and_lands() {
 }
 
 /// Reply faults: delays, duplicates, replies after the client gave up, injected `error` replies.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn reply_faults_and_error_replies_do_not_derail_the_mission() {
-    let _one = ONE_AT_A_TIME.lock().await;
     let spec = "reply-delay=200ms,reply-dup=30%,reply-late=15%,late-by=7s,error-reply=25%";
-    let mut sim = sim(spec).await;
-    let mut f = fly_with(&sim, Duration::from_secs(5), "replies").await;
-    // This flight runs in real time on a 2-core machine under random reply faults; about one
-    // run in three on a loaded machine sees the drone come down early (a timing flake, to go
-    // with the paused-time flight core of the flight-core issue). One more try on a fresh
-    // simulator; the assertions below are unchanged.
-    if f.error.is_some() {
-        sim.shutdown().await;
-        sim = self::sim(spec).await;
-        f = fly_with(&sim, Duration::from_secs(5), "replies-again").await;
-    }
+    let sim = sim_paused(spec).await;
+    let f = fly_with(&sim, Duration::from_secs(5), "replies", false).await;
     assert_eq!(f.error, None, "{:?}", f.summary);
     assert_down(&sim, &f);
     assert_no_stale_sticks(&f.log);
@@ -217,7 +233,7 @@ async fn reply_faults_and_error_replies_do_not_derail_the_mission() {
 async fn corrupt_video_is_counted_and_survived() {
     let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim("bit-flip=5%,truncate=10%,video-loss=5%").await;
-    let f = fly_with(&sim, Duration::from_secs(5), "video").await;
+    let f = fly_with(&sim, Duration::from_secs(5), "video", true).await;
     assert_eq!(f.error, None, "{:?}", f.summary);
     assert_down(&sim, &f);
     assert_no_stale_sticks(&f.log);
@@ -231,11 +247,10 @@ async fn corrupt_video_is_counted_and_survived() {
 }
 
 /// A battery collapse in the air: the arbiter lands, the mission ends as a safety landing.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn battery_collapse_lands() {
-    let _one = ONE_AT_A_TIME.lock().await;
-    let sim = sim("battery-collapse=6s:5").await;
-    let f = fly_with(&sim, Duration::from_secs(20), "battery").await;
+    let sim = sim_paused("battery-collapse=6s:5").await;
+    let f = fly_with(&sim, Duration::from_secs(20), "battery", false).await;
     assert_eq!(f.error, None, "{:?}", f.summary);
     assert_eq!(
         f.summary.ended_by,
@@ -246,11 +261,10 @@ async fn battery_collapse_lands() {
 }
 
 /// State gone for good while commands still arrive: hover, then land after 10 s.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn long_state_blackout_hovers_then_lands() {
-    let _one = ONE_AT_A_TIME.lock().await;
-    let sim = sim("state-blackout=6s+60s").await;
-    let f = fly_with(&sim, Duration::from_secs(40), "blackout").await;
+    let sim = sim_paused("state-blackout=6s+60s").await;
+    let f = fly_with(&sim, Duration::from_secs(40), "blackout", false).await;
     // Landed safely, but the link is gone: reported as a link failure (exit code 3).
     assert_eq!(
         f.error.as_deref(),
@@ -275,11 +289,10 @@ async fn long_state_blackout_hovers_then_lands() {
 
 /// The drone reboots in the air: silence, then a fresh drone on the ground. The client hovers,
 /// re-enters SDK mode, sees the drone down and ends the mission with an error, not a panic.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn reboot_in_flight_is_detected_and_reported() {
-    let _one = ONE_AT_A_TIME.lock().await;
-    let sim = sim("reboot=6s+3s").await;
-    let f = fly_with(&sim, Duration::from_secs(20), "reboot").await;
+    let sim = sim_paused("reboot=6s+3s").await;
+    let f = fly_with(&sim, Duration::from_secs(20), "reboot", false).await;
     let e = f.error.clone().expect("a mission cut short is an error");
     assert!(e.contains("came down"), "{e}");
     assert_eq!(sim.snapshot().faults.reboots, 1);

@@ -92,7 +92,7 @@ async fn headless_mission_flies_auto_and_lands() {
     // The log: versioned and complete (the rc rate is checked under paused time, below).
     let lines = tello_yaw::flightlog::read(&log).unwrap();
     assert_eq!(lines[0]["type"], "header");
-    assert_eq!(lines[0]["version"], 2);
+    assert_eq!(lines[0]["version"], 3);
     assert_eq!(lines.last().unwrap()["type"], "summary");
     let frames = lines.iter().filter(|l| l["type"] == "frame").count() as u64;
     assert!(frames * 10 >= summary.frames_decoded * 9);
@@ -214,7 +214,8 @@ async fn direction_convention_end_to_end() {
 /// what the arbiter does in flight without pictures.
 #[tokio::test(start_paused = true)]
 async fn a_whole_flight_under_paused_time() {
-    use tello_yaw::ui::keymap::{Action as Key, Stick};
+    use tello_yaw::control::{Operator, Stick};
+    use tello_yaw::ui::keymap::Action as Key;
     let faults = tello_yaw::sim::FaultSpec::parse("state-blackout=8s+3s").unwrap();
     let sim = SimServer::spawn(
         "127.0.0.1:0".parse().unwrap(),
@@ -241,9 +242,11 @@ async fn a_whole_flight_under_paused_time() {
         Some(rx),
     ));
     tokio::time::sleep(Duration::from_secs(5)).await;
-    keys.send(Key::Manual(Stick::YawLeft)).await.unwrap();
+    keys.send(Key::Fly(Operator::Manual(Stick::YawLeft)))
+        .await
+        .unwrap();
     tokio::time::sleep(Duration::from_secs(1)).await;
-    keys.send(Key::ToggleAuto).await.unwrap();
+    keys.send(Key::Fly(Operator::ToggleAuto)).await.unwrap();
     let (summary, result) = flight.await.unwrap().unwrap();
     result.unwrap();
     assert_eq!(summary.ended_by, "mission complete", "{summary:?}");

@@ -3,10 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::{Action, ControlTerms, HoldReason, Mode, Request};
+use crate::control::{
+    Action, ControlTerms, Ending, HoldReason, Mode, Note, Operator, Refusal, Request,
+};
 use crate::tello::Rc;
-use crate::ui::keymap::Action as Key;
-use crate::ui::view::LogLevel;
 
 /// What happened. Times are microseconds since the flight started, on the feeder's clock.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,10 +46,10 @@ pub enum Input {
         /// Battery, percent.
         bat: Option<i32>,
     },
-    /// A key from the operator.
-    Key {
-        /// The key's action.
-        key: Key,
+    /// A request from the operator (the UI maps keys to these).
+    Operator {
+        /// What is asked.
+        op: Operator,
     },
     /// A command asked for with [`Output::Send`] finished.
     Done {
@@ -94,25 +94,21 @@ pub enum Output {
     /// Send `command` and `streamon` to bring a lost link back; answer with
     /// [`Input::Reconnected`].
     Reconnect,
-    /// A line for the log pane and the flight log.
+    /// Something to tell the operator and the flight log.
     Note {
-        /// Severity.
-        level: LogLevel,
-        /// Text.
-        text: String,
+        /// What.
+        note: Note,
     },
     /// An operator request and whether it was refused (flight log only).
     Request {
         /// The request.
         request: Request,
         /// Why it was refused.
-        refused: Option<String>,
+        refused: Option<Refusal>,
     },
     /// The flight is over: the caller shuts down (hover, land if airborne, stream off).
     End {
-        /// Why.
-        ended_by: String,
-        /// Set when the ending is a drone or link failure (exit 3).
-        failure: Option<String>,
+        /// How ([`Ending::is_failure`]: a drone or link failure, exit 3).
+        ending: Ending,
     },
 }

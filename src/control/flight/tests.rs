@@ -1,5 +1,5 @@
 use super::*;
-use crate::ui::keymap::Stick;
+use crate::control::{Ending, Note, Operator, Refusal, Stick};
 
 const MS: u64 = 1000;
 
@@ -26,7 +26,7 @@ struct Rig {
 impl Rig {
     fn new(mission: Option<Mission>) -> Rig {
         Rig {
-            f: Flight::new(config(mission), Instant::now()),
+            f: Flight::new(config(mission)),
             now: 0,
             tof: Some(0),
             bat: Some(80),
@@ -51,8 +51,8 @@ impl Rig {
         })
     }
 
-    fn key(&mut self, key: Key) -> Vec<Output> {
-        self.feed(Input::Key { key })
+    fn key(&mut self, op: Operator) -> Vec<Output> {
+        self.feed(Input::Operator { op })
     }
 
     fn done(&mut self, action: Action, error: Option<&str>) -> Vec<Output> {
@@ -98,7 +98,7 @@ impl Rig {
         if phase == Phase::Grounded {
             return r;
         }
-        r.key(Key::Takeoff);
+        r.key(Operator::Takeoff);
         if phase == Phase::TakingOff {
             return r;
         }
@@ -108,7 +108,7 @@ impl Rig {
         if phase == Phase::Flying {
             return r;
         }
-        r.key(Key::Land);
+        r.key(Operator::Land);
         assert_eq!(r.f.phase(), Phase::Landing);
         r
     }
@@ -123,10 +123,10 @@ fn sends(out: &[Output]) -> Vec<Action> {
         .collect()
 }
 
-fn notes(out: &[Output]) -> Vec<String> {
+fn notes(out: &[Output]) -> Vec<Note> {
     out.iter()
         .filter_map(|o| match o {
-            Output::Note { text, .. } => Some(text.clone()),
+            Output::Note { note } => Some(note.clone()),
             _ => None,
         })
         .collect()
@@ -141,19 +141,19 @@ fn rcs(out: &[Output]) -> Vec<(Mode, Option<HoldReason>, Rc)> {
         .collect()
 }
 
-fn ending(out: &[Output]) -> Option<(String, Option<String>)> {
+fn ending(out: &[Output]) -> Option<Ending> {
     out.iter().find_map(|o| match o {
-        Output::End { ended_by, failure } => Some((ended_by.clone(), failure.clone())),
+        Output::End { ending } => Some(*ending),
         _ => None,
     })
 }
 
-fn refusals(out: &[Output]) -> Vec<String> {
+fn refusals(out: &[Output]) -> Vec<Refusal> {
     out.iter()
         .filter_map(|o| match o {
             Output::Request {
                 refused: Some(r), ..
-            } => Some(r.clone()),
+            } => Some(*r),
             _ => None,
         })
         .collect()
@@ -168,16 +168,24 @@ fn phase_transitions() {
         (
             Grounded,
             0,
-            Input::Key { key: Key::Takeoff },
+            Input::Operator {
+                op: Operator::Takeoff,
+            },
             TakingOff,
             &[Action::Takeoff],
         ),
-        (Grounded, 0, Input::Key { key: Key::Land }, Grounded, &[]),
         (
             Grounded,
             0,
-            Input::Key {
-                key: Key::ToggleAuto,
+            Input::Operator { op: Operator::Land },
+            Grounded,
+            &[],
+        ),
+        (
+            Grounded,
+            0,
+            Input::Operator {
+                op: Operator::ToggleAuto,
             },
             Grounded,
             &[],
@@ -188,16 +196,15 @@ fn phase_transitions() {
         (
             Flying,
             80,
-            Input::Key { key: Key::Land },
+            Input::Operator { op: Operator::Land },
             Landing,
             &[Action::Land],
         ),
-        (Flying, 80, Input::Key { key: Key::Takeoff }, Flying, &[]),
         (
             Flying,
             80,
-            Input::Key {
-                key: Key::Emergency,
+            Input::Operator {
+                op: Operator::Takeoff,
             },
             Flying,
             &[],
@@ -205,8 +212,8 @@ fn phase_transitions() {
         (
             Flying,
             80,
-            Input::Key {
-                key: Key::ToggleAuto,
+            Input::Operator {
+                op: Operator::Emergency,
             },
             Flying,
             &[],
@@ -214,8 +221,17 @@ fn phase_transitions() {
         (
             Flying,
             80,
-            Input::Key {
-                key: Key::Manual(Stick::Up),
+            Input::Operator {
+                op: Operator::ToggleAuto,
+            },
+            Flying,
+            &[],
+        ),
+        (
+            Flying,
+            80,
+            Input::Operator {
+                op: Operator::Manual(Stick::Up),
             },
             Flying,
             &[],
@@ -232,8 +248,8 @@ fn phase_transitions() {
         (
             Landing,
             80,
-            Input::Key {
-                key: Key::ToggleAuto,
+            Input::Operator {
+                op: Operator::ToggleAuto,
             },
             Landing,
             &[],
@@ -241,7 +257,7 @@ fn phase_transitions() {
         (
             Landing,
             80,
-            Input::Key { key: Key::Land },
+            Input::Operator { op: Operator::Land },
             Landing,
             &[Action::Land],
         ),
@@ -266,29 +282,29 @@ fn done(action: Action, error: Option<&str>) -> Input {
 #[test]
 fn takeoff_is_refused_without_state_or_with_a_low_battery() {
     let mut r = Rig::new(None);
-    let out = r.key(Key::Takeoff);
+    let out = r.key(Operator::Takeoff);
     assert!(sends(&out).is_empty());
     assert_eq!(refusals(&out).len(), 1);
     r.bat = Some(10);
     r.run(200, true, false, 0.0);
-    let out = r.key(Key::Takeoff);
+    let out = r.key(Operator::Takeoff);
     assert!(sends(&out).is_empty());
-    assert!(refusals(&out)[0].contains("10"), "{out:?}");
+    assert_eq!(refusals(&out), [Refusal::BatteryLow(10)], "{out:?}");
     assert_eq!(r.f.phase(), Phase::Grounded);
 }
 
 #[test]
 fn emergency_needs_a_second_press_within_the_window() {
     let mut r = Rig::in_phase(Phase::Flying);
-    let out = r.key(Key::Emergency);
+    let out = r.key(Operator::Emergency);
     assert!(sends(&out).is_empty());
     assert!(r.f.status(r.now).emergency_armed);
     // Too late: the window closed, so this press only arms again.
     r.run(EMERGENCY_WINDOW.as_millis() as u64 + 100, true, true, 0.0);
     assert!(!r.f.status(r.now).emergency_armed);
-    assert!(sends(&r.key(Key::Emergency)).is_empty());
+    assert!(sends(&r.key(Operator::Emergency)).is_empty());
     r.run(500, true, true, 0.0);
-    let out = r.key(Key::Emergency);
+    let out = r.key(Operator::Emergency);
     assert_eq!(sends(&out), [Action::Emergency]);
     assert_eq!(r.f.phase(), Phase::Grounded);
     let rc = rcs(&r.run(100, true, true, 0.0));
@@ -311,7 +327,7 @@ fn land_is_sent_again_while_the_drone_reports_flying_then_given_up() {
     assert_eq!(r.f.phase(), Phase::Landing);
     let out = r.run(400, true, true, 0.0);
     assert_eq!(r.f.phase(), Phase::Grounded);
-    assert!(notes(&out).iter().any(|n| n.contains("on the ground")));
+    assert!(notes(&out).contains(&Note::ReportsGrounded));
 }
 
 #[test]
@@ -322,7 +338,7 @@ fn height_sensor_overrules_a_lost_takeoff_reply() {
     assert_eq!(r.f.phase(), Phase::TakingOff);
     let out = r.run(400, true, true, 0.0);
     assert_eq!(r.f.phase(), Phase::Flying);
-    assert!(notes(&out).iter().any(|n| n.contains("in the air")));
+    assert!(notes(&out).contains(&Note::ReportsAirborne));
     // A drone flying that keeps saying it is down (it landed by itself) is believed too.
     r.tof = Some(0);
     r.run(DOWN_CONFIRM.as_millis() as u64 + 200, true, true, 0.0);
@@ -332,7 +348,7 @@ fn height_sensor_overrules_a_lost_takeoff_reply() {
 #[test]
 fn auto_answers_each_prediction_at_once_with_the_yaw_it_asks_for() {
     let mut r = Rig::in_phase(Phase::Flying);
-    r.key(Key::ToggleAuto);
+    r.key(Operator::ToggleAuto);
     let out = r.run(600, true, true, 30.0);
     let answered: Vec<_> = out
         .iter()
@@ -362,7 +378,7 @@ fn auto_answers_each_prediction_at_once_with_the_yaw_it_asks_for() {
 #[test]
 fn auto_holds_on_stale_inputs_and_resumes() {
     let mut r = Rig::in_phase(Phase::Flying);
-    r.key(Key::ToggleAuto);
+    r.key(Operator::ToggleAuto);
     r.run(300, true, true, 0.0);
     // Frames stop: hold (hover) for no video, told once.
     let out = r.run(600, true, false, 0.0);
@@ -376,21 +392,21 @@ fn auto_holds_on_stale_inputs_and_resumes() {
         .all(|(_, h, rc)| *h == Some(HoldReason::NoVideo) && *rc == Rc::HOVER));
     let told = notes(&out)
         .iter()
-        .filter(|n| n.starts_with("hold:"))
+        .filter(|n| matches!(n, Note::Hold { .. }))
         .count();
     assert_eq!(told, 1, "{out:?}");
     let out = r.run(300, true, true, 0.0);
-    assert!(notes(&out).iter().any(|n| n == "Auto resumed"));
+    assert!(notes(&out).contains(&Note::AutoResumed));
     assert_eq!(r.f.status(r.now).mode, Mode::Auto);
 }
 
 #[test]
 fn a_stick_key_takes_over_from_the_network() {
     let mut r = Rig::in_phase(Phase::Flying);
-    r.key(Key::ToggleAuto);
+    r.key(Operator::ToggleAuto);
     r.run(200, true, true, 20.0);
-    let out = r.key(Key::Manual(Stick::Left));
-    assert!(notes(&out).iter().any(|n| n.contains("override")));
+    let out = r.key(Operator::Manual(Stick::Left));
+    assert!(notes(&out).contains(&Note::Override));
     let rc = rcs(&out);
     assert_eq!(rc.last().map(|x| x.0), Some(Mode::Manual));
     assert_eq!(rc.last().unwrap().2.values(), [-MANUAL_SPEED, 0, 0, 0]);
@@ -402,14 +418,12 @@ fn a_stick_key_takes_over_from_the_network() {
 #[test]
 fn speed_keys_change_forward_in_auto_and_stick_speed_otherwise() {
     let mut r = Rig::in_phase(Phase::Flying);
-    r.key(Key::SpeedUp);
+    r.key(Operator::SpeedUp);
     assert_eq!(r.f.status(r.now).manual_speed, MANUAL_SPEED + 10);
-    r.key(Key::ToggleAuto);
-    r.key(Key::SpeedDown);
+    r.key(Operator::ToggleAuto);
+    r.key(Operator::SpeedDown);
     let s = r.f.status(r.now);
     assert_eq!((s.forward, s.manual_speed), (10, MANUAL_SPEED + 10));
-    r.key(Key::Help);
-    assert!(r.f.status(r.now).show_help);
 }
 
 #[test]
@@ -425,10 +439,7 @@ fn a_lost_link_hovers_asks_to_reconnect_and_lands_after_its_limit() {
     assert_eq!(r.f.status(r.now).mode, Mode::Auto);
     // No state lines (the link is gone), video keeps coming.
     let out = r.run(4_000, false, true, 0.0);
-    let alarms = notes(&out)
-        .iter()
-        .filter(|n| n.contains("LINK LOST"))
-        .count();
+    let alarms = notes(&out).iter().filter(|n| **n == Note::LinkLost).count();
     assert_eq!(alarms, 1);
     // Reconnect is asked once and not again until the first attempt answers.
     let asks = out.iter().filter(|o| **o == Output::Reconnect).count();
@@ -446,9 +457,14 @@ fn a_lost_link_hovers_asks_to_reconnect_and_lands_after_its_limit() {
     assert_eq!(sends(&out), [Action::Land]);
     r.done(Action::Land, None);
     let out = r.run(100, false, true, 0.0);
-    let (by, failure) = ending(&out).expect("the mission ends");
-    assert_eq!(by, "safety landing: link lost for too long");
-    assert!(failure.is_some());
+    let end = ending(&out).expect("the mission ends");
+    assert_eq!(
+        end,
+        Ending::SafetyLanding {
+            cause: LandCause::LinkLost
+        }
+    );
+    assert!(end.is_failure());
     assert!(r.f.ended());
 }
 
@@ -457,7 +473,7 @@ fn link_back_is_told() {
     let mut r = Rig::in_phase(Phase::Flying);
     r.run(1_500, false, true, 0.0);
     let out = r.run(300, true, true, 0.0);
-    assert!(notes(&out).iter().any(|n| n == "link back"), "{out:?}");
+    assert!(notes(&out).contains(&Note::LinkBack), "{out:?}");
 }
 
 #[test]
@@ -470,13 +486,13 @@ fn the_mission_takes_off_flies_auto_and_lands() {
     r.done(Action::Takeoff, None);
     r.tof = Some(80);
     let out = r.run(1_000, true, true, 10.0);
-    assert!(notes(&out).iter().any(|n| n.starts_with("Auto on")));
+    assert!(notes(&out).contains(&Note::AutoOn));
     let out = r.run(1_200, true, true, 10.0);
     assert_eq!(sends(&out), [Action::Land]);
     assert!(ending(&out).is_none());
     r.done(Action::Land, None);
     let out = r.run(100, true, true, 10.0);
-    assert_eq!(ending(&out), Some(("mission complete".into(), None)));
+    assert_eq!(ending(&out), Some(Ending::MissionComplete));
     // Nothing more once ended.
     assert!(r.feed(Input::Tick).is_empty());
 }
@@ -495,9 +511,14 @@ fn the_mission_gives_up_after_failed_takeoffs() {
         }
     }
     assert_eq!(sends(&all).len() as u32, MAX_TAKEOFF_ATTEMPTS);
-    let (by, failure) = ending(&all).expect("ended");
-    assert_eq!(by, "takeoff failed");
-    assert!(failure.unwrap().contains("3 times"));
+    let end = ending(&all).expect("ended");
+    assert_eq!(
+        end,
+        Ending::TakeoffFailed {
+            attempts: MAX_TAKEOFF_ATTEMPTS
+        }
+    );
+    assert!(end.is_failure());
 }
 
 #[test]
@@ -507,17 +528,22 @@ fn the_mission_stops_when_takeoff_is_refused() {
     }));
     r.bat = Some(5);
     let out = r.run(300, true, true, 0.0);
-    let (by, failure) = ending(&out).expect("ended");
-    assert_eq!(by, "takeoff refused");
-    assert!(failure.unwrap().contains("battery"));
+    let end = ending(&out).expect("ended");
+    assert_eq!(
+        end,
+        Ending::TakeoffRefused {
+            why: Refusal::BatteryLow(5)
+        }
+    );
+    assert!(end.is_failure());
     assert!(sends(&out).is_empty());
 }
 
 #[test]
 fn quit_ends_the_flight() {
     let mut r = Rig::in_phase(Phase::Flying);
-    let out = r.key(Key::Quit);
-    assert_eq!(ending(&out), Some(("quit".into(), None)));
+    let out = r.key(Operator::Quit);
+    assert_eq!(ending(&out), Some(Ending::Quit));
     // The caller lands: the flight still knows it is airborne.
     assert!(r.f.airborne());
 }
@@ -532,18 +558,15 @@ fn the_same_inputs_give_the_same_outputs_after_a_trip_through_json() {
     r.tof = Some(80);
     r.run(1_000, true, true, -25.0);
     r.run(700, true, false, 0.0);
-    r.key(Key::Manual(Stick::YawLeft));
+    r.key(Operator::Manual(Stick::YawLeft));
     r.run(500, true, true, 40.0);
-    r.key(Key::ToggleAuto);
+    r.key(Operator::ToggleAuto);
     r.run(2_500, true, true, 5.0);
     r.done(Action::Land, None);
     r.run(200, true, true, 0.0);
     assert!(r.f.ended());
-    // Re-run on a fresh machine anchored elsewhere, from the serialised inputs.
-    let mut again = Flight::new(
-        config(r.f.config().mission),
-        Instant::now() + Duration::from_secs(7),
-    );
+    // Re-run on a fresh machine, from the serialised inputs.
+    let mut again = Flight::new(config(r.f.config().mission));
     let mut decisions = 0;
     for (t, input, logged) in &r.steps {
         let text = serde_json::to_string(input).unwrap();
@@ -563,33 +586,30 @@ fn mode_changes_are_told_once() {
     let manual = (Mode::Manual, None);
     let auto = (Mode::Auto, None);
     let hold = (Mode::Hold, Some(HoldReason::NoVideo));
-    let text = |b, a| mode_note(b, a).map(|(_, t)| t);
-    assert_eq!(text(manual, manual), None);
-    assert_eq!(text(auto, auto), None);
+    assert_eq!(mode_note(manual, manual), None);
+    assert_eq!(mode_note(auto, auto), None);
+    assert_eq!(mode_note(manual, auto), Some(Note::AutoOn));
     assert_eq!(
-        text(manual, auto).as_deref(),
-        Some("Auto on: the network steers yaw")
+        mode_note(auto, hold),
+        Some(Note::Hold {
+            why: Some(HoldReason::NoVideo)
+        })
     );
     assert_eq!(
-        text(auto, hold).as_deref(),
-        Some("hold: no video, hovering")
+        mode_note(hold, (Mode::Hold, Some(HoldReason::LinkLost))),
+        Some(Note::Hold {
+            why: Some(HoldReason::LinkLost)
+        })
     );
+    assert_eq!(mode_note(hold, auto), Some(Note::AutoResumed));
+    assert_eq!(mode_note(auto, manual), Some(Note::AutoOff));
     assert_eq!(
-        text(hold, (Mode::Hold, Some(HoldReason::LinkLost))).as_deref(),
-        Some("hold: link lost, hovering")
-    );
-    assert_eq!(text(hold, auto).as_deref(), Some("Auto resumed"));
-    assert_eq!(
-        text(auto, manual).as_deref(),
-        Some("Auto off: manual control")
-    );
-    assert_eq!(
-        text(manual, (Mode::Manual, Some(HoldReason::LinkLost))),
+        mode_note(manual, (Mode::Manual, Some(HoldReason::LinkLost))),
         None
     );
+    assert_eq!(mode_note(auto, (Mode::Landing, None)), Some(Note::Landing));
     assert_eq!(
-        text(auto, (Mode::Landing, None)).as_deref(),
-        Some("landing")
+        mode_note(auto, (Mode::Emergency, None)),
+        Some(Note::Emergency)
     );
-    assert!(text(auto, (Mode::Emergency, None)).is_some_and(|t| t.contains("EMERGENCY")));
 }

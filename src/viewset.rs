@@ -1,10 +1,13 @@
-//! View sets: model inputs at the flight camera's geometry with visible-target labels.
+//! View sets, the on-disk format of model inputs at the flight camera's geometry with
+//! visible-target labels (not to be confused with `dataset::views`, the paper's planar views of
+//! 360° frames). `train` and `eval` read them, `world record` and `sim-eval --collect` write them.
 //!
-//! A view set is a directory with `views.json` (what, where, labels) and `views.rgb` (the
-//! 101x101 RGB24 pictures back to back, in record order). Two producers write the same format:
+//! A view set is a directory with `views.json` (what, where, labels, the input geometry) and
+//! `views.rgb` (the RGB24 pictures back to back, in record order). Two producers write the same
+//! format:
 //! - `world record --geometry flight`: poses along the world's route, across the corridor out to
 //!   a wall margin and yawed off the route (recovery data), rendered as the flight pipeline sees
-//!   them (the centre square of the 70° camera, area-resized to 101x101);
+//!   them (the model's input geometry: the whole 70° frame or its centre square, area-resized);
 //! - `sim-eval --collect DIR`: the inputs a policy actually saw in closed loop (DAgger).
 //!
 //! Each record stores the visible target's bearing relative to the picture's centre
@@ -18,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::record::{split_of, RecordError};
+use crate::closedloop::record::{split_of, RecordError};
 use crate::model::arch::InputGeometry;
 use crate::world::{render, wrap_deg, Camera, Condition, Family, World, TELLO_HFOV_DEG};
 
@@ -553,8 +556,7 @@ mod tests {
         let t = heading_of_bearing(b);
         assert!(t > 90.0);
         let mut c = Controller::new(ControllerConfig::default());
-        let now = std::time::Instant::now();
-        let (rc, _) = c.update(t, now);
+        let (rc, _) = c.update(t, crate::time::Micros::ZERO);
         assert!(rc.values()[3] < 0, "{:?}", rc.values());
         // And the oracle steers by the same target.
         let o = crate::closedloop::eval::oracle_heading(&w, x, 200.0, 25.0, 60.0).unwrap();
