@@ -1,5 +1,7 @@
-//! Headless flights against the simulator (with its H.264 test stream): the mission, the rc rate,
-//! the prediction coverage, and the shutdown order on cancel and on a panic.
+//! Headless flights against the simulator: with its H.264 test stream in real time (the mission
+//! with its prediction coverage and flight log, the sign convention), and without video under
+//! tokio's paused clock (the shutdown order on cancel and on a panic, a whole flight with the rc
+//! rate, an override and a state blackout).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -11,7 +13,8 @@ use tello_yaw::sim::video::test_pattern_source;
 use tello_yaw::sim::{Phase, SimConfig, SimServer};
 use tokio_util::sync::CancellationToken;
 
-/// Flights share two cores with everything else; one at a time keeps their timing meaningful.
+/// The real-time flights (H.264 video) share two cores with everything else; one at a time keeps
+/// their timing meaningful. Flights under paused time do not take it.
 pub(crate) static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 fn model() -> PathBuf {
@@ -112,13 +115,37 @@ async fn headless_mission_flies_auto_and_lands() {
     sim.shutdown().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+/// A simulator without video for flights under tokio's paused clock (the encoder and decoder are
+/// threads on the wall clock; everything else keeps virtual time): deterministic and fast.
+async fn sim_paused() -> SimServer {
+    SimServer::spawn(
+        "127.0.0.1:0".parse().unwrap(),
+        SimConfig {
+            takeoff_time: Duration::from_millis(300),
+            land_time: Duration::from_millis(300),
+            state_port: 1,
+            video_port: 1,
+            ..SimConfig::default()
+        },
+        None,
+    )
+    .await
+    .unwrap()
+}
+
+/// [`config`] for a flight without pictures: no landing for their lack.
+fn config_paused(sim: &SimServer, auto_for: Duration) -> FlyConfig {
+    let mut cfg = config(sim, auto_for, None);
+    cfg.arbiter.land_after_no_video = None;
+    cfg
+}
+
+#[tokio::test(start_paused = true)]
 async fn cancel_sends_hover_then_land() {
-    let _one = ONE_AT_A_TIME.lock().await;
-    let sim = sim().await;
+    let sim = sim_paused().await;
     let cancel = CancellationToken::new();
     let c = cancel.clone();
-    let flight = tokio::spawn(fly(config(&sim, Duration::from_secs(60), None), c));
+    let flight = tokio::spawn(fly(config_paused(&sim, Duration::from_secs(60)), c));
     // Wait for Auto in the air, then pull the plug (what Ctrl-C does).
     let t0 = tokio::time::Instant::now();
     while sim.snapshot().phase != Phase::Flying && t0.elapsed() < Duration::from_secs(10) {
@@ -142,11 +169,10 @@ async fn cancel_sends_hover_then_land() {
     sim.shutdown().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn panic_in_control_loop_still_lands() {
-    let _one = ONE_AT_A_TIME.lock().await;
-    let sim = sim().await;
-    let mut cfg = config(&sim, Duration::from_secs(60), None);
+    let sim = sim_paused().await;
+    let mut cfg = config_paused(&sim, Duration::from_secs(60));
     cfg.panic_after = Some(Duration::from_secs(3));
     let r = fly(cfg, CancellationToken::new()).await;
     assert!(r.is_err(), "a panicking flight reports an error");
