@@ -86,8 +86,13 @@ impl ControlLoop {
 
     /// A line in the log pane and the flight log (the flight's notes, model warnings).
     pub(super) fn say(&mut self, level: LogLevel, text: String) {
+        self.say_at(self.now_us(), level, text);
+    }
+
+    /// [`ControlLoop::say`] for a line that happened at `t_us` (a note of the step at `t_us`).
+    fn say_at(&mut self, t_us: u64, level: LogLevel, text: String) {
         self.log.log(Record::Note {
-            t_us: self.now_us(),
+            t_us,
             text: text.clone(),
         });
         self.pane.push_back((level, text));
@@ -180,7 +185,7 @@ impl ControlLoop {
                 }
                 Output::Note { note } => {
                     let (level, text) = crate::ui::words::note(note);
-                    self.say(level, text);
+                    self.say_at(t_us, level, text);
                 }
                 Output::Request { request, refused } => self.log.log(Record::Key {
                     t_us,

@@ -289,16 +289,12 @@ impl Flight {
     fn steer(&mut self, degrees: f32, confidence: Option<f32>, arrival: u64) -> (Rc, ControlTerms) {
         let h = self.commit.update(degrees, confidence);
         let g = gate(h, confidence, self.cfg.steering.gate, GATE_SEARCH_DEG);
-        let (mut rc, tm) = self.controller.update(g.heading_deg, self.at(arrival));
+        let (mut rc, tm) = self.controller.update(g.heading_deg, Micros(arrival));
         if g.hold_forward {
             self.gated += 1;
             rc.b = crate::tello::Stick::saturating(0);
         }
         (rc, tm)
-    }
-
-    fn at(&self, us: u64) -> Micros {
-        Micros(us)
     }
 
     fn armed(&self, now: u64) -> bool {
@@ -310,10 +306,10 @@ impl Flight {
         Inputs {
             airborne: self.phase == Phase::Flying,
             battery: self.state.and_then(|s| s.bat),
-            last_state: self.state.map(|s| self.at(s.at_us)),
-            last_frame: self.last_frame.map(|t| self.at(t)),
-            auto_rc: self.auto_rc.map(|(rc, t)| (rc, self.at(t))),
-            airborne_since: self.airborne_since.map(|t| self.at(t)),
+            last_state: self.state.map(|s| Micros(s.at_us)),
+            last_frame: self.last_frame.map(Micros),
+            auto_rc: self.auto_rc.map(|(rc, t)| (rc, Micros(t))),
+            airborne_since: self.airborne_since.map(Micros),
         }
     }
 
@@ -425,7 +421,7 @@ impl Flight {
         };
         let inp = self.inputs();
         let was_auto = self.arbiter.auto_engaged();
-        let r = self.arbiter.request(self.at(now), req, &inp);
+        let r = self.arbiter.request(Micros(now), req, &inp);
         if was_auto
             && matches!(req, Request::Sticks(_))
             && r.is_ok()
@@ -497,7 +493,7 @@ impl Flight {
         match self.step {
             Step::TakeOff if self.state.is_some_and(|s| s.bat.is_some()) && grounded => {
                 let inp = self.inputs();
-                match self.arbiter.request(self.at(now), Request::Takeoff, &inp) {
+                match self.arbiter.request(Micros(now), Request::Takeoff, &inp) {
                     Ok(Some(a)) => {
                         self.start_action(now, a, out);
                         self.step = Step::Rising;
@@ -510,7 +506,7 @@ impl Flight {
                 let inp = self.inputs();
                 if self
                     .arbiter
-                    .request(self.at(now), Request::ToggleAuto, &inp)
+                    .request(Micros(now), Request::ToggleAuto, &inp)
                     .is_ok()
                 {
                     self.step = Step::Auto(now);
@@ -536,7 +532,7 @@ impl Flight {
             Step::Auto(_) if grounded => self.end(Ending::DroneDown, out),
             Step::Auto(since) if now.saturating_sub(since) >= m.auto_for.as_micros() as u64 => {
                 let inp = self.inputs();
-                if let Ok(Some(a)) = self.arbiter.request(self.at(now), Request::Land, &inp) {
+                if let Ok(Some(a)) = self.arbiter.request(Micros(now), Request::Land, &inp) {
                     self.start_action(now, a, out);
                 }
                 self.step = Step::Down;
@@ -604,7 +600,7 @@ impl Flight {
     /// One control decision: the rc, the actions, the alarms and the mission.
     fn decide(&mut self, now: u64, answered: Option<(u64, u64)>, out: &mut Vec<Output>) {
         let inp = self.inputs();
-        let d = self.arbiter.tick(self.at(now), &inp);
+        let d = self.arbiter.tick(Micros(now), &inp);
         if let Some(note) = mode_note(self.shown_mode, (d.mode, d.hold)) {
             Self::note(note, out);
         }

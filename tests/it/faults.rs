@@ -14,7 +14,7 @@ use tello_yaw::link::LinkConfig;
 use tello_yaw::sim::{FaultSpec, Phase, SimConfig, SimServer};
 use tokio_util::sync::CancellationToken;
 
-use crate::flight::{sim_with, ONE_AT_A_TIME};
+use crate::flight::{sim_with, sim_without_video, ONE_AT_A_TIME};
 
 fn sim_config(faults: &str) -> SimConfig {
     SimConfig {
@@ -31,19 +31,10 @@ async fn sim(faults: &str) -> SimServer {
     sim_with(sim_config(faults)).await
 }
 
-/// A simulator without video, for flights under tokio's paused clock: the link, the control
-/// loop, the flight and the simulated drone then all keep virtual time (video would not: its
-/// encoder and decoder are threads on the wall clock), so these flights are deterministic and
-/// take a fraction of their flight time. Auto holds for the missing pictures, as in flight.
+/// A simulator without video, for flights under tokio's paused clock (Auto holds for the
+/// missing pictures, as in flight).
 async fn sim_paused(faults: &str) -> SimServer {
-    let cfg = SimConfig {
-        state_port: 1,
-        video_port: 1,
-        ..sim_config(faults)
-    };
-    SimServer::spawn("127.0.0.1:0".parse().unwrap(), cfg, None)
-        .await
-        .unwrap()
+    sim_without_video(sim_config(faults)).await
 }
 
 struct Flight {

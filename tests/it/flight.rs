@@ -32,18 +32,25 @@ async fn sim() -> SimServer {
 
 /// A simulator on loopback streaming the test pattern, with `port`-settable client ports.
 pub(crate) async fn sim_with(cfg: SimConfig) -> SimServer {
+    spawn_sim(cfg, Some(test_pattern_source())).await
+}
+
+/// A simulator without video, for flights under tokio's paused clock (the encoder and decoder
+/// are threads on the wall clock; everything else keeps virtual time): deterministic and fast.
+pub(crate) async fn sim_without_video(cfg: SimConfig) -> SimServer {
+    spawn_sim(cfg, None).await
+}
+
+async fn spawn_sim(cfg: SimConfig, video: Option<tello_yaw::sim::video::VideoSource>) -> SimServer {
+    // Nothing may go to the real default ports of this machine from a test.
     let cfg = SimConfig {
         state_port: 1,
         video_port: 1,
         ..cfg
     };
-    SimServer::spawn(
-        "127.0.0.1:0".parse().unwrap(),
-        cfg,
-        Some(test_pattern_source()),
-    )
-    .await
-    .unwrap()
+    SimServer::spawn("127.0.0.1:0".parse().unwrap(), cfg, video)
+        .await
+        .unwrap()
 }
 
 fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfig {
@@ -115,22 +122,13 @@ async fn headless_mission_flies_auto_and_lands() {
     sim.shutdown().await;
 }
 
-/// A simulator without video for flights under tokio's paused clock (the encoder and decoder are
-/// threads on the wall clock; everything else keeps virtual time): deterministic and fast.
 async fn sim_paused() -> SimServer {
-    SimServer::spawn(
-        "127.0.0.1:0".parse().unwrap(),
-        SimConfig {
-            takeoff_time: Duration::from_millis(300),
-            land_time: Duration::from_millis(300),
-            state_port: 1,
-            video_port: 1,
-            ..SimConfig::default()
-        },
-        None,
-    )
+    sim_without_video(SimConfig {
+        takeoff_time: Duration::from_millis(300),
+        land_time: Duration::from_millis(300),
+        ..SimConfig::default()
+    })
     .await
-    .unwrap()
 }
 
 /// [`config`] for a flight without pictures: no landing for their lack.
