@@ -166,6 +166,11 @@ pub enum WorldCmd {
         /// `--geometry flight`: poses per 25 cm station along the route.
         #[arg(long, default_value_t = 2)]
         per_station: usize,
+        /// `--geometry flight`: largest yaw away from the route, degrees (0-180; half the poses
+        /// get a yaw uniform in ±DEG, the other half ±15°). Beyond ±90° the pictures show
+        /// recoveries from facing a wall or the way back.
+        #[arg(long, value_name = "DEG", default_value_t = 45.0)]
+        max_yaw_off: f32,
         /// Dataset directory (manifest.json is created or updated).
         #[arg(long)]
         out: PathBuf,
@@ -505,7 +510,8 @@ pub struct MakeStreamArgs {
 /// `tello-yaw replay`.
 #[derive(Debug, Clone, Args)]
 pub struct ReplayArgs {
-    /// The recording.
+    /// A recording (raw H.264 with its `.jsonl` timing sidecar beside it, or a video file), or a
+    /// flight log to re-run; told apart by their contents, not their names.
     pub file: PathBuf,
     /// The model.
     #[command(flatten)]

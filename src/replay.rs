@@ -44,6 +44,21 @@ pub enum ReplayError {
     /// The file could not be read as H.264.
     #[error(transparent)]
     Record(#[from] crate::video::record::RecordError),
+    /// The file could not be opened.
+    #[error("cannot open {path}")]
+    Open {
+        /// Path.
+        path: PathBuf,
+        /// Error.
+        source: std::io::Error,
+    },
+    /// JSON lines that are not a flight log.
+    #[error(
+        "{0} is JSON lines but not a tello-yaw flight log (its first line is no `{format}` header); \
+         replay takes a flight log, an H.264 recording (its timing sidecar is read beside it) or a video file",
+        format = crate::flightlog::FORMAT
+    )]
+    NotVideo(PathBuf),
     /// Nothing decodable in it.
     #[error("{0}: no frame could be decoded: {1}")]
     NothingDecoded(PathBuf, String),
@@ -149,16 +164,63 @@ fn gops(units: &[AccessUnit<Duration>]) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// Reads the units of any supported file.
+/// What a file given to `replay` holds, told by its contents (not its name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileKind {
+    /// A flight log (JSON lines opening with a `tello-yaw-flight-log` header): re-run it.
+    FlightLog,
+    /// JSON lines of some other kind (a recording's timing sidecar, a `sim-eval` report).
+    OtherJson,
+    /// A raw H.264 Annex B stream (a `--record` recording, a `make-stream` file).
+    RawH264,
+    /// Anything else: a container for ffmpeg to open (MP4, MKV, ...).
+    Container,
+}
+
+/// Tells what `path` holds from its first bytes: a JSON object opening a flight log, another
+/// JSON line, an Annex B start code, or else a container.
+pub fn sniff(path: &Path) -> std::io::Result<FileKind> {
+    use std::io::BufRead;
+    let mut r = std::io::BufReader::new(std::fs::File::open(path)?);
+    let head = r.fill_buf()?;
+    let start = head
+        .iter()
+        .position(|b| !b.is_ascii_whitespace())
+        .unwrap_or(head.len());
+    let head = &head[start..];
+    // An empty file goes to the recording reader, which names it as empty.
+    if head.is_empty() || head.starts_with(&[0, 0, 0, 1]) || head.starts_with(&[0, 0, 1]) {
+        return Ok(FileKind::RawH264);
+    }
+    if !head.starts_with(b"{") {
+        return Ok(FileKind::Container);
+    }
+    let mut line = String::new();
+    // A header line is short; a first line past 1 MiB is no flight log.
+    std::io::Read::take(&mut r, 1 << 20).read_line(&mut line)?;
+    let header = serde_json::from_str::<serde_json::Value>(&line).ok();
+    Ok(match header {
+        Some(h) if h["type"] == "header" && h["format"] == crate::flightlog::FORMAT => {
+            FileKind::FlightLog
+        }
+        _ => FileKind::OtherJson,
+    })
+}
+
+/// Reads the units of a recording: a raw H.264 stream (with its timing sidecar when there is
+/// one) or a container.
 pub fn read_units(path: &Path) -> Result<(Vec<AccessUnit<Duration>>, bool), ReplayError> {
-    let raw = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("h264") || e.eq_ignore_ascii_case("264"));
-    if raw {
-        let r = crate::video::record::read_recording(path)?;
-        Ok((r.units, r.timed))
-    } else {
-        Ok((crate::video::record::read_container(path)?, true))
+    let kind = sniff(path).map_err(|source| ReplayError::Open {
+        path: path.to_owned(),
+        source,
+    })?;
+    match kind {
+        FileKind::RawH264 => {
+            let r = crate::video::record::read_recording(path)?;
+            Ok((r.units, r.timed))
+        }
+        FileKind::FlightLog | FileKind::OtherJson => Err(ReplayError::NotVideo(path.to_owned())),
+        FileKind::Container => Ok((crate::video::record::read_container(path)?, true)),
     }
 }
 

@@ -310,9 +310,9 @@ pub fn record_views_with_progress(
             "poses per station must be 1..=64".into(),
         ));
     }
-    if !(cfg.max_yaw_off_deg.is_finite() && (0.0..=90.0).contains(&cfg.max_yaw_off_deg)) {
+    if !(cfg.max_yaw_off_deg.is_finite() && (0.0..=180.0).contains(&cfg.max_yaw_off_deg)) {
         return Err(RecordError::Settings(
-            "yaw offset must be 0..=90 degrees".into(),
+            "yaw offset must be 0..=180 degrees".into(),
         ));
     }
     let split = split_of(cfg.split.as_deref(), cfg.seed)?;

@@ -7,6 +7,36 @@ fn default_geometry() -> anyhow::Result<crate::model::arch::InputGeometry> {
     Ok(default_arch()?.input)
 }
 
+/// `world record --geometry flight`: a view set, with a bar over the route.
+fn record_flight_views(cfg: crate::viewset::ViewRecordConfig) -> anyhow::Result<()> {
+    use crate::viewset;
+    let t0 = std::time::Instant::now();
+    let bar = progress_bar(0, "route cm", false);
+    let set = viewset::record_views_with_progress(&cfg, &|done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    });
+    bar.finish_and_clear();
+    let set = set?;
+    let dir = cfg.out.join(viewset::set_dir_name(
+        cfg.family.resolve(cfg.seed),
+        cfg.seed,
+    ));
+    set.save(&dir)?;
+    println!(
+        "{}: {} views at {} ({} / {}, {} {}), {:.1} s",
+        dir.display(),
+        set.len(),
+        set.meta.geometry().describe(),
+        set.meta.origin,
+        set.meta.split,
+        set.meta.family,
+        set.meta.condition,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 /// `tello-yaw world ...`.
 pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
     use crate::cli::WorldCmd;
@@ -20,6 +50,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             geometry,
             arch,
             per_station,
+            max_yaw_off,
             out,
             frames,
             width,
@@ -36,45 +67,21 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                 }
             });
             if geometry == "flight" {
-                use crate::viewset;
                 let input = match &arch {
                     Some(a) => crate::model::arch::Arch::from_name_or_file(a)?.input,
                     None => default_geometry()?,
                 };
-                let t0 = std::time::Instant::now();
-                let bar = progress_bar(0, "route cm", false);
-                let set = viewset::record_views_with_progress(
-                    &viewset::ViewRecordConfig {
-                        seed,
-                        family,
-                        condition,
-                        out: out.clone(),
-                        split,
-                        per_station,
-                        geometry: input,
-                        ..viewset::ViewRecordConfig::default()
-                    },
-                    &|done, total| {
-                        bar.set_length(total);
-                        bar.set_position(done);
-                    },
-                );
-                bar.finish_and_clear();
-                let set = set?;
-                let dir = out.join(viewset::set_dir_name(family.resolve(seed), seed));
-                set.save(&dir)?;
-                println!(
-                    "{}: {} views at {} ({} / {}, {} {}), {:.1} s",
-                    dir.display(),
-                    set.len(),
-                    set.meta.geometry().describe(),
-                    set.meta.origin,
-                    set.meta.split,
-                    set.meta.family,
-                    set.meta.condition,
-                    t0.elapsed().as_secs_f64()
-                );
-                return Ok(());
+                return record_flight_views(crate::viewset::ViewRecordConfig {
+                    seed,
+                    family,
+                    condition,
+                    out,
+                    split,
+                    per_station,
+                    max_yaw_off_deg: max_yaw_off,
+                    geometry: input,
+                    ..crate::viewset::ViewRecordConfig::default()
+                });
             }
             if geometry != "paper" {
                 usage!("--geometry must be paper or flight, got {geometry}");

@@ -5,12 +5,12 @@ use super::*;
 
 /// `tello-yaw replay`.
 pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
-    let name = a
-        .file
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    if name.ends_with(".jsonl") && !name.ends_with(".h264.jsonl") {
+    let kind =
+        crate::replay::sniff(&a.file).map_err(|source| crate::replay::ReplayError::Open {
+            path: a.file.clone(),
+            source,
+        })?;
+    if kind == crate::replay::FileKind::FlightLog {
         // A flight log: re-run the flight state machine on its inputs and compare decisions.
         let r = crate::flightlog::rerun(&a.file)?;
         if a.json {

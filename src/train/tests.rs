@@ -259,6 +259,82 @@ fn bad_dataset_dirs_are_clear_errors() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A run resumed on more data validates on other pictures than its checkpoint's run: the best
+/// weights so far are measured again on them, so the new epoch is compared on the same
+/// pictures (not with a loss from other ones, which kept stale weights in DAgger rounds).
+#[test]
+fn resuming_on_other_data_remeasures_the_best_on_the_new_validation_set() {
+    use crate::viewset::{record_views, set_dir_name, ViewRecordConfig};
+    use crate::world::Family;
+    let dir = tmpdir("remeasure");
+    let arch = Arch::preset("small-bins-full-frame").unwrap();
+    let record = |sub: &str, seed: u64, split: &str, yaw: f32| {
+        let set = record_views(&ViewRecordConfig {
+            seed,
+            family: Family::Rooms,
+            split: Some(split.into()),
+            spacing_cm: 150.0,
+            per_station: 1,
+            max_yaw_off_deg: yaw,
+            geometry: arch.input,
+            ..ViewRecordConfig::default()
+        })
+        .unwrap();
+        set.save(&dir.join(sub).join(set_dir_name(Family::Rooms, seed)))
+            .unwrap();
+    };
+    record("a", 7, "train", 45.0);
+    record("a", 8, "val", 45.0);
+    record("b", 11, "val", 180.0);
+    let mut recipe = Recipe::fast();
+    recipe.epochs = 1;
+    recipe.batch = 8;
+    let mut cfg = TrainConfig::new(dir.join("a"), arch.clone(), recipe, 1, dir.join("out"));
+    cfg.max_steps_per_epoch = Some(2);
+    train(&cfg, &mut |_| {}).unwrap();
+    // One more epoch on the same data: the best measures the same again, nothing to say.
+    cfg.resume = true;
+    cfg.recipe.epochs = 2;
+    let mut notes = Vec::new();
+    train(&cfg, &mut |p| {
+        if let Progress::Note(n) = p {
+            notes.push(n.clone());
+        }
+    })
+    .unwrap();
+    assert!(
+        !notes.iter().any(|n| n.starts_with("best weights so far")),
+        "{notes:?}"
+    );
+    // One more epoch with another validation set.
+    cfg.recipe.epochs = 3;
+    cfg.extra_data = vec![dir.join("b")];
+    let mut notes = Vec::new();
+    let s = train(&cfg, &mut |p| {
+        if let Progress::Note(n) = p {
+            notes.push(n.clone());
+        }
+    })
+    .unwrap();
+    let note = notes
+        .iter()
+        .find(|n| n.starts_with("best weights so far"))
+        .unwrap_or_else(|| panic!("{notes:?}"));
+    let remeasured: f64 = note
+        .split_whitespace()
+        .nth(6)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{note}"));
+    let last = s.history.last().unwrap().val_loss.unwrap();
+    let best = s.best_val_loss.unwrap();
+    // The best is one of the two figures on the new validation set, whichever is lower.
+    assert!(
+        (best - remeasured.min(last)).abs() < 1e-3,
+        "{best} {remeasured} {last}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn collected_views_round_trip_into_train_and_eval() {
     use crate::closedloop::eval::{run, EvalConfig, Policy};

@@ -444,6 +444,9 @@ pub fn train(
     // Batches normalised as the exported contract will tell the flight runtime to.
     gen.norm = contract0.input.normalisation;
     gen.val_fraction = r.val_fraction;
+    if ck.epochs_done < r.epochs {
+        remeasure_best(cfg, &arch, &data, &gen, &mut ck, progress)?;
+    }
     let mut early_stopped = false;
     let mut samples_per_epoch: Option<u64> = ck.history.last().map(|h| h.samples);
     let mut step_seed = cfg.seed.wrapping_mul(0x2545_f491_4f6c_dd1d);
@@ -462,25 +465,7 @@ pub fn train(
             progress,
         )?;
         samples_per_epoch = Some(run.seen);
-        // Validation: held-out train sources (and val sources), no augmentation, fixed angles.
-        let mut vg = gen.clone();
-        vg.augment = Augment::off();
-        vg.epoch = 0;
-        vg.shuffle_buffer = 0;
-        let (vp, vt, vskip) = match &data {
-            Data::Stream(ds) => evaluate_stream(
-                &net,
-                SampleStream::spawn(ds, Subset::Val, &vg)?,
-                cfg.max_val_samples,
-                false,
-            )?,
-            Data::Views(v) => {
-                let (p, t) = evaluate_batches(&net, v.fixed(&v.val, cfg.max_val_samples))?;
-                (p, t, Vec::new())
-            }
-        };
-        note_skipped(&mut ck.skipped, &vskip, progress);
-        let val_loss = loss_of(&map, &vp, &vt);
+        let val_loss = validate(cfg, &data, &gen, &net, &map, &mut ck, progress)?;
         end_epoch(
             cfg,
             &arch,
@@ -572,6 +557,67 @@ fn open_data(
     }
     arch.input = crate::model::arch::InputGeometry::pano(arch.input.width, cfg.generator.fov_deg);
     Ok(Data::Stream(ds))
+}
+
+/// The validation loss of `net`: held-out train sources (and val sources), no augmentation,
+/// fixed angles.
+fn validate(
+    cfg: &TrainConfig,
+    data: &Data,
+    gen: &GeneratorConfig,
+    net: &ArchNet,
+    map: &HeadingMap,
+    ck: &mut Checkpoint,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Option<f64>, TrainError> {
+    let mut vg = gen.clone();
+    vg.augment = Augment::off();
+    vg.epoch = 0;
+    vg.shuffle_buffer = 0;
+    let (vp, vt, vskip) = match data {
+        Data::Stream(ds) => evaluate_stream(
+            net,
+            SampleStream::spawn(ds, Subset::Val, &vg)?,
+            cfg.max_val_samples,
+            false,
+        )?,
+        Data::Views(v) => {
+            let (p, t) = evaluate_batches(net, v.fixed(&v.val, cfg.max_val_samples))?;
+            (p, t, Vec::new())
+        }
+    };
+    note_skipped(&mut ck.skipped, &vskip, progress);
+    Ok(loss_of(map, &vp, &vt))
+}
+
+/// A resumed run may validate on other data than the run that wrote its checkpoint (more
+/// view sets, a DAgger round's collection): the best weights so far are measured again on
+/// this run's validation set, so that the epochs to come are compared with them on the same
+/// pictures, not with a loss from other ones (which would keep stale weights, or drop good
+/// ones). On the same data this gives the same loss again.
+fn remeasure_best(
+    cfg: &TrainConfig,
+    arch: &Arch,
+    data: &Data,
+    gen: &GeneratorConfig,
+    ck: &mut Checkpoint,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(), TrainError> {
+    let Some((old, state)) = ck.best.take() else {
+        return Ok(());
+    };
+    let mut best = ArchNet::init(arch, cfg.seed)?;
+    best.load_state(&state)?;
+    let now = validate(cfg, data, gen, &best, &arch.heading_map(), ck, progress)?;
+    // Without validation data the criterion is the training loss of the epoch it came from.
+    let loss = now.unwrap_or(old);
+    if (loss - old).abs() > 1e-9 * old.abs().max(1.0) {
+        progress(&Progress::Note(format!(
+            "best weights so far: validation loss {loss:.4} on this run's validation set ({old:.4} on the checkpoint's)"
+        )));
+    }
+    ck.best = Some((loss, state));
+    Ok(())
 }
 
 /// A fresh checkpoint, or with `--resume` the one in the output directory (which must be for

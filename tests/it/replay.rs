@@ -4,7 +4,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use tello_yaw::replay::{replay, ReplayConfig, ReplayError};
+use tello_yaw::replay::{replay, sniff, FileKind, ReplayConfig, ReplayError};
 use tello_yaw::video::encode::{test_pattern, EncoderConfig, H264Encoder};
 
 fn stream(frames: u64, skip: usize) -> Vec<u8> {
@@ -158,4 +158,37 @@ fn frame_threaded_replay_sees_the_same_pictures() {
         "the pictures differ, so must the predictions"
     );
     let _ = std::fs::remove_file(p);
+}
+
+#[test]
+fn files_are_told_apart_by_their_contents_not_their_names() {
+    let header = format!(
+        "{{\"type\":\"header\",\"format\":\"{}\",\"version\":3}}\n{{\"type\":\"state\"}}\n",
+        tello_yaw::flightlog::FORMAT
+    );
+    let cases = [
+        // A flight log under a recording's name is still a flight log, and the other way round.
+        ("log.h264", header.into_bytes(), FileKind::FlightLog),
+        ("stream.jsonl", stream(2, 0), FileKind::RawH264),
+        (
+            "times.h264.jsonl",
+            b"{\"t_us\":0,\"len\":10}\n".to_vec(),
+            FileKind::OtherJson,
+        ),
+        (
+            "clip.mp4",
+            b"\0\0\0\x20ftypisom".to_vec(),
+            FileKind::Container,
+        ),
+    ];
+    for (name, bytes, kind) in cases {
+        let p = write(name, &bytes);
+        assert_eq!(sniff(&p).unwrap(), kind, "{name}");
+        if kind == FileKind::OtherJson {
+            let e = replay(&cfg(p.clone())).unwrap_err();
+            assert!(matches!(e, ReplayError::NotVideo(_)), "{e}");
+            assert!(e.to_string().contains("not a tello-yaw flight log"), "{e}");
+        }
+        let _ = std::fs::remove_file(p);
+    }
 }
