@@ -505,7 +505,7 @@ impl ArchNet {
         let (out, _) = self.forward(&x, false, 0)?;
         let out = match self.arch.head {
             Head::Regression { .. } => out,
-            Head::Class3 { .. } | Head::Bins { .. } => candle_nn::ops::softmax(&out, 1)?,
+            Head::Class3 { .. } | Head::Bins { .. } => crate::train::ops::softmax(&out, 1)?,
         };
         Ok(out.flatten_all()?.to_vec1::<f32>()?)
     }
@@ -862,7 +862,7 @@ mod tests {
         match net.arch().head {
             Head::Regression { .. } => (out - targets).unwrap().sqr().unwrap().mean_all().unwrap(),
             _ => {
-                let ls = candle_nn::ops::log_softmax(out, 1).unwrap();
+                let ls = crate::train::ops::log_softmax(out, 1).unwrap();
                 (ls * targets)
                     .unwrap()
                     .sum(1)

@@ -1168,6 +1168,20 @@ pub fn pool_act(x: &Tensor, act: Act) -> Result<Tensor> {
     x.contiguous()?.apply_op1(PoolAct { act })
 }
 
+/// Softmax over dimension `dim`, from candle's differentiable ops: `exp(x - max)` over its sum
+/// (the maximum taken out first, so no exponent overflows).
+pub fn softmax(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let e = x.broadcast_sub(&x.max_keepdim(dim)?)?.exp()?;
+    e.broadcast_div(&e.sum_keepdim(dim)?)
+}
+
+/// Log-softmax over dimension `dim`: `(x - max) - ln(sum(exp(x - max)))`, differentiable.
+pub fn log_softmax(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let shifted = x.broadcast_sub(&x.max_keepdim(dim)?)?;
+    let log_sum = shifted.exp()?.sum_keepdim(dim)?.log()?;
+    shifted.broadcast_sub(&log_sum)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

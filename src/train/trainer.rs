@@ -213,7 +213,7 @@ pub fn grad_step(
         let loss = match map.head() {
             Head::Regression { .. } => ((out - t)?.sqr()?.sum_all()? / n as f64)?,
             Head::Class3 { .. } | Head::Bins { .. } => {
-                let lsm = candle_nn::ops::log_softmax(&out, 1)?;
+                let lsm = crate::train::ops::log_softmax(&out, 1)?;
                 ((lsm * t)?.sum_all()? / (-(n as f64)))?
             }
         };
