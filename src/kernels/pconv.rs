@@ -89,10 +89,35 @@ pub struct PointConv {
     out_pad: (usize, usize, usize, usize),
     /// With `out_hwc`: where point `i`'s channel 0 goes in the output.
     out_points: Vec<usize>,
+    /// The AVX2 path's blocks of points, `(first, count)`: [`avx2_blocks`].
+    blocks2: Vec<(usize, usize)>,
     /// `[o / CB2][k][CB2]` (empty unless `o` is a multiple of `CB2`).
     packed2: Vec<f32>,
     /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
     packed5: Vec<f32>,
+}
+
+/// How the AVX2 path splits `n` points into blocks: as many of `PB2` (6) as fit, the rest in
+/// blocks of 4 or 5 (a remainder of 1-3 takes one or two sixes with it), so that no block
+/// computes points it throws away and every block keeps at least 8 accumulators in flight
+/// (the FMA ports' latency times their count), but where `n` is below 4, or 7 (4 + 3).
+fn avx2_blocks(n: usize) -> Vec<usize> {
+    if n < 4 {
+        return if n == 0 { Vec::new() } else { vec![n] };
+    }
+    let (sixes, rest) = (n / PB2, n % PB2);
+    let (sixes, tail): (usize, &[usize]) = match rest {
+        0 => (sixes, &[]),
+        4 => (sixes, &[4]),
+        5 => (sixes, &[5]),
+        1 if sixes >= 2 => (sixes - 2, &[5, 4, 4]),
+        1 => (0, &[4, 3]),
+        2 => (sixes - 1, &[4, 4]),
+        _ => (sixes - 1, &[5, 4]),
+    };
+    let mut v = vec![PB2; sixes];
+    v.extend_from_slice(tail);
+    v
 }
 
 fn pack(weights: &[f32], o: usize, k: usize, cb: usize) -> Vec<f32> {
@@ -150,6 +175,7 @@ impl PointConv {
             out_hwc: false,
             out_pad: (0, 0, 0, 0),
             out_points: Vec::new(),
+            blocks2: Vec::new(),
             packed2: pack(weights, o, k, CB2),
             packed5: pack(weights, o, k, CB5),
         };
@@ -225,6 +251,14 @@ impl PointConv {
             .collect();
         self.reads = (0..c)
             .flat_map(|ic| (0..kh).flat_map(move |ky| (0..kw).map(move |kx| at(ic, ky, kx))))
+            .collect();
+        let mut first = 0;
+        self.blocks2 = avx2_blocks(self.points.len())
+            .into_iter()
+            .map(|count| {
+                first += count;
+                (first - count, count)
+            })
             .collect();
         let (t, _, l, _) = self.out_pad;
         let owp = ow + l + self.out_pad.3;
@@ -386,7 +420,8 @@ impl PointConv {
         }
     }
 
-    /// AVX2 + FMA: 16 channels x 6 points per block (12 of the 16 ymm registers accumulate).
+    /// AVX2 + FMA: 16 channels x up to 6 points per block (12 of the 16 ymm registers
+    /// accumulate), the points split by [`avx2_blocks`].
     ///
     /// # Safety
     /// The CPU must support AVX2 and FMA; `x.len() == c*lin`, `y.len() == o*points` and
@@ -396,63 +431,89 @@ impl PointConv {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn avx2(&self, x: &[f32], y: &mut [f32]) {
-        use std::arch::x86_64::*;
         let k = self.reads.len();
-        let n = self.points.len();
-        let xp = x.as_ptr();
-        let mut saved = [0.0f32; CB2 * PB2];
         for b in 0..self.o / CB2 {
             let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
-            let mut first = 0;
-            while first < n {
-                let count = PB2.min(n - first);
-                let pts: [*const f32; PB2] =
-                    std::array::from_fn(|i| xp.wrapping_add(self.points[first + i.min(count - 1)]));
-                let mut a = [_mm256_setzero_ps(); 2 * PB2];
-                let mut wp = wb;
-                for &read in &self.reads {
-                    // SAFETY: see the function's contract.
-                    unsafe {
-                        let w0 = _mm256_loadu_ps(wp);
-                        let w1 = _mm256_loadu_ps(wp.add(8));
-                        for (i, p) in pts.iter().enumerate() {
-                            let v = _mm256_broadcast_ss(&*p.wrapping_add(read));
-                            a[2 * i] = _mm256_fmadd_ps(w0, v, a[2 * i]);
-                            a[2 * i + 1] = _mm256_fmadd_ps(w1, v, a[2 * i + 1]);
-                        }
+            for &(first, count) in &self.blocks2 {
+                // SAFETY: the function's contract; `first + count <= n` (`avx2_blocks`).
+                unsafe {
+                    match count {
+                        6 => self.avx2_block::<6>(x, y, wb, b, first),
+                        5 => self.avx2_block::<5>(x, y, wb, b, first),
+                        4 => self.avx2_block::<4>(x, y, wb, b, first),
+                        3 => self.avx2_block::<3>(x, y, wb, b, first),
+                        2 => self.avx2_block::<2>(x, y, wb, b, first),
+                        _ => self.avx2_block::<1>(x, y, wb, b, first),
                     }
-                    wp = wp.wrapping_add(CB2);
                 }
-                if self.out_hwc {
-                    let zero = _mm256_setzero_ps();
-                    let bp = self.bias.as_ptr().wrapping_add(b * CB2);
-                    for i in 0..count {
-                        // SAFETY: bias holds o = (o/CB2)*CB2 values; point first + i < n, so
-                        // its channels b*CB2..b*CB2+16 lie inside `y` ([n][o]).
-                        unsafe {
-                            let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB2);
-                            for h in 0..2 {
-                                let mut v =
-                                    _mm256_add_ps(a[2 * i + h], _mm256_loadu_ps(bp.add(8 * h)));
-                                if self.relu {
-                                    v = _mm256_max_ps(v, zero);
-                                }
-                                _mm256_storeu_ps(d.add(8 * h), v);
-                            }
-                        }
-                    }
-                } else {
-                    let sp = saved.as_mut_ptr();
-                    for (i, v) in a.iter().enumerate() {
-                        // SAFETY: `saved` holds 2*PB2 vectors of 8.
-                        unsafe { _mm256_storeu_ps(sp.add(8 * i), *v) };
-                    }
-                    self.store(y, &saved, CB2, b, first, count);
-                }
-                first += count;
             }
         }
         debug_assert_eq!(k, self.c * self.geo.kernel.0 * self.geo.kernel.1);
+    }
+
+    /// One AVX2 block: channels `b*16..b*16+16` at points `first..first+P` (`P <= PB2`).
+    ///
+    /// # Safety
+    /// As [`Self::avx2`]; `first + P <= points.len()` and `wb` is block `b` of `packed2`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn avx2_block<const P: usize>(
+        &self,
+        x: &[f32],
+        y: &mut [f32],
+        wb: *const f32,
+        b: usize,
+        first: usize,
+    ) {
+        use std::arch::x86_64::*;
+        let xp = x.as_ptr();
+        let pts: [*const f32; P] = std::array::from_fn(|i| xp.wrapping_add(self.points[first + i]));
+        let mut lo = [_mm256_setzero_ps(); P];
+        let mut hi = [_mm256_setzero_ps(); P];
+        let mut wp = wb;
+        for &read in &self.reads {
+            // SAFETY: see the function's contract.
+            unsafe {
+                let w0 = _mm256_loadu_ps(wp);
+                let w1 = _mm256_loadu_ps(wp.add(8));
+                for (i, p) in pts.iter().enumerate() {
+                    let v = _mm256_broadcast_ss(&*p.wrapping_add(read));
+                    lo[i] = _mm256_fmadd_ps(w0, v, lo[i]);
+                    hi[i] = _mm256_fmadd_ps(w1, v, hi[i]);
+                }
+            }
+            wp = wp.wrapping_add(CB2);
+        }
+        if self.out_hwc {
+            let zero = _mm256_setzero_ps();
+            let bp = self.bias.as_ptr().wrapping_add(b * CB2);
+            for i in 0..P {
+                // SAFETY: bias holds o = (o/CB2)*CB2 values; point first + i < n, so its
+                // channels b*CB2..b*CB2+16 lie inside `y` ([n][o]).
+                unsafe {
+                    let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB2);
+                    for (h, acc) in [lo[i], hi[i]].into_iter().enumerate() {
+                        let mut v = _mm256_add_ps(acc, _mm256_loadu_ps(bp.add(8 * h)));
+                        if self.relu {
+                            v = _mm256_max_ps(v, zero);
+                        }
+                        _mm256_storeu_ps(d.add(8 * h), v);
+                    }
+                }
+            }
+        } else {
+            let mut saved = [0.0f32; CB2 * PB2];
+            let sp = saved.as_mut_ptr();
+            for i in 0..P {
+                // SAFETY: `saved` holds PB2 >= P points of 16.
+                unsafe {
+                    _mm256_storeu_ps(sp.add(16 * i), lo[i]);
+                    _mm256_storeu_ps(sp.add(16 * i + 8), hi[i]);
+                }
+            }
+            self.store(y, &saved, CB2, b, first, P);
+        }
     }
 
     /// AVX-512F: 32 channels x 8 points per block, 16 accumulators.
@@ -572,6 +633,20 @@ mod tests {
             }
         }
         y
+    }
+
+    #[test]
+    fn avx2_blocks_cover_every_point_once_without_short_blocks() {
+        for n in 0..3000 {
+            let b = avx2_blocks(n);
+            assert_eq!(b.iter().sum::<usize>(), n, "{n}: {b:?}");
+            assert!(b.iter().all(|&c| (1..=PB2).contains(&c)), "{n}: {b:?}");
+            if n >= 4 && n != 7 {
+                assert!(b.iter().all(|&c| c >= 4), "{n}: {b:?}");
+            }
+        }
+        assert_eq!(avx2_blocks(49), [6, 6, 6, 6, 6, 6, 5, 4, 4]);
+        assert_eq!(avx2_blocks(16), [6, 6, 4]);
     }
 
     #[test]
