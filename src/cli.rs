@@ -296,6 +296,9 @@ pub struct SimEvalArgs {
     /// Keep a confident turn's side through one-frame flips (see `fly --commit-turns`).
     #[arg(long)]
     pub commit_turns: bool,
+    /// While unsure, steer toward the way last seen (see `fly --heading-memory`).
+    #[arg(long)]
+    pub heading_memory: bool,
     /// Confidence gate (see `fly --gate`).
     #[arg(long, value_name = "P")]
     pub gate: Option<f32>,
@@ -590,6 +593,11 @@ pub struct FlightArgs {
     /// back near zero or the confidence drops (binned heads).
     #[arg(long)]
     pub commit_turns: bool,
+    /// Remember the world direction of the way on (by the drone's yaw) from confident
+    /// predictions that see it in the picture, and steer toward it while the network is
+    /// unsure (confidence below 0.6, binned heads; forgotten after 5 s).
+    #[arg(long)]
+    pub heading_memory: bool,
     /// Below this confidence (0..1; binned heads), stop forward motion and turn toward the
     /// likelier side until it returns.
     #[arg(long, value_name = "P")]

@@ -204,6 +204,7 @@ impl ControlLoop {
         let st = st.borrow();
         st.as_ref().map(|s| Input::State {
             at_us: micros(self.t0, s.at),
+            yaw: s.state.yaw,
             tof: s.state.tof,
             h: s.state.h,
             bat: s.state.bat,

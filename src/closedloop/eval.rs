@@ -310,6 +310,9 @@ pub struct FlightRow {
     pub overruled: u64,
     /// Predictions the confidence gate held the forward speed for (`--gate`).
     pub gated: u64,
+    /// Predictions the heading memory steered instead of (`--heading-memory`).
+    #[serde(default)]
+    pub recalled: u64,
     /// Collisions (more than one only with `continue_after_bump`).
     pub bumps: usize,
     /// Distance flown before the first collision (all of it without one), cm.
@@ -482,6 +485,7 @@ struct Tally {
     /// Steering counts of the stacks replaced after a bump.
     overruled: u64,
     gated: u64,
+    recalled: u64,
     /// Control steps under the policy (collection takes every `collect_every`-th).
     policy_steps: usize,
     bump_points: Vec<[f32; 2]>,
@@ -624,6 +628,7 @@ fn fly_one(
             let st = stack.flight().status(0);
             tally.overruled += st.overruled;
             tally.gated += st.gated;
+            tally.recalled += st.recalled;
             stack = Stack::new(setup.flight, t);
             stack.flush(&mut drone, t);
             pipe.clear();
@@ -677,6 +682,7 @@ fn fly_one(
     let status = stack.flight().status(0);
     tally.overruled += status.overruled;
     tally.gated += status.gated;
+    tally.recalled += status.recalled;
     let secs = airborne_since.map_or(0.0, |a| t.saturating_duration_since(a).as_secs_f64());
     Ok(tally.row(world, (st.s0, setup.path_cm), outcome, secs))
 }
@@ -797,6 +803,7 @@ impl Tally {
             confident_share: share(self.conf_hi as f64),
             overruled: self.overruled,
             gated: self.gated,
+            recalled: self.recalled,
             bumps: self.bump_points.len(),
             collision_free_cm: self.first_bump_cm.unwrap_or(self.dist),
             bump_points: self.bump_points,

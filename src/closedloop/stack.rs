@@ -166,6 +166,7 @@ impl Stack {
                             t,
                             Input::State {
                                 at_us,
+                                yaw: s.yaw,
                                 tof: s.tof,
                                 h: s.h,
                                 bat: s.bat,

@@ -174,6 +174,7 @@ async fn fly_world(world: &Arc<World>, cfg: &EvalConfig, seed: u64) -> anyhow::R
         confident_share: None,
         overruled: 0,
         gated: 0,
+        recalled: 0,
         bumps: usize::from(bump.is_some()),
         collision_free_cm: dist,
         bump_points: bump.into_iter().collect(),

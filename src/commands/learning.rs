@@ -201,7 +201,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         threads: a.threads,
         collect: a.collect.clone(),
         network_share: a.network_share,
-        steering: steering(a.commit_turns, a.gate)?,
+        steering: steering(a.commit_turns, a.gate, a.heading_memory)?,
         continue_after_bump: a.continue_after_bump,
         faults: faults(&a.faults)?,
         ..EvalConfig::default()

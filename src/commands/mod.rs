@@ -62,6 +62,7 @@ pub fn default_arch() -> anyhow::Result<crate::model::arch::Arch> {
 pub fn steering(
     commit: bool,
     gate: Option<f32>,
+    memory: bool,
 ) -> anyhow::Result<crate::control::flight::Steering> {
     if let Some(g) = gate {
         if !(g.is_finite() && (0.0..1.0).contains(&g)) {
@@ -71,6 +72,7 @@ pub fn steering(
     Ok(crate::control::flight::Steering {
         commit: commit.then(crate::control::commit::CommitConfig::default),
         gate,
+        memory: memory.then(crate::control::commit::MemoryConfig::default),
     })
 }
 

@@ -7,6 +7,11 @@
 //!   until the heading error comes back near zero (the turn is done) or the confidence drops,
 //!   and holds the last committed heading through a confident one-frame flip to the other side
 //!   (at most `max_hold` predictions in a row, so a real change of mind wins).
+//! - **Heading memory**: one picture of a wall at close range does not tell which side the way
+//!   on is; the drone's yaw (from its state line) does remember where it was. [`HeadingMemory`]
+//!   keeps the world direction of the way on from the last confident prediction that saw it
+//!   inside the picture, and while the network is unsure steers toward that direction
+//!   instead of by the unsure prediction.
 //! - **Confidence gating**: below a threshold (chosen on validation data, stored in the
 //!   sidecar), [`gate`] stops forward motion and yaws toward the more likely side until the
 //!   confidence returns.
@@ -141,6 +146,94 @@ impl TurnCommit {
     }
 }
 
+/// Settings of [`HeadingMemory`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MemoryConfig {
+    /// A prediction is remembered at this confidence or above ...
+    pub remember_confidence: f32,
+    /// ... with the way on at most this far from the picture's centre, degrees.
+    pub remember_within_deg: f32,
+    /// Below this confidence the memory steers.
+    pub recall_below: f32,
+    /// A memory older than this is forgotten, microseconds.
+    pub max_age_us: u64,
+}
+
+impl Default for MemoryConfig {
+    fn default() -> Self {
+        Self {
+            remember_confidence: 0.85,
+            remember_within_deg: 30.0,
+            recall_below: 0.6,
+            max_age_us: 5_000_000,
+        }
+    }
+}
+
+/// The heading memory's state: the world direction of the way on (degrees, the drone's yaw
+/// frame: clockwise positive) and when it was seen.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HeadingMemory {
+    cfg: Option<MemoryConfig>,
+    way: Option<(f32, u64)>,
+    recalled: u64,
+}
+
+/// `a` wrapped into (-180, 180].
+fn wrap180(a: f32) -> f32 {
+    let w = a.rem_euclid(360.0);
+    if w > 180.0 {
+        w - 360.0
+    } else {
+        w
+    }
+}
+
+impl HeadingMemory {
+    /// Memory with `cfg`; `None` passes every heading through (memoryless).
+    pub fn new(cfg: Option<MemoryConfig>) -> Self {
+        Self {
+            cfg,
+            ..Self::default()
+        }
+    }
+
+    /// The heading to steer by for a prediction of `heading_deg` (90 = straight on, above 90
+    /// = left) with `confidence`, the drone at `yaw_deg` at `now_us`. Without a yaw or a
+    /// confidence the prediction passes through.
+    pub fn update(
+        &mut self,
+        heading_deg: f32,
+        confidence: Option<f32>,
+        yaw_deg: Option<f32>,
+        now_us: u64,
+    ) -> f32 {
+        let (Some(cfg), Some(c), Some(yaw)) = (self.cfg, confidence, yaw_deg) else {
+            return heading_deg;
+        };
+        // Right of the picture's centre is clockwise, as the yaw counts.
+        let bearing = 90.0 - heading_deg;
+        if c >= cfg.remember_confidence && bearing.abs() <= cfg.remember_within_deg {
+            self.way = Some((wrap180(yaw + bearing), now_us));
+            return heading_deg;
+        }
+        match self.way {
+            Some((way, at))
+                if c < cfg.recall_below && now_us.saturating_sub(at) <= cfg.max_age_us =>
+            {
+                self.recalled += 1;
+                90.0 - wrap180(way - yaw).clamp(-60.0, 60.0)
+            }
+            _ => heading_deg,
+        }
+    }
+
+    /// Predictions the memory steered instead of.
+    pub fn recalled(&self) -> u64 {
+        self.recalled
+    }
+}
+
 /// What the gate decides for one prediction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Gated {
@@ -177,6 +270,37 @@ pub fn gate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn heading_memory_steers_back_to_the_way_last_seen_while_the_network_is_unsure() {
+        let mut m = HeadingMemory::new(Some(MemoryConfig::default()));
+        // Off, without a yaw or a confidence: pass through.
+        assert_eq!(
+            HeadingMemory::new(None).update(150.0, Some(0.1), Some(0.0), 0),
+            150.0
+        );
+        assert_eq!(m.update(150.0, Some(0.1), None, 0), 150.0);
+        // Facing yaw 10°, the way on 20° right of centre (heading 70): remembered at yaw 30°.
+        assert_eq!(m.update(70.0, Some(0.9), Some(10.0), 0), 70.0);
+        // Confident turns pass through, the memory stays.
+        assert_eq!(m.update(140.0, Some(0.8), Some(-40.0), 1_000_000), 140.0);
+        assert_eq!(m.recalled(), 0);
+        // Now at yaw -40° and unsure (it says far left): the way is 70° right, steer right at
+        // the range's edge (60° right: heading 30).
+        assert_eq!(m.update(150.0, Some(0.4), Some(-40.0), 2_000_000), 30.0);
+        // At yaw 20°: the way is 10° right, heading 80.
+        let h = m.update(150.0, Some(0.4), Some(20.0), 2_500_000);
+        assert!((h - 80.0).abs() < 1e-4, "{h}");
+        assert_eq!(m.recalled(), 2);
+        // Across the ±180° seam: remembered at 170°, the drone at -170° (20° clockwise of it),
+        // the way is 20° to the left.
+        let mut m = HeadingMemory::new(Some(MemoryConfig::default()));
+        m.update(90.0, Some(0.95), Some(170.0), 0);
+        let h = m.update(40.0, Some(0.3), Some(-170.0), 100_000);
+        assert!((h - 110.0).abs() < 1e-3, "{h}");
+        // Too old: forgotten.
+        assert_eq!(m.update(40.0, Some(0.3), Some(-170.0), 6_000_000), 40.0);
+    }
 
     #[test]
     fn memoryless_without_a_config() {

@@ -12,7 +12,7 @@ use crate::time::Micros;
 use serde::{Deserialize, Serialize};
 
 use super::arbiter::LandCause;
-use super::commit::{gate, CommitConfig, TurnCommit};
+use super::commit::{gate, CommitConfig, HeadingMemory, MemoryConfig, TurnCommit};
 use super::vocabulary::{Ending, Note, Operator};
 use super::{
     Action, Arbiter, ArbiterConfig, ControlTerms, Controller, ControllerConfig, HoldReason, Inputs,
@@ -76,6 +76,9 @@ pub struct Steering {
     pub commit: Option<CommitConfig>,
     /// Below this confidence, stop and turn toward the likelier side; `None`: never.
     pub gate: Option<f32>,
+    /// While unsure, steer toward the way last seen (by the drone's yaw); `None`: never.
+    #[serde(default)]
+    pub memory: Option<MemoryConfig>,
 }
 
 /// How far from straight ahead a gated search turns, degrees.
@@ -111,6 +114,7 @@ enum Step {
 #[derive(Debug, Clone, Copy)]
 struct StateLine {
     at_us: u64,
+    yaw: Option<i32>,
     tof: Option<i32>,
     h: Option<i32>,
     bat: Option<i32>,
@@ -141,6 +145,8 @@ pub struct FlightStatus {
     pub gated: u64,
     /// Predictions turn commitment overruled.
     pub overruled: u64,
+    /// Predictions the heading memory steered instead of.
+    pub recalled: u64,
 }
 
 /// The flight state machine.
@@ -150,6 +156,7 @@ pub struct Flight {
     controller: Controller,
     arbiter: Arbiter,
     commit: TurnCommit,
+    memory: HeadingMemory,
     gated: u64,
     period_us: u64,
     phase: Phase,
@@ -189,6 +196,7 @@ impl Flight {
             controller: Controller::new(cfg.controller),
             arbiter: Arbiter::new(cfg.arbiter),
             commit: TurnCommit::new(cfg.steering.commit),
+            memory: HeadingMemory::new(cfg.steering.memory),
             gated: 0,
             period_us,
             phase: Phase::Grounded,
@@ -282,12 +290,16 @@ impl Flight {
             emergency_armed: self.armed(now_us),
             gated: self.gated,
             overruled: self.commit.overruled(),
+            recalled: self.memory.recalled(),
         }
     }
 
-    /// The rc for a prediction: turn commitment, the confidence gate, then the controller.
+    /// The rc for a prediction: the heading memory, turn commitment, the confidence gate,
+    /// then the controller.
     fn steer(&mut self, degrees: f32, confidence: Option<f32>, arrival: u64) -> (Rc, ControlTerms) {
-        let h = self.commit.update(degrees, confidence);
+        let yaw = self.state.and_then(|s| s.yaw).map(|y| y as f32);
+        let h = self.memory.update(degrees, confidence, yaw, arrival);
+        let h = self.commit.update(h, confidence);
         let g = gate(h, confidence, self.cfg.steering.gate, GATE_SEARCH_DEG);
         let (mut rc, tm) = self.controller.update(g.heading_deg, Micros(arrival));
         if g.hold_forward {
@@ -570,8 +582,20 @@ impl Flight {
                     answered = Some((seq, arrival_us));
                 }
             }
-            Input::State { at_us, tof, h, bat } => {
-                self.state = Some(StateLine { at_us, tof, h, bat });
+            Input::State {
+                at_us,
+                yaw,
+                tof,
+                h,
+                bat,
+            } => {
+                self.state = Some(StateLine {
+                    at_us,
+                    yaw,
+                    tof,
+                    h,
+                    bat,
+                });
             }
             Input::Operator { op } => {
                 if !self.operator(now, op, out) {

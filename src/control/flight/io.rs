@@ -39,6 +39,9 @@ pub enum Input {
     State {
         /// When it arrived.
         at_us: u64,
+        /// Yaw, degrees (clockwise positive); logs before it have none.
+        #[serde(default)]
+        yaw: Option<i32>,
         /// Time-of-flight height, cm.
         tof: Option<i32>,
         /// Barometric height, cm.

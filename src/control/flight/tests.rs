@@ -45,6 +45,7 @@ impl Rig {
     fn state(&mut self) -> Vec<Output> {
         self.feed(Input::State {
             at_us: self.now,
+            yaw: Some(0),
             tof: self.tof,
             h: self.tof.map(|t| t / 2),
             bat: self.bat,
