@@ -207,14 +207,18 @@ pub fn sniff(path: &Path) -> std::io::Result<FileKind> {
     })
 }
 
+/// [`sniff`], a file that cannot be read as [`ReplayError::Open`].
+pub fn file_kind(path: &Path) -> Result<FileKind, ReplayError> {
+    sniff(path).map_err(|source| ReplayError::Open {
+        path: path.to_owned(),
+        source,
+    })
+}
+
 /// Reads the units of a recording: a raw H.264 stream (with its timing sidecar when there is
 /// one) or a container.
 pub fn read_units(path: &Path) -> Result<(Vec<AccessUnit<Duration>>, bool), ReplayError> {
-    let kind = sniff(path).map_err(|source| ReplayError::Open {
-        path: path.to_owned(),
-        source,
-    })?;
-    match kind {
+    match file_kind(path)? {
         FileKind::RawH264 => {
             let r = crate::video::record::read_recording(path)?;
             Ok((r.units, r.timed))

@@ -5,12 +5,7 @@ use super::*;
 
 /// `tello-yaw replay`.
 pub fn replay(a: crate::cli::ReplayArgs) -> anyhow::Result<()> {
-    let kind =
-        crate::replay::sniff(&a.file).map_err(|source| crate::replay::ReplayError::Open {
-            path: a.file.clone(),
-            source,
-        })?;
-    if kind == crate::replay::FileKind::FlightLog {
+    if crate::replay::file_kind(&a.file)? == crate::replay::FileKind::FlightLog {
         // A flight log: re-run the flight state machine on its inputs and compare decisions.
         let r = crate::flightlog::rerun(&a.file)?;
         if a.json {

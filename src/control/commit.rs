@@ -179,16 +179,6 @@ pub struct HeadingMemory {
     recalled: u64,
 }
 
-/// `a` wrapped into (-180, 180].
-fn wrap180(a: f32) -> f32 {
-    let w = a.rem_euclid(360.0);
-    if w > 180.0 {
-        w - 360.0
-    } else {
-        w
-    }
-}
-
 impl HeadingMemory {
     /// Memory with `cfg`; `None` passes every heading through (memoryless).
     pub fn new(cfg: Option<MemoryConfig>) -> Self {
@@ -214,7 +204,7 @@ impl HeadingMemory {
         // Right of the picture's centre is clockwise, as the yaw counts.
         let bearing = 90.0 - heading_deg;
         if c >= cfg.remember_confidence && bearing.abs() <= cfg.remember_within_deg {
-            self.way = Some((wrap180(yaw + bearing), now_us));
+            self.way = Some((crate::numeric::wrap_deg(yaw + bearing), now_us));
             return heading_deg;
         }
         match self.way {
@@ -222,7 +212,7 @@ impl HeadingMemory {
                 if c < cfg.recall_below && now_us.saturating_sub(at) <= cfg.max_age_us =>
             {
                 self.recalled += 1;
-                90.0 - wrap180(way - yaw).clamp(-60.0, 60.0)
+                90.0 - crate::numeric::wrap_deg(way - yaw).clamp(-60.0, 60.0)
             }
             _ => heading_deg,
         }
