@@ -23,7 +23,9 @@
 #
 # Environment: RUNS (default runs) is where runs/exp and runs/views go; DAGGER_WORLDS (default
 # 60) the collection worlds per family and round; TEST_WORLDS (default min(WORLDS, 20)) the
-# offline test view sets per family; TELLO_YAW the binary.
+# offline test view sets per family; RANGE (default 75) how far along the route the labels'
+# visible target may lie, cm (`world record --target-range`; each range gets view sets of its
+# own); TELLO_YAW the binary.
 #
 # Writes runs/exp/NAME/summary.txt: one line per family (success, interval, crash places) and
 # the offline split; paste it with the one change into docs/EXPERIMENTS.md.
@@ -42,7 +44,8 @@ bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
 runs=${RUNS:-runs}
 out=$runs/exp/$name
-views=$runs/views/$(basename "$arch" .json)
+range=${RANGE:-75}
+views=$runs/views/$(basename "$arch" .json)-range$range
 dworlds=${DAGGER_WORLDS:-60}
 tworlds=${TEST_WORLDS:-$(( worlds < 20 ? worlds : 20 ))}
 mkdir -p "$out"
@@ -54,7 +57,7 @@ record() { # family first count split-or-empty dir
   for s in $(seq "$first" $((first + count - 1))); do
     [ -f "$dir/views-$fam-$s/views.json" ] && continue
     "$bin" world record --geometry flight --family "$fam" --seed "$s" --arch "$arch" \
-      ${split:+--split "$split"} --out "$dir" >/dev/null
+      ${split:+--split "$split"} --target-range "$range" --out "$dir" >/dev/null
   done
 }
 data=()

@@ -8,7 +8,8 @@
 #
 # Writes OUT_DIR/<family>[-<condition>]-<policy>[-lat0].json, OUT_DIR/offline-<family>.json and
 # OUT_DIR/summary.md (success with its 95 % Wilson interval per cell). The offline view sets are
-# recorded at the model's own input geometry (its sidecar's architecture). POLICIES (default
+# recorded at the model's own input geometry (its sidecar's architecture), and the oracle and
+# the labels use its training labels' target range (`label_target_range_cm`). POLICIES (default
 # "model straight oracle") and LATENCY0 (default 1: also fly the model at 0 ms) choose the cells;
 # THREADS (default 1) flies that many worlds at once.
 set -euo pipefail
@@ -27,6 +28,8 @@ python3 -c 'import json,sys; a=json.load(open(sys.argv[1]))["architecture"]; jso
   "${model%.onnx}.json" "$arch_file"
 arch_arg=(--arch "$arch_file")
 grep -q '^"' "$arch_file" && arch_arg=()   # a sidecar from before the Arch: the default geometry
+# The offline sets carry the model's own labels: its training range (150 cm before sidecars said).
+range=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1])).get("label_target_range_cm", 150))' "${model%.onnx}.json")
 cell() { # family condition policy extra-args...
   local fam=$1 cond=$2 pol=$3; shift 3
   local name="$fam${cond:+-$cond}-$pol$*"
@@ -34,7 +37,8 @@ cell() { # family condition policy extra-args...
   name=${name//--latency0/-lat0}
   [ -s "$out/$name.json" ] && return 0
   "$bin" sim-eval --family "$fam" ${cond:+--condition "$cond"} --worlds "$worlds" --seed "$seed" \
-    --policy "$pol" --model "$model" --threads "$threads" "$@" --json > "$out/$name.json"
+    --policy "$pol" --model "$model" --target-range "$range" --threads "$threads" "$@" \
+    --json > "$out/$name.json"
 }
 for fam in tunnel rooms hall maze; do
   for pol in $policies; do cell "$fam" "" "$pol"; done
@@ -45,7 +49,8 @@ for fam in tunnel rooms; do
   d="$out/views-$fam"
   if [ ! -d "$d" ]; then
     for s in $(seq "$seed" $((seed + 19))); do
-      "$bin" world record --family "$fam" --seed "$s" --out "$d" --split test "${arch_arg[@]}" >/dev/null
+      "$bin" world record --family "$fam" --seed "$s" --out "$d" --split test "${arch_arg[@]}" \
+        --target-range "$range" >/dev/null
     done
   fi
   [ -s "$out/offline-$fam.json" ] || "$bin" eval --model "$model" --data "$d" --json > "$out/offline-$fam.json"

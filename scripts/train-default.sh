@@ -11,7 +11,8 @@
 #   scripts/train-default.sh [OUT_DIR] [TUNNELS] [EPOCHS] [DAGGER_ROUNDS] [DAGGER_WORLDS] [STOP_AFTER]
 #
 # Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, ROOMS rooms (env,
-# default 180: E5 in docs/EXPERIMENTS.md), 60 halls),
+# default 180: E5 in docs/EXPERIMENTS.md), 60 halls), labels whose visible target lies at most
+# RANGE cm along the route (env, default 75: E12),
 # 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
 # DAGGER_ROUNDS) ends after that round of the schedule. The shipped model is
 # `scripts/train-default.sh runs/default 150 2 4 40 1`: round 1 of a 4-round schedule (beta 0.3).
@@ -26,6 +27,7 @@ rounds=${4:-0}
 dworlds=${5:-40}
 stop_after=${6:-$rounds}
 rooms=${ROOMS:-180}
+range=${RANGE:-75}
 arch=small-bins-full-frame
 bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
@@ -48,7 +50,7 @@ record() { # family first count conditions(nominal|cycle) dir
     cond=nominal
     [ "$conds" = cycle ] && cond=$(cond_of "$s")
     "$bin" world record --geometry flight --family "$fam" --seed "$s" --arch "$arch" \
-      --condition "$cond" --out "$dir" >/dev/null
+      --condition "$cond" --target-range "$range" --out "$dir" >/dev/null
   done
 }
 record tunnel 1000 "$tunnels" nominal "$views/tunnel"
@@ -71,7 +73,7 @@ for r in $(seq 1 "$stop_after"); do
     # Training seeds of their own (2000 + 100 r ..), never the check seeds (>= 10,000).
     [ -f "$col/views.json" ] || "$bin" sim-eval --family "$fam" --condition mixed \
       --worlds "$dworlds" --seed $((2000 + 100 * r)) --policy model --model "$model" \
-      --network-share "$beta" --threads 2 --collect "$col" --json > "$col.json"
+      --network-share "$beta" --target-range "$range" --threads 2 --collect "$col" --json > "$col.json"
     data+=(--data "$col")
   done
   mkdir -p "$out/round-$r"

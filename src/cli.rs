@@ -171,6 +171,10 @@ pub enum WorldCmd {
         /// recoveries from facing a wall or the way back.
         #[arg(long, value_name = "DEG", default_value_t = 45.0)]
         max_yaw_off: f32,
+        /// `--geometry flight`: how far along the route the labels' visible target may lie
+        /// (25-1000 cm). A near target stays inside the picture through turns.
+        #[arg(long, value_name = "CM", default_value_t = crate::viewset::TARGET_RANGE_CM)]
+        target_range: f32,
         /// Dataset directory (manifest.json is created or updated).
         #[arg(long)]
         out: PathBuf,
@@ -306,6 +310,12 @@ pub struct SimEvalArgs {
     /// oracle the others (every picture is labelled by the oracle either way).
     #[arg(long, value_name = "BETA", default_value_t = 1.0)]
     pub network_share: f64,
+    /// How far along the route the oracle's visible target may lie, cm (25-1000): what the
+    /// oracle policies steer by and what `--collect` labels with. Default: with a model, the
+    /// range its training labels used (its sidecar's `label_target_range_cm`; 150 for
+    /// sidecars without it), else the default of `world record --target-range`.
+    #[arg(long, value_name = "CM")]
+    pub target_range: Option<f32>,
     /// The flight stack: `in-process` (the flight state machine and command session against the
     /// simulated drone in virtual time, fast) or `full` (the simulator over UDP with H.264 video of
     /// the world, decoded and cropped as in flight, in real time: what a real flight sees; one
@@ -781,6 +791,11 @@ pub enum PolicyKind {
     Oracle,
     /// Uniform 30..150 on every frame.
     Random,
+    /// The oracle while the target lies inside the picture (the default model's field of
+    /// view), straight on beyond its edge: what one picture shows, without memory.
+    OracleInView,
+    /// The oracle inside the picture, the picture's edge on the target's side beyond it.
+    OracleEdge,
 }
 
 /// `sim-eval --stack`.

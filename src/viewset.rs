@@ -27,8 +27,16 @@ use crate::world::{render, wrap_deg, Camera, Condition, Family, World, TELLO_HFO
 
 /// Format marker of `views.json`.
 pub const VIEWS_FORMAT: &str = "tello-yaw-views";
-/// How far along the route the visible target may lie, cm.
-pub const TARGET_RANGE_CM: f32 = 150.0;
+/// How far along the route the visible target may lie, cm, unless `world record` or
+/// `sim-eval` are told otherwise (`--target-range`). Near enough that the target stays inside
+/// the picture through the turns a flight takes (docs/EXPERIMENTS.md, E12).
+pub const TARGET_RANGE_CM: f32 = 75.0;
+/// The range of view sets and models written before the range was a setting, cm.
+pub const LEGACY_TARGET_RANGE_CM: f32 = 150.0;
+
+fn legacy_target_range() -> f32 {
+    LEGACY_TARGET_RANGE_CM
+}
 /// The disc that must reach the target in a straight line, cm (drone radius plus a margin).
 pub const TARGET_RADIUS_CM: f32 = 20.0;
 
@@ -70,6 +78,10 @@ pub struct ViewsMeta {
     pub family: String,
     /// See `family`.
     pub condition: String,
+    /// How far along the route the labels' visible target may lie, cm (sets written before
+    /// it: [`LEGACY_TARGET_RANGE_CM`]).
+    #[serde(default = "legacy_target_range")]
+    pub target_range_cm: f32,
     /// One per picture, in file order.
     pub records: Vec<ViewRecord>,
 }
@@ -120,6 +132,7 @@ impl ViewSet {
                 origin: origin.into(),
                 family: family.into(),
                 condition: condition.into(),
+                target_range_cm: TARGET_RANGE_CM,
                 records: Vec::new(),
             },
             pixels: Vec::new(),
@@ -258,6 +271,8 @@ pub struct ViewRecordConfig {
     pub max_yaw_off_deg: f32,
     /// Keep this far from the walls, cm.
     pub wall_margin_cm: f32,
+    /// How far along the route the labels' visible target may lie, cm.
+    pub target_range_cm: f32,
     /// The pictures' geometry (the model's input).
     pub geometry: InputGeometry,
 }
@@ -274,6 +289,7 @@ impl Default for ViewRecordConfig {
             per_station: 2,
             max_yaw_off_deg: 45.0,
             wall_margin_cm: 25.0,
+            target_range_cm: TARGET_RANGE_CM,
             geometry: InputGeometry::centre_square(101),
         }
     }
@@ -315,12 +331,18 @@ pub fn record_views_with_progress(
             "yaw offset must be 0..=180 degrees".into(),
         ));
     }
+    if !(cfg.target_range_cm.is_finite() && (25.0..=1000.0).contains(&cfg.target_range_cm)) {
+        return Err(RecordError::Settings(
+            "target range must be 25..=1000 cm".into(),
+        ));
+    }
     let split = split_of(cfg.split.as_deref(), cfg.seed)?;
     let world = World::generate_in(cfg.family, cfg.condition, cfg.seed)?;
     let cond = cfg.condition.map_or("default".to_owned(), |c| {
         c.resolve(cfg.seed).name().to_owned()
     });
     let mut set = ViewSet::new(cfg.geometry, &split, "record", world.family.name(), &cond);
+    set.meta.target_range_cm = cfg.target_range_cm;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0F1E_57A7);
     let len = world.path.length();
     let mut s = 0.0;
@@ -350,7 +372,8 @@ pub fn record_views_with_progress(
                 rng.gen_range(-15.0..=15.0f32)
             };
             let yaw = wrap_deg(h + dyaw);
-            let Some(b) = world.target_bearing(x, y, yaw, TARGET_RANGE_CM, TARGET_RADIUS_CM) else {
+            let Some(b) = world.target_bearing(x, y, yaw, cfg.target_range_cm, TARGET_RADIUS_CM)
+            else {
                 continue;
             };
             let z = rng.gen_range(70.0..95.0f32);
@@ -559,7 +582,8 @@ mod tests {
         let (rc, _) = c.update(t, crate::time::Micros::ZERO);
         assert!(rc.values()[3] < 0, "{:?}", rc.values());
         // And the oracle steers by the same target.
-        let o = crate::closedloop::eval::oracle_heading(&w, x, 200.0, 25.0, 60.0).unwrap();
+        let o = crate::closedloop::eval::oracle_heading(&w, x, 200.0, 25.0, 60.0, TARGET_RANGE_CM)
+            .unwrap();
         assert!((o - t.clamp(30.0, 150.0)).abs() < 1e-3);
     }
 

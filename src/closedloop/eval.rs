@@ -44,6 +44,13 @@ pub enum Policy {
     Oracle,
     /// Uniform 30..150° every frame.
     Random,
+    /// The oracle limited to what the picture shows: its heading while the target lies inside
+    /// the picture, straight on while it lies beyond the edge (a ceiling for a policy that
+    /// sees one picture and has no cue to the side of a way out of view).
+    OracleInView,
+    /// The oracle clipped at the picture's edge: its heading inside the picture, the edge on
+    /// the target's side beyond it (a policy that always knows the side, never how far).
+    OracleEdge,
 }
 
 impl Policy {
@@ -54,6 +61,8 @@ impl Policy {
             Policy::Straight => "straight",
             Policy::Oracle => "oracle",
             Policy::Random => "random",
+            Policy::OracleInView => "oracle-in-view",
+            Policy::OracleEdge => "oracle-edge",
         }
     }
 }
@@ -84,6 +93,39 @@ impl Steer for OracleSteer {
         _: Option<&[u8]>,
     ) -> Result<(f32, Option<f32>), EvalError> {
         Ok((oracle.unwrap_or(90.0), None))
+    }
+}
+
+/// What [`Policy::OracleInView`] (`clip_side` false) or [`Policy::OracleEdge`] (true) flies
+/// for the oracle's heading `oracle` (90 = straight on) with a picture `half_fov_deg` to each
+/// side.
+pub fn limited_oracle(oracle: f32, half_fov_deg: f32, clip_side: bool) -> f32 {
+    let b = 90.0 - oracle;
+    if b.abs() <= half_fov_deg {
+        oracle
+    } else if clip_side {
+        90.0 - half_fov_deg.copysign(b)
+    } else {
+        90.0
+    }
+}
+
+/// The oracle limited to the picture (see [`limited_oracle`]).
+struct LimitedOracleSteer {
+    half_fov_deg: f32,
+    clip_side: bool,
+}
+
+impl Steer for LimitedOracleSteer {
+    fn heading(
+        &mut self,
+        oracle: Option<f32>,
+        _: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        let o = oracle.map_or(90.0, |o| {
+            limited_oracle(o, self.half_fov_deg, self.clip_side)
+        });
+        Ok((o, None))
     }
 }
 
@@ -145,9 +187,14 @@ fn steer_for<'a>(
     policy: &Policy,
     model: &'a mut Option<YawModel>,
     rng: ChaCha8Rng,
+    half_fov_deg: f32,
 ) -> Box<dyn Steer + 'a> {
     match (policy, model.as_mut()) {
         (Policy::Oracle, _) => Box::new(OracleSteer),
+        (p @ (Policy::OracleInView | Policy::OracleEdge), _) => Box::new(LimitedOracleSteer {
+            half_fov_deg,
+            clip_side: *p == Policy::OracleEdge,
+        }),
         (Policy::Random, _) => Box::new(RandomSteer(rng)),
         (Policy::Model(_), Some(m)) => {
             let c = m.contract();
@@ -189,6 +236,9 @@ pub struct EvalConfig {
     pub geometry: InputGeometry,
     /// Oracle look-ahead along the path, cm.
     pub lookahead_cm: f32,
+    /// How far along the route the oracle's visible target may lie, cm (its policies and the
+    /// labels of collected views).
+    pub target_range_cm: f32,
     /// Drone radius for collisions, cm.
     pub radius_cm: f32,
     /// Keep trajectories (for plots).
@@ -233,6 +283,7 @@ impl Default for EvalConfig {
             network_share: 1.0,
             steering: Default::default(),
             lookahead_cm: 100.0,
+            target_range_cm: TARGET_RANGE_CM,
             radius_cm: super::DRONE_RADIUS_CM,
             keep_trajectories: false,
             family: Family::Maze,
@@ -392,8 +443,15 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
 
 /// The oracle's heading at (x, y, yaw): `90 - bearing` of the visible target (the same target
 /// the training labels use), clipped to the label range `90 ± scale`.
-pub fn oracle_heading(w: &World, x: f32, y: f32, yaw: f32, scale_deg: f32) -> Option<f32> {
-    let b = w.target_bearing(x, y, yaw, TARGET_RANGE_CM, TARGET_RADIUS_CM)?;
+pub fn oracle_heading(
+    w: &World,
+    x: f32,
+    y: f32,
+    yaw: f32,
+    scale_deg: f32,
+    range_cm: f32,
+) -> Option<f32> {
+    let b = w.target_bearing(x, y, yaw, range_cm, TARGET_RADIUS_CM)?;
     Some((90.0 - b).clamp(90.0 - scale_deg, 90.0 + scale_deg))
 }
 
@@ -581,7 +639,8 @@ fn fly_one(
     let mut drone = place_drone(world, cfg, &setup.sim, t0, setup.start);
     let dt = Duration::from_secs_f64(1.0 / cfg.hz);
     let latency = Duration::from_secs_f64(cfg.latency_ms.max(0.0) / 1000.0);
-    let mut steer = steer_for(&cfg.policy, model, rng);
+    let half_fov = (setup.geometry.view_fov_deg / 2.0) as f32;
+    let mut steer = steer_for(&cfg.policy, model, rng, half_fov);
     let mut stack = Stack::new(setup.flight, t0);
     stack.flush(&mut drone, t0);
     let mut t = t0;
@@ -706,7 +765,14 @@ impl Frame<'_> {
         mix_rng: &mut ChaCha8Rng,
     ) -> Result<(f32, Option<f32>), EvalError> {
         let (world, cfg, tally) = (self.world, self.cfg, &mut *self.tally);
-        let oracle = oracle_heading(world, pose.x, pose.y, pose.yaw, self.setup.scale);
+        let oracle = oracle_heading(
+            world,
+            pose.x,
+            pose.y,
+            pose.yaw,
+            self.setup.scale,
+            cfg.target_range_cm,
+        );
         let needs_picture = steer.needs_picture() || collect.is_some();
         let rgb = needs_picture
             .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2));
@@ -890,6 +956,9 @@ pub fn run_with_progress(
                 cfg.condition.map_or("default", |c| c.name()),
             )
         });
+        if let Some(set) = collect.as_mut() {
+            set.meta.target_range_cm = cfg.target_range_cm;
+        }
         let mut out = Vec::new();
         loop {
             let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -1019,6 +1088,17 @@ mod tests {
             s.success_rate
         );
         assert!(s.collisions > 0);
+    }
+
+    #[test]
+    fn limited_oracles_keep_what_the_picture_shows() {
+        // Inside the picture (bearing within ±35°) both follow the oracle.
+        assert_eq!(limited_oracle(70.0, 35.0, false), 70.0);
+        assert_eq!(limited_oracle(125.0, 35.0, true), 125.0);
+        // Beyond its edge: straight on, or the edge on the target's side.
+        assert_eq!(limited_oracle(40.0, 35.0, false), 90.0);
+        assert_eq!(limited_oracle(40.0, 35.0, true), 55.0);
+        assert_eq!(limited_oracle(150.0, 35.0, true), 125.0);
     }
 
     #[test]

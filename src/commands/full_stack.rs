@@ -10,7 +10,7 @@ use std::time::Instant;
 use super::*;
 use crate::app::{FlyConfig, HeadingSource, Mission};
 use crate::closedloop::eval::{
-    crash_place, oracle_heading, EvalConfig, FlightRow, Outcome, Policy,
+    crash_place, limited_oracle, oracle_heading, EvalConfig, FlightRow, Outcome, Policy,
 };
 use crate::world::World;
 
@@ -74,11 +74,16 @@ async fn fly_world(world: &Arc<World>, cfg: &EvalConfig, seed: u64) -> anyhow::R
     let limit = std::time::Duration::from_secs_f64(2.5 * f64::from(path_cm) / speed + 20.0);
     let headings = match &cfg.policy {
         Policy::Model(_) => None,
-        Policy::Oracle => {
-            let (s, w) = (server.clone(), world.clone());
+        Policy::Oracle | Policy::OracleInView | Policy::OracleEdge => {
+            let (s, w, range) = (server.clone(), world.clone(), cfg.target_range_cm);
+            let limit = (cfg.policy != Policy::Oracle).then_some((
+                (cfg.geometry.view_fov_deg / 2.0) as f32,
+                cfg.policy == Policy::OracleEdge,
+            ));
             Some(HeadingSource(Arc::new(move || {
                 let p = s.snapshot().pose;
-                oracle_heading(&w, p.x, p.y, p.yaw, 60.0).unwrap_or(90.0)
+                let o = oracle_heading(&w, p.x, p.y, p.yaw, 60.0, range).unwrap_or(90.0);
+                limit.map_or(o, |(half, side)| limited_oracle(o, half, side))
             })))
         }
         Policy::Straight => Some(HeadingSource(Arc::new(|| 90.0))),

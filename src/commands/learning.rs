@@ -51,6 +51,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             arch,
             per_station,
             max_yaw_off,
+            target_range,
             out,
             frames,
             width,
@@ -79,6 +80,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                     split,
                     per_station,
                     max_yaw_off_deg: max_yaw_off,
+                    target_range_cm: target_range,
                     geometry: input,
                     ..crate::viewset::ViewRecordConfig::default()
                 });
@@ -177,12 +179,19 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         PolicyKind::Straight => Policy::Straight,
         PolicyKind::Oracle => Policy::Oracle,
         PolicyKind::Random => Policy::Random,
+        PolicyKind::OracleInView => Policy::OracleInView,
+        PolicyKind::OracleEdge => Policy::OracleEdge,
     };
     if !(0.0..=1.0).contains(&a.network_share) {
         usage!(
             "--network-share must be within [0, 1], got {}",
             a.network_share
         );
+    }
+    if let Some(r) = a.target_range {
+        if !(r.is_finite() && (25.0..=1000.0).contains(&r)) {
+            usage!("--target-range must be within [25, 1000] cm, got {r}");
+        }
     }
     if !(a.hfov > 10.0 && a.hfov < 170.0) {
         usage!("--hfov must be within (10, 170) degrees, got {}", a.hfov);
@@ -201,6 +210,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         threads: a.threads,
         collect: a.collect.clone(),
         network_share: a.network_share,
+        target_range_cm: a.target_range.unwrap_or(crate::viewset::TARGET_RANGE_CM),
         steering: steering(a.commit_turns, a.gate, a.heading_memory)?,
         continue_after_bump: a.continue_after_bump,
         faults: faults(&a.faults)?,
@@ -217,6 +227,13 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
             .with_context(|| format!("loading model {}", p.display()))?;
         if let Some(w) = crate::model::contract::camera_mismatch(&c.contract, f64::from(a.hfov)) {
             eprintln!("warning: {w}");
+        }
+        // The oracle's labels (--collect, heading errors) as the model's training labels.
+        if a.target_range.is_none() {
+            cfg.target_range_cm = c
+                .contract
+                .label_target_range_cm
+                .unwrap_or(crate::viewset::LEGACY_TARGET_RANGE_CM);
         }
     }
     let bar = progress_bar(

@@ -115,6 +115,12 @@ pub struct ModelContract {
     /// Evaluation metrics (name -> value), e.g. `rmse_deg`.
     #[serde(default)]
     pub metrics: BTreeMap<String, f64>,
+    /// Trained on view sets: how far along the route their labels' visible target lay, cm
+    /// (`sim-eval` labels its collected views and steers its oracles with the same range).
+    /// Absent in sidecars written before it (150 cm then,
+    /// [`crate::viewset::LEGACY_TARGET_RANGE_CM`]) and for models not trained on view sets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_target_range_cm: Option<f32>,
     /// Hex sha256 of the ONNX file.
     pub sha256: String,
     /// A warning shown by `model check` (e.g. for untrained models).
@@ -212,6 +218,7 @@ impl ModelContract {
             architecture: None,
             provenance: Provenance::default(),
             metrics: BTreeMap::new(),
+            label_target_range_cm: None,
             sha256: sha256.into(),
             warning: None,
         }

@@ -341,20 +341,24 @@ fn collected_views_round_trip_into_train_and_eval() {
     use crate::viewset::{record_views, set_dir_name, ViewRecordConfig, ViewSet};
     use crate::world::Family;
     let dir = tmpdir("collect");
-    // A recorded set (train) and a test set, then the oracle's flights collected (DAgger).
-    for (seed, split) in [(7u64, "train"), (8, "test")] {
+    // A recorded set (train) and a test set, then the oracle's flights collected (DAgger),
+    // all with labels whose target lies at most 75 cm along the route (not the default).
+    let record = |seed: u64, split: &str, range: f32, sub: &str| {
         let set = record_views(&ViewRecordConfig {
             seed,
             family: Family::Tunnel,
             split: Some(split.into()),
             spacing_cm: 200.0,
             per_station: 1,
+            target_range_cm: range,
             ..ViewRecordConfig::default()
         })
         .unwrap();
-        set.save(&dir.join("rec").join(set_dir_name(Family::Tunnel, seed)))
+        set.save(&dir.join(sub).join(set_dir_name(Family::Tunnel, seed)))
             .unwrap();
-    }
+    };
+    record(7, "train", 75.0, "rec");
+    record(8, "test", 75.0, "rec");
     let col = dir.join("collect");
     let r = run(&EvalConfig {
         worlds: 1,
@@ -363,6 +367,7 @@ fn collected_views_round_trip_into_train_and_eval() {
         policy: Policy::Oracle,
         collect: Some(col.clone()),
         collect_every: 30,
+        target_range_cm: 75.0,
         ..EvalConfig::default()
     })
     .unwrap();
@@ -370,6 +375,7 @@ fn collected_views_round_trip_into_train_and_eval() {
     let set = ViewSet::load(&col).unwrap();
     assert_eq!(set.len(), r.collected);
     assert_eq!(set.meta.origin, "collect");
+    assert_eq!(set.meta.target_range_cm, 75.0);
     // The oracle's labels agree with the visible target at the recorded pose.
     let w = crate::world::World::generate_in(Family::Tunnel, None, 9).unwrap();
     for rec in set.meta.records.iter().take(5) {
@@ -378,7 +384,7 @@ fn collected_views_round_trip_into_train_and_eval() {
                 rec.x,
                 rec.y,
                 rec.yaw,
-                crate::viewset::TARGET_RANGE_CM,
+                75.0,
                 crate::viewset::TARGET_RADIUS_CM,
             )
             .unwrap();
@@ -393,12 +399,21 @@ fn collected_views_round_trip_into_train_and_eval() {
     recipe.batch = 8;
     let v = Arch::preset("leaky0.05").unwrap();
     let mut cfg = TrainConfig::new(dir.join("rec"), v, recipe, 1, dir.join("out"));
-    cfg.extra_data = vec![col];
+    cfg.extra_data = vec![col.clone()];
     cfg.max_steps_per_epoch = Some(3);
     let s = train(&cfg, &mut |_| {}).unwrap();
     let model = s.model.unwrap();
     let m = YawModel::load(&model).unwrap();
     let c = &m.contract().contract;
+    // The sidecar keeps the labels' range, for sim-eval's oracle and collection.
+    assert_eq!(c.label_target_range_cm, Some(75.0));
+    // A set labelled with another range is refused, not mixed in.
+    record(10, "train", 150.0, "other");
+    let mut mixed = cfg.clone();
+    mixed.extra_data = vec![col, dir.join("other")];
+    mixed.out = dir.join("out-mixed");
+    let e = train(&mixed, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("150 cm") && e.contains("75 cm"), "{e}");
     assert!((c.view_fov_deg - 55.4).abs() < 0.2, "{}", c.view_fov_deg);
     assert!(c.provenance.data.as_deref().unwrap().contains("collect"));
     assert!(c.metrics.contains_key("test_rmse_deg"), "{:?}", c.metrics);

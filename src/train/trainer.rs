@@ -491,12 +491,15 @@ pub fn train(
     }
     let (test, test_class3) = test_metrics(cfg, &net, &data, &gen, &mut ck, progress)?;
     let described = describe_data(cfg, &data, &gen);
-    let views = matches!(data, Data::Views(_));
+    let label_range = match &data {
+        Data::Views(v) => Some(v.target_range_cm),
+        Data::Stream(_) => None,
+    };
     export(
         cfg,
         &net,
         &ck,
-        (described, views),
+        (described, label_range),
         early_stopped,
         (test, test_class3),
     )
@@ -911,12 +914,13 @@ fn describe_data(cfg: &TrainConfig, data: &Data, gen: &GeneratorConfig) -> Strin
 }
 
 /// Writes the weights, the ONNX model with its filled-in sidecar (data described as given;
-/// `views`: trained on view sets), and the run's summary.
+/// `label_range`: trained on view sets whose labels' target lay this far along the route),
+/// and the run's summary.
 fn export(
     cfg: &TrainConfig,
     net: &ArchNet,
     ck: &Checkpoint,
-    (described, views): (String, bool),
+    (described, label_range): (String, Option<f32>),
     early_stopped: bool,
     (test, test_class3): (Option<RegressionMetrics>, Option<ClassMetrics>),
 ) -> Result<RunSummary, TrainError> {
@@ -931,6 +935,8 @@ fn export(
         .input
         .normalisation;
     c.trained = true;
+    c.label_target_range_cm = label_range;
+    let views = label_range.is_some();
     c.provenance = Provenance {
         data: Some(described),
         recipe: Some(format!(

@@ -34,6 +34,8 @@ pub struct ViewData {
     pub geometry: InputGeometry,
     /// Input normalisation.
     pub norm: Normalisation,
+    /// How far along the route the labels' visible target lies, cm (every set's).
+    pub target_range_cm: f32,
 }
 
 impl ViewData {
@@ -46,7 +48,7 @@ impl ViewData {
         geometry: InputGeometry,
         norm: Normalisation,
     ) -> Result<ViewData, TrainError> {
-        let mut sets = Vec::new();
+        let mut sets: Vec<ViewSet> = Vec::new();
         let mut names = Vec::new();
         for d in dirs {
             let found = find_view_sets(d);
@@ -71,11 +73,27 @@ impl ViewData {
                         geometry.describe()
                     )));
                 }
+                if let Some(first) = sets.first() {
+                    let (a, b) = (first.meta.target_range_cm, s.meta.target_range_cm);
+                    if (a - b).abs() > 1e-3 {
+                        return Err(TrainError::Config(format!(
+                            "{}: labels with the target up to {b} cm along the route, but {} \
+                             has {a} cm; train on sets of one label range \
+                             (`world record --target-range`, `sim-eval --target-range`)",
+                            p.display(),
+                            names.first().map_or("the first set", |n: &Arc<str>| n),
+                        )));
+                    }
+                }
                 names.push(Arc::from(p.display().to_string().as_str()));
                 sets.push(s);
             }
         }
+        let target_range_cm = sets
+            .first()
+            .map_or(crate::viewset::TARGET_RANGE_CM, |s| s.meta.target_range_cm);
         let mut out = ViewData {
+            target_range_cm,
             sets,
             names,
             train: Vec::new(),

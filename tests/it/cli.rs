@@ -495,6 +495,11 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         ),
         (
             "sim-eval",
+            &["sim-eval", "--worlds", "1", "--target-range", "10"],
+            2,
+        ),
+        (
+            "sim-eval",
             &[
                 "sim-eval", "--worlds", "1", "--policy", "model", "--model", bogus,
             ],
@@ -534,6 +539,22 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
                 "1",
                 "--per-station",
                 "0",
+                "--out",
+                empty,
+            ],
+            2,
+        ),
+        (
+            "world",
+            &[
+                "world",
+                "record",
+                "--family",
+                "tunnel",
+                "--seed",
+                "1",
+                "--target-range",
+                "10",
                 "--out",
                 empty,
             ],
