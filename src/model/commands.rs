@@ -106,6 +106,12 @@ impl fmt::Display for CheckReport {
             )?,
         }
         writeln!(f, "view fov   {}°", c.view_fov_deg)?;
+        if let Some(r) = c.label_target_range_cm {
+            writeln!(
+                f,
+                "labels     the visible target up to {r} cm along the route"
+            )?;
+        }
         writeln!(
             f,
             "graph      {} nodes, opset {:?}, {} parameters",
