@@ -85,10 +85,13 @@ fn main() -> anyhow::Result<()> {
     let mut worlds: HashMap<u64, World> = HashMap::new();
     println!("i,world,clearance,route_dist,yaw_off,bend200,bearing,rebearing,best_z,best_mae");
     for (i, r) in meta.records.iter().enumerate() {
-        if !worlds.contains_key(&r.world) {
-            worlds.insert(r.world, World::generate_in(family, None, r.world)?);
-        }
-        let w = &worlds[&r.world];
+        let w = match worlds.entry(r.world) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(World::generate_in(family, None, r.world)?)
+            }
+        };
+        let w = &*w;
         let (s, d) = w.path.nearest(r.x, r.y);
         let h = w.path.heading_at(s);
         let mut bend = 0.0f32;
