@@ -808,9 +808,12 @@ fn the_experiment_loop_runs_end_to_end_on_a_tiny_budget() {
             .unwrap();
     let data = side["provenance"]["data"].as_str().unwrap();
     assert!(
-        data.contains("collect-1-tunnel") && data.contains("views/small-bins-full-frame/tunnel"),
+        data.contains("collect-1-tunnel")
+            && data.contains("views/small-bins-full-frame-range75/tunnel"),
         "{data}"
     );
+    // Recorded and collected at the default label range, which the sidecar keeps.
+    assert_eq!(side["label_target_range_cm"], 75.0);
     let _ = std::fs::remove_dir_all(dir);
 }
 
