@@ -362,6 +362,10 @@ pub struct TrainArgs {
     /// Override the recipe's learning rate.
     #[arg(long)]
     pub lr: Option<f32>,
+    /// Learning-rate schedule: the recipe's factor per epoch, or half a cosine to 0 over the
+    /// call's epochs, step by step.
+    #[arg(long, value_enum, default_value_t = LrSchedule::Exponential)]
+    pub schedule: LrSchedule,
     /// Output directory.
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
@@ -778,6 +782,16 @@ pub enum RenderKind {
     Front,
     /// The floor plan with the recovery path.
     Map,
+}
+
+/// `train --schedule`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LrSchedule {
+    /// The recipe's factor per epoch (fast: x0.97, paper: x0.95).
+    Exponential,
+    /// Half a cosine from the learning rate to 0 over the epochs of this call; a call that
+    /// continues a run to more epochs (a DAgger round) starts a new cycle.
+    Cosine,
 }
 
 /// `sim-eval --policy`.

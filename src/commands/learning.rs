@@ -351,6 +351,10 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
         if let Some(lr) = a.lr {
             recipe.lr = lr;
         }
+        recipe.schedule = match a.schedule {
+            crate::cli::LrSchedule::Exponential => crate::train::Schedule::Exponential,
+            crate::cli::LrSchedule::Cosine => crate::train::Schedule::Cosine,
+        };
         let back = crate::dataset::BackMapping::ALL
             .into_iter()
             .find(|m| m.as_str() == a.back_mapping)

@@ -89,13 +89,26 @@ pub struct PointConv {
     out_pad: (usize, usize, usize, usize),
     /// With `out_hwc`: where point `i`'s channel 0 goes in the output.
     out_points: Vec<usize>,
-    /// The AVX2 path's blocks of points, `(first, count)`: [`avx2_blocks`].
-    blocks2: Vec<(usize, usize)>,
+    /// The AVX2 path's points, grouped by which taps read the zero padding: a permutation of
+    /// `0..points.len()` (see [`Self::tables`]).
+    order2: Vec<usize>,
+    /// The AVX2 path's blocks, `(first, count, class)` over `order2`: [`avx2_blocks`] within
+    /// each class of points.
+    blocks2: Vec<(usize, usize, usize)>,
+    /// For each class of points, the `(read, weight offset)` of the taps that read inside the
+    /// image for some point of the class, in `reads` order; `None` for the class whose points
+    /// read every tap. A skipped tap multiplies a padding zero, which adds nothing to the sum
+    /// (`acc + w*0 = acc` for a finite `w`; the sum starts at +0 and never is -0), so skipping
+    /// it leaves every output's bits as they were.
+    taps2: Vec<Option<Vec<(usize, usize)>>>,
     /// `[o / CB2][k][CB2]` (empty unless `o` is a multiple of `CB2`).
     packed2: Vec<f32>,
     /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
     packed5: Vec<f32>,
 }
+
+/// The kernel rows and columns (`ky0..ky1`, `kx0..kx1`) a class of points reads.
+type TapRange = ((usize, usize), (usize, usize));
 
 /// How the AVX2 path splits `n` points into blocks: as many of `PB2` (6) as fit, the rest in
 /// blocks of 4 or 5 (a remainder of 1-3 takes one or two sixes with it), so that no block
@@ -175,7 +188,9 @@ impl PointConv {
             out_hwc: false,
             out_pad: (0, 0, 0, 0),
             out_points: Vec::new(),
+            order2: Vec::new(),
             blocks2: Vec::new(),
+            taps2: Vec::new(),
             packed2: pack(weights, o, k, CB2),
             packed5: pack(weights, o, k, CB5),
         };
@@ -212,11 +227,38 @@ impl PointConv {
         Ok(self)
     }
 
+    /// With `skip` false, the AVX2 path reads every tap, the padding's zeros too (as it did
+    /// before it skipped them; for measuring what the skipping saves). Same bits either way.
+    pub fn skipping_padding(mut self, skip: bool) -> Self {
+        if !skip {
+            self.taps2.iter_mut().for_each(|t| *t = None);
+        }
+        self
+    }
+
     /// The output's `(height, width)` including the output padding.
     pub fn output_hw_padded(&self) -> Option<(usize, usize)> {
         let (oh, ow) = self.geo.output_hw()?;
         let (t, b, l, r) = self.out_pad;
         Some((oh + t + b, ow + l + r))
+    }
+
+    /// Zeroes the border that [`Self::with_output_padding`] leaves around an HWC output `y`
+    /// ([`Self::output_len`] values): with it, a pass writes every value of `y`.
+    pub fn zero_output_border(&self, y: &mut [f32]) {
+        let (Some((oh, ow)), Some((_, w))) = (self.geo.output_hw(), self.output_hw_padded()) else {
+            return;
+        };
+        let (t, _, l, _) = self.out_pad;
+        let (row, o) = (w * self.o, self.o);
+        for (r, line) in y.chunks_mut(row).enumerate() {
+            if r < t || r >= t + oh {
+                line.fill(0.0);
+            } else {
+                line[..l * o].fill(0.0);
+                line[(l + ow) * o..].fill(0.0);
+            }
+        }
     }
 
     /// Output length: `o * points`, plus the output padding's border.
@@ -252,14 +294,7 @@ impl PointConv {
         self.reads = (0..c)
             .flat_map(|ic| (0..kh).flat_map(move |ky| (0..kw).map(move |kx| at(ic, ky, kx))))
             .collect();
-        let mut first = 0;
-        self.blocks2 = avx2_blocks(self.points.len())
-            .into_iter()
-            .map(|count| {
-                first += count;
-                (first - count, count)
-            })
-            .collect();
+        self.group_points(oh, ow);
         let (t, _, l, _) = self.out_pad;
         let owp = ow + l + self.out_pad.3;
         let o = self.o;
@@ -275,6 +310,76 @@ impl PointConv {
             )));
         }
         Ok(())
+    }
+
+    /// The AVX2 path's classes of points and their blocks. A point's class is the range of
+    /// kernel rows that read inside the image, where that is not all of them (a border row of
+    /// the output), else the range of kernel columns (a border column); classes of fewer than
+    /// 4 points join the class that reads every tap, so that blocks stay long enough to keep
+    /// the FMA ports busy.
+    fn group_points(&mut self, oh: usize, ow: usize) {
+        let (_, h, w) = self.geo.input;
+        let (kh, kw) = self.geo.kernel;
+        let (t, _, l, _) = self.geo.pad;
+        let s = self.geo.stride;
+        // The kernel offsets along one axis whose padded coordinate lies in `lo..lo + len`.
+        let inside = |o: usize, k: usize, lo: usize, len: usize| {
+            let a = (0..k).find(|d| (lo..lo + len).contains(&(s * o + d)));
+            let b = (0..k).rev().find(|d| (lo..lo + len).contains(&(s * o + d)));
+            match (a, b) {
+                (Some(a), Some(b)) => (a, b + 1),
+                _ => (0, 0),
+            }
+        };
+        let full = ((0, kh), (0, kw));
+        let key = |oy: usize, ox: usize| {
+            let rows = inside(oy, kh, t, h);
+            if rows == full.0 {
+                (full.0, inside(ox, kw, l, w))
+            } else {
+                (rows, full.1)
+            }
+        };
+        let mut classes: Vec<(TapRange, Vec<usize>)> = vec![(full, Vec::new())];
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let k = key(oy, ox);
+                match classes.iter_mut().find(|(c, _)| *c == k) {
+                    Some((_, v)) => v.push(oy * ow + ox),
+                    None => classes.push((k, vec![oy * ow + ox])),
+                }
+            }
+        }
+        let small: Vec<usize> = classes
+            .iter()
+            .skip(1)
+            .filter(|(_, v)| v.len() < 4)
+            .flat_map(|(_, v)| v.iter().copied())
+            .collect();
+        classes[0].1.extend(small);
+        classes[0].1.sort_unstable();
+        classes.retain(|(c, v)| *c == full || v.len() >= 4);
+        let taps = kh * kw;
+        self.order2.clear();
+        self.blocks2.clear();
+        self.taps2.clear();
+        for (ci, (((ky0, ky1), (kx0, kx1)), pts)) in classes.into_iter().enumerate() {
+            self.taps2.push((((ky0, ky1), (kx0, kx1)) != full).then(|| {
+                (0..self.reads.len())
+                    .filter(|&r| {
+                        let (ky, kx) = ((r % taps) / kw, r % kw);
+                        (ky0..ky1).contains(&ky) && (kx0..kx1).contains(&kx)
+                    })
+                    .map(|r| (self.reads[r], r * CB2))
+                    .collect()
+            }));
+            let mut first = self.order2.len();
+            for count in avx2_blocks(pts.len()) {
+                self.blocks2.push((first, count, ci));
+                first += count;
+            }
+            self.order2.extend(pts);
+        }
     }
 
     /// The geometry.
@@ -407,15 +512,15 @@ impl PointConv {
         }
     }
 
-    /// Stores a block of `cb` channels for the points of `group` (the repeated last point of
-    /// a short block is skipped): `acc[i*cb + j]` is point `i`, channel `b*cb + j`.
+    /// Stores a block of `cb` channels for the points `points` (indices into `points`):
+    /// `acc[i*cb + j]` is point `points[i]`, channel `b*cb + j`.
     #[inline(always)]
-    fn store(&self, y: &mut [f32], acc: &[f32], cb: usize, b: usize, first: usize, count: usize) {
+    fn store(&self, y: &mut [f32], acc: &[f32], cb: usize, b: usize, points: &[usize]) {
         let n = self.points.len();
-        for i in 0..count {
+        for (i, &p) in points.iter().enumerate() {
             for j in 0..cb {
                 let oc = b * cb + j;
-                y[self.out_index(oc, first + i, n)] = self.finish(acc[i * cb + j], oc);
+                y[self.out_index(oc, p, n)] = self.finish(acc[i * cb + j], oc);
             }
         }
     }
@@ -434,16 +539,17 @@ impl PointConv {
         let k = self.reads.len();
         for b in 0..self.o / CB2 {
             let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
-            for &(first, count) in &self.blocks2 {
-                // SAFETY: the function's contract; `first + count <= n` (`avx2_blocks`).
+            for &(first, count, class) in &self.blocks2 {
+                let blk = (b, first, class);
+                // SAFETY: the function's contract; `first + count <= n` (`group_points`).
                 unsafe {
                     match count {
-                        6 => self.avx2_block::<6>(x, y, wb, b, first),
-                        5 => self.avx2_block::<5>(x, y, wb, b, first),
-                        4 => self.avx2_block::<4>(x, y, wb, b, first),
-                        3 => self.avx2_block::<3>(x, y, wb, b, first),
-                        2 => self.avx2_block::<2>(x, y, wb, b, first),
-                        _ => self.avx2_block::<1>(x, y, wb, b, first),
+                        6 => self.avx2_block::<6>(x, y, wb, blk),
+                        5 => self.avx2_block::<5>(x, y, wb, blk),
+                        4 => self.avx2_block::<4>(x, y, wb, blk),
+                        3 => self.avx2_block::<3>(x, y, wb, blk),
+                        2 => self.avx2_block::<2>(x, y, wb, blk),
+                        _ => self.avx2_block::<1>(x, y, wb, blk),
                     }
                 }
             }
@@ -451,10 +557,12 @@ impl PointConv {
         debug_assert_eq!(k, self.c * self.geo.kernel.0 * self.geo.kernel.1);
     }
 
-    /// One AVX2 block: channels `b*16..b*16+16` at points `first..first+P` (`P <= PB2`).
+    /// One AVX2 block `(b, first, class)`: channels `b*16..b*16+16` at the points
+    /// `order2[first..first+P]` (`P <= PB2`), over the taps of their class.
     ///
     /// # Safety
-    /// As [`Self::avx2`]; `first + P <= points.len()` and `wb` is block `b` of `packed2`.
+    /// As [`Self::avx2`]; `first + P <= points.len()`, `class < taps2.len()` and `wb` is block
+    /// `b` of `packed2`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[inline]
@@ -463,27 +571,44 @@ impl PointConv {
         x: &[f32],
         y: &mut [f32],
         wb: *const f32,
-        b: usize,
-        first: usize,
+        (b, first, class): (usize, usize, usize),
     ) {
         use std::arch::x86_64::*;
         let xp = x.as_ptr();
-        let pts: [*const f32; P] = std::array::from_fn(|i| xp.wrapping_add(self.points[first + i]));
+        let idx: [usize; P] = std::array::from_fn(|i| self.order2[first + i]);
+        let pts: [*const f32; P] = std::array::from_fn(|i| xp.wrapping_add(self.points[idx[i]]));
         let mut lo = [_mm256_setzero_ps(); P];
         let mut hi = [_mm256_setzero_ps(); P];
-        let mut wp = wb;
-        for &read in &self.reads {
-            // SAFETY: see the function's contract.
-            unsafe {
-                let w0 = _mm256_loadu_ps(wp);
-                let w1 = _mm256_loadu_ps(wp.add(8));
-                for (i, p) in pts.iter().enumerate() {
-                    let v = _mm256_broadcast_ss(&*p.wrapping_add(read));
-                    lo[i] = _mm256_fmadd_ps(w0, v, lo[i]);
-                    hi[i] = _mm256_fmadd_ps(w1, v, hi[i]);
+        // One tap: 16 weights at `wp` times the value at `read` from each point (a macro, not
+        // a closure, so that the accumulators stay in registers).
+        macro_rules! tap {
+            ($wp:expr, $read:expr) => {
+                // SAFETY: see the function's contract.
+                unsafe {
+                    let (wp, read) = ($wp, $read);
+                    let w0 = _mm256_loadu_ps(wp);
+                    let w1 = _mm256_loadu_ps(wp.add(8));
+                    for (i, p) in pts.iter().enumerate() {
+                        let v = _mm256_broadcast_ss(&*p.wrapping_add(read));
+                        lo[i] = _mm256_fmadd_ps(w0, v, lo[i]);
+                        hi[i] = _mm256_fmadd_ps(w1, v, hi[i]);
+                    }
+                }
+            };
+        }
+        match self.taps2.get(class).and_then(Option::as_ref) {
+            None => {
+                let mut wp = wb;
+                for &read in &self.reads {
+                    tap!(wp, read);
+                    wp = wp.wrapping_add(CB2);
                 }
             }
-            wp = wp.wrapping_add(CB2);
+            Some(list) => {
+                for &(read, w) in list {
+                    tap!(wb.wrapping_add(w), read);
+                }
+            }
         }
         if self.out_hwc {
             let zero = _mm256_setzero_ps();
@@ -492,7 +617,7 @@ impl PointConv {
                 // SAFETY: bias holds o = (o/CB2)*CB2 values; point first + i < n, so its
                 // channels b*CB2..b*CB2+16 lie inside `y` ([n][o]).
                 unsafe {
-                    let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB2);
+                    let d = y.as_mut_ptr().add(self.out_points[idx[i]] + b * CB2);
                     for (h, acc) in [lo[i], hi[i]].into_iter().enumerate() {
                         let mut v = _mm256_add_ps(acc, _mm256_loadu_ps(bp.add(8 * h)));
                         if self.relu {
@@ -512,7 +637,7 @@ impl PointConv {
                     _mm256_storeu_ps(sp.add(16 * i + 8), hi[i]);
                 }
             }
-            self.store(y, &saved, CB2, b, first, P);
+            self.store(y, &saved, CB2, b, &idx);
         }
     }
 
@@ -573,7 +698,8 @@ impl PointConv {
                         // SAFETY: `saved` holds 2*PB5 vectors of 16.
                         unsafe { _mm512_storeu_ps(sp.add(16 * i), *v) };
                     }
-                    self.store(y, &saved, CB5, b, first, count);
+                    let idx: [usize; PB5] = std::array::from_fn(|i| first + i);
+                    self.store(y, &saved, CB5, b, &idx[..count]);
                 }
                 first += count;
             }
@@ -647,6 +773,51 @@ mod tests {
         }
         assert_eq!(avx2_blocks(49), [6, 6, 6, 6, 6, 6, 5, 4, 4]);
         assert_eq!(avx2_blocks(16), [6, 6, 4]);
+    }
+
+    #[test]
+    fn the_vector_path_skips_the_taps_that_read_only_padding() {
+        let g = |input, stride| Conv2dGeometry {
+            input,
+            kernel: (3, 3),
+            stride,
+            pad: (1, 1, 1, 1),
+        };
+        // (geometry, output points, point-taps per input channel the AVX2 blocks compute).
+        for (geo, n, want) in [
+            // 4x4 at stride 1: the top and bottom rows skip a kernel row (4 x 6 each); the two
+            // border columns' 2 + 2 points are too few for a class and read all 9.
+            (g((128, 4, 4), 1), 16, 4 * 6 + 4 * 6 + 8 * 9),
+            // 7x7 -> 4x4 at stride 2: the same.
+            (g((128, 7, 7), 2), 16, 4 * 6 + 4 * 6 + 8 * 9),
+            // 26x26 -> 13x13: only the top row and the left column read padding.
+            (g((64, 26, 26), 2), 169, 13 * 6 + 12 * 6 + 144 * 9),
+            // 13x13 -> 7x7: every border, the columns without the corners.
+            (
+                g((64, 13, 13), 2),
+                49,
+                7 * 6 + 7 * 6 + 5 * 6 + 5 * 6 + 25 * 9,
+            ),
+        ] {
+            let (c, _, _) = geo.input;
+            let conv =
+                PointConv::conv2d(&vec![0.5; 16 * c * 9], &[0.0; 16], 16, geo, false).unwrap();
+            let mut seen = conv.order2.clone();
+            seen.sort_unstable();
+            assert_eq!(seen, (0..n).collect::<Vec<_>>(), "{geo:?}");
+            let taps: usize = conv
+                .blocks2
+                .iter()
+                .map(|&(_, count, class)| {
+                    count * conv.taps2[class].as_ref().map_or(c * 9, Vec::len)
+                })
+                .sum();
+            assert_eq!(taps, want * c, "{geo:?}");
+            assert!(
+                conv.blocks2.iter().all(|&(_, count, _)| count >= 3),
+                "{geo:?}"
+            );
+        }
     }
 
     #[test]
@@ -784,7 +955,9 @@ mod tests {
                 plain.run_with(isa, &xp, &mut y1).unwrap();
                 let mut want_in = Vec::new();
                 second.pad_into(&y1, &mut want_in).unwrap();
-                let mut y1p = vec![0.0; padded_out.output_len()];
+                // Starting from garbage: the border zeroed, the kernel writes the rest.
+                let mut y1p = vec![f32::NAN; padded_out.output_len()];
+                padded_out.zero_output_border(&mut y1p);
                 padded_out.run_with(isa, &xp, &mut y1p).unwrap();
                 assert_eq!(
                     y1p.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

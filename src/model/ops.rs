@@ -436,12 +436,18 @@ impl EvalOp for PointConvOp {
             false => [1, o, oh, ow],
             true => [1, oh, ow, o],
         };
-        // The kernel writes straight into the tensor (zeroed, so an output border is zero)
-        // rather than into a Vec that tract would copy.
-        let mut t = Tensor::zero::<f32>(&shape)?;
+        // The kernel writes straight into the tensor rather than into a Vec that tract would
+        // copy; the output border (the next convolution's padding) is zeroed first, and the
+        // kernel writes every other value, so nothing of the tensor is left unwritten.
+        #[allow(unsafe_code)]
+        // SAFETY: f32 has no invalid values, and every value is written below (the border by
+        // `zero_output_border`, the rest by `run_with`, which fails before writing anything
+        // when the lengths do not match) before the tensor is read.
+        let mut t = unsafe { Tensor::uninitialized::<f32>(&shape)? };
         {
             let mut ram = t.try_as_plain_ram_mut()?;
             let y = ram.as_slice_mut::<f32>()?;
+            self.conv.zero_output_border(y);
             if self.input_padded {
                 self.conv.run_with(Isa::selected(), x, y)?;
             } else {

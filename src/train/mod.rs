@@ -119,6 +119,19 @@ pub enum Optimiser {
     Adam,
 }
 
+/// How the learning rate moves during a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// The recipe's factor per epoch (`lr_decay`).
+    #[default]
+    Exponential,
+    /// Half a cosine from the recipe's rate to 0, step by step, over the epochs of one call
+    /// (a call that continues a run to more epochs, as a DAgger round does, starts a new
+    /// cycle; a resumed interrupted call keeps its cycle).
+    Cosine,
+}
+
 /// A training recipe.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Recipe {
@@ -128,8 +141,11 @@ pub struct Recipe {
     pub optimiser: Optimiser,
     /// Initial learning rate.
     pub lr: f32,
-    /// Learning-rate factor per epoch.
+    /// Learning-rate factor per epoch (the exponential schedule).
     pub lr_decay: f32,
+    /// How the learning rate moves during the run.
+    #[serde(default)]
+    pub schedule: Schedule,
     /// Samples per step.
     pub batch: usize,
     /// Epochs.
@@ -150,6 +166,7 @@ impl Recipe {
             optimiser: Optimiser::Sgd,
             lr: 5e-3,
             lr_decay: 0.95,
+            schedule: Schedule::Exponential,
             batch: 3,
             epochs: 100,
             val_fraction: 0.1,
@@ -166,6 +183,7 @@ impl Recipe {
             optimiser: Optimiser::Adam,
             lr: 1e-3,
             lr_decay: 0.97,
+            schedule: Schedule::Exponential,
             batch: 16,
             epochs: 30,
             val_fraction: 0.1,
@@ -185,15 +203,32 @@ impl Recipe {
         }
     }
 
+    /// The learning rate at `epoch` (0-based) plus `frac` of it, for a cosine cycle over the
+    /// epochs `cycle.0 .. cycle.1`: `lr x lr_decay^epoch` on the exponential schedule,
+    /// `lr (1 + cos(pi p)) / 2` with `p` the cycle's elapsed fraction on the cosine one.
+    pub fn lr_at(&self, epoch: usize, frac: f64, cycle: (usize, usize)) -> f32 {
+        match self.schedule {
+            Schedule::Exponential => self.lr * self.lr_decay.powi(epoch as i32),
+            Schedule::Cosine => {
+                let span = cycle.1.saturating_sub(cycle.0).max(1) as f64;
+                let p = ((epoch.saturating_sub(cycle.0)) as f64 + frac.clamp(0.0, 1.0)) / span;
+                (f64::from(self.lr) * 0.5 * (1.0 + (std::f64::consts::PI * p.min(1.0)).cos()))
+                    as f32
+            }
+        }
+    }
+
     /// One line for the sidecar.
     pub fn describe(&self) -> String {
+        let lr = match self.schedule {
+            Schedule::Exponential => format!("lr {} x{}/epoch", self.lr, self.lr_decay),
+            Schedule::Cosine => format!("lr {} cosine to 0 per cycle of epochs", self.lr),
+        };
         format!(
-            "{}: {:?} lr {} x{}/epoch, batch {}, {} epochs, val {:.0}% of train sources, {}, \
+            "{}: {:?} {lr}, batch {}, {} epochs, val {:.0}% of train sources, {}, \
              augmentation {}",
             self.name,
             self.optimiser,
-            self.lr,
-            self.lr_decay,
             self.batch,
             self.epochs,
             self.val_fraction * 100.0,

@@ -262,26 +262,32 @@ fn bad_dataset_dirs_are_clear_errors() {
 /// A run resumed on more data validates on other pictures than its checkpoint's run: the best
 /// weights so far are measured again on them, so the new epoch is compared on the same
 /// pictures (not with a loss from other ones, which kept stale weights in DAgger rounds).
-#[test]
-fn resuming_on_other_data_remeasures_the_best_on_the_new_validation_set() {
+/// A rooms view set of world `seed` at the network's geometry in `dir`, one picture per
+/// station 150 cm apart, yawed up to `yaw` degrees off the route.
+fn record_rooms(dir: &std::path::Path, arch: &Arch, seed: u64, split: &str, yaw: f32) {
     use crate::viewset::{record_views, set_dir_name, ViewRecordConfig};
     use crate::world::Family;
+    let set = record_views(&ViewRecordConfig {
+        seed,
+        family: Family::Rooms,
+        split: Some(split.into()),
+        spacing_cm: 150.0,
+        per_station: 1,
+        max_yaw_off_deg: yaw,
+        geometry: arch.input,
+        ..ViewRecordConfig::default()
+    })
+    .unwrap();
+    set.save(&dir.join(set_dir_name(Family::Rooms, seed)))
+        .unwrap();
+}
+
+#[test]
+fn resuming_on_other_data_remeasures_the_best_on_the_new_validation_set() {
     let dir = tmpdir("remeasure");
     let arch = Arch::preset("small-bins-full-frame").unwrap();
     let record = |sub: &str, seed: u64, split: &str, yaw: f32| {
-        let set = record_views(&ViewRecordConfig {
-            seed,
-            family: Family::Rooms,
-            split: Some(split.into()),
-            spacing_cm: 150.0,
-            per_station: 1,
-            max_yaw_off_deg: yaw,
-            geometry: arch.input,
-            ..ViewRecordConfig::default()
-        })
-        .unwrap();
-        set.save(&dir.join(sub).join(set_dir_name(Family::Rooms, seed)))
-            .unwrap();
+        record_rooms(&dir.join(sub), &arch, seed, split, yaw);
     };
     record("a", 7, "train", 45.0);
     record("a", 8, "val", 45.0);
@@ -332,6 +338,46 @@ fn resuming_on_other_data_remeasures_the_best_on_the_new_validation_set() {
         (best - remeasured.min(last)).abs() < 1e-3,
         "{best} {remeasured} {last}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_cosine_schedule_runs_per_call_and_a_longer_call_starts_a_new_cycle() {
+    use crate::train::Schedule;
+    let mut recipe = Recipe::fast();
+    // The exponential schedule is the recipe's factor per epoch, whatever the cycle.
+    assert_eq!(
+        recipe.lr_at(3, 0.7, (0, 9)),
+        recipe.lr * recipe.lr_decay.powi(3)
+    );
+    recipe.schedule = Schedule::Cosine;
+    assert_eq!(recipe.lr_at(0, 0.0, (0, 2)), recipe.lr);
+    assert!((recipe.lr_at(1, 0.0, (0, 2)) - recipe.lr / 2.0).abs() < 1e-9);
+    assert!(recipe.lr_at(1, 1.0, (0, 2)).abs() < 1e-9);
+    assert!(recipe.lr_at(1, 0.5, (0, 2)) < recipe.lr_at(1, 0.25, (0, 2)));
+    let dir = tmpdir("cosine");
+    let arch = Arch::preset("small-bins-full-frame").unwrap();
+    for (seed, split) in [(7, "train"), (8, "val")] {
+        record_rooms(&dir, &arch, seed, split, 45.0);
+    }
+    recipe.epochs = 2;
+    recipe.batch = 8;
+    recipe.patience = None;
+    let mut cfg = TrainConfig::new(dir.clone(), arch, recipe, 1, dir.join("out"));
+    cfg.max_steps_per_epoch = Some(2);
+    cfg.resume = true;
+    let lrs = |s: &RunSummary| s.history.iter().map(|h| h.lr).collect::<Vec<_>>();
+    let s = train(&cfg, &mut |_| {}).unwrap();
+    let base = cfg.recipe.lr;
+    assert_eq!(
+        lrs(&s),
+        [base, base / 2.0],
+        "one cycle over the call's two epochs"
+    );
+    // Continued to a third epoch (a DAgger round): a new cycle from the full rate.
+    cfg.recipe.epochs = 3;
+    let s = train(&cfg, &mut |_| {}).unwrap();
+    assert_eq!(lrs(&s), [base, base / 2.0, base]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -118,6 +118,10 @@ pub struct Checkpoint {
     pub history: Vec<EpochRecord>,
     /// Skipped sources/frames reported by the generator.
     pub skipped: Vec<Skipped>,
+    /// The epochs `from .. to` of the learning rate's current cosine cycle (see
+    /// [`crate::train::Schedule::Cosine`]); absent in checkpoints written before it.
+    #[serde(default)]
+    pub cycle: Option<(usize, usize)>,
 }
 
 /// What a finished run produced.
@@ -450,17 +454,23 @@ pub fn train(
     let mut early_stopped = false;
     let mut samples_per_epoch: Option<u64> = ck.history.last().map(|h| h.samples);
     let mut step_seed = cfg.seed.wrapping_mul(0x2545_f491_4f6c_dd1d);
+    // A call to more epochs than the checkpoint's cycle starts a new cycle where it stands.
+    let cycle = match ck.cycle {
+        Some((from, to)) if to == r.epochs && from <= ck.epochs_done => (from, to),
+        _ => (ck.epochs_done, r.epochs),
+    };
+    ck.cycle = Some(cycle);
     for epoch in ck.epochs_done..r.epochs {
         if r.patience.is_some_and(|p| ck.bad_epochs >= p) {
             early_stopped = true;
             break;
         }
-        let lr = r.lr * r.lr_decay.powi(epoch as i32);
+        let lr = r.lr_at(epoch, 0.0, cycle);
         let run = train_epoch(
             cfg,
             &data,
             &gen,
-            (epoch, lr, samples_per_epoch),
+            (epoch, cycle, samples_per_epoch),
             (&mut net, &mut ck, &mut step_seed),
             progress,
         )?;
@@ -645,6 +655,7 @@ fn start_checkpoint(
             bad_epochs: 0,
             history: Vec::new(),
             skipped: Vec::new(),
+            cycle: None,
         });
     }
     let text = std::fs::read_to_string(ckpt_path).map_err(|e| TrainError::io(ckpt_path, e))?;
@@ -676,11 +687,22 @@ fn train_epoch(
     cfg: &TrainConfig,
     data: &Data,
     gen: &GeneratorConfig,
-    (epoch, lr, samples_per_epoch): (usize, f32, Option<u64>),
+    (epoch, cycle, samples_per_epoch): (usize, (usize, usize), Option<u64>),
     (net, ck, step_seed): (&mut ArchNet, &mut Checkpoint, &mut u64),
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<EpochRun, TrainError> {
     let r = &cfg.recipe;
+    // The epoch's length in samples, for the step-by-step schedule.
+    let epoch_len = match data {
+        Data::Views(v) => {
+            let n = v.train.len() as u64;
+            Some(
+                cfg.max_steps_per_epoch
+                    .map_or(n, |m| n.min((m * r.batch) as u64)),
+            )
+        }
+        Data::Stream(_) => samples_per_epoch,
+    };
     let mut g = gen.clone();
     g.epoch = epoch as u64;
     g.augment = if r.augment {
@@ -723,7 +745,9 @@ fn train_epoch(
                 "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
             )));
         }
-        ck.opt.step(&net.vars(), &grads, lr)?;
+        let frac = epoch_len.map_or(0.0, |n| seen as f64 / n.max(1) as f64);
+        ck.opt
+            .step(&net.vars(), &grads, r.lr_at(epoch, frac, cycle))?;
         net.update_bn(&stats);
         loss_sum += loss * batch.n as f64;
         seen += batch.n as u64;
