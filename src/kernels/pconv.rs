@@ -12,7 +12,8 @@
 //! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators). Each input
 //! value is broadcast once per block for all its channels. Every path sums an output's terms in
 //! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
-//! applies the activation: the paths agree bit for bit.
+//! applies the activation: the paths agree bit for bit. The AVX2 path leaves out the terms that
+//! multiply the zero padding (see `group_points`), which add nothing to a sum that starts at +0.
 
 use super::Isa;
 
@@ -90,7 +91,7 @@ pub struct PointConv {
     /// With `out_hwc`: where point `i`'s channel 0 goes in the output.
     out_points: Vec<usize>,
     /// The AVX2 path's points, grouped by which taps read the zero padding: a permutation of
-    /// `0..points.len()` (see [`Self::tables`]).
+    /// `0..points.len()` (see [`Self::group_points`]).
     order2: Vec<usize>,
     /// The AVX2 path's blocks, `(first, count, class)` over `order2`: [`avx2_blocks`] within
     /// each class of points.
