@@ -2,7 +2,7 @@
 //! 101x101 inputs, at a given batch size and micro-batch thread count: `tello-yaw bench --train`
 //! with positional arguments, for scripts that predate it.
 //!
-//! `RAYON_NUM_THREADS=1 cargo run --release --example train_bench -- [batch] [threads] [steps] [arch]`
+//! `cargo run --release --example train_bench -- [batch] [threads] [steps] [arch]`
 //! (`arch`: a preset name, `tello-yaw model presets`, or an Arch JSON file; default leaky0.05).
 
 use tello_yaw::train::bench::{bench_train, TrainBenchConfig};
@@ -20,14 +20,8 @@ fn main() -> anyhow::Result<()> {
     tello_yaw::train::keep_freed_memory();
     let r = bench_train(&cfg)?;
     println!(
-        "{} batch {} threads {}: {:.1} samples/s ({:.1} ms/step, {} steps, RAYON_NUM_THREADS={})",
-        r.variant,
-        r.batch,
-        r.threads,
-        r.samples_per_s,
-        r.step_p50_ms,
-        r.steps,
-        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
+        "{} batch {} threads {}: {:.1} samples/s ({:.1} ms/step, {} steps)",
+        r.variant, r.batch, r.threads, r.samples_per_s, r.step_p50_ms, r.steps
     );
     Ok(())
 }

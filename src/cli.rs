@@ -576,8 +576,8 @@ pub struct BenchArgs {
     /// synthetic input, the figure `scripts/bench-train-pytorch.py` prints for PyTorch.
     #[arg(long)]
     pub train: bool,
-    /// With --train: cores the step may use (micro-batch threads; candle's own matrix
-    /// products single-threaded). Default: all cores.
+    /// With --train: cores the step may use (micro-batch threads, each matrix product on its
+    /// own thread). Default: all cores.
     #[arg(long, requires = "train", value_parser = clap::value_parser!(u16).range(1..=256))]
     pub threads: Option<u16>,
     /// With --train: samples per step.

@@ -176,7 +176,7 @@ fn train(t: &crate::train::TrainError) -> Option<u8> {
     match t {
         TrainError::Config(_) => Some(USAGE),
         TrainError::Dataset(d) => Some(dataset(d)),
-        TrainError::Candle(_) => None,
+        TrainError::Shape(_) => None,
         TrainError::Model(m) => Some(model(m)),
         TrainError::Views { source, .. } => Some(record(source)),
         TrainError::Io { .. } | TrainError::Checkpoint(_) => Some(DATA),

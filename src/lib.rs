@@ -21,7 +21,7 @@
 //! - [`world`]: procedural worlds (pure): floor plans, textures, recovery paths, equirect and front-camera renderers.
 //! - [`model`]: the yaw CNN: ONNX contract + sidecar, frame preprocessing, tract runtime with
 //!   load-time rewrites, TrailNet ONNX writer, `model check` / `predict` / `bench`.
-//! - [`train`] (feature `train`): candle trainer: variants, fast custom ops, recipes, checkpoints,
+//! - [`train`] (feature `train`): the trainer (own layers and backward over `gemm`): variants, ops, recipes, checkpoints,
 //!   ONNX export with sidecar, synthetic dataset writer (imports [`dataset`], [`model`], [`eval`]).
 //! - [`eval`]: test-split metrics of exported models (paper Table II, confusion matrix, scatter
 //!   PNG, per-scenario breakdown) through the flight runtime (imports [`dataset`], [`model`]).

@@ -364,10 +364,6 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
                     a.back_mapping
                 )
             })?;
-        if a.threads > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
-            // Parallelism comes from micro-batches; keep candle's matmuls single-threaded.
-            std::env::set_var("RAYON_NUM_THREADS", "1");
-        }
         let mut summaries = Vec::new();
         for k in 0..a.seeds.max(1) {
             let seed = a.seed + k;

@@ -148,11 +148,6 @@ pub fn bench(a: crate::cli::BenchArgs) -> anyhow::Result<()> {
 /// `tello-yaw bench-views`: prints a JSON report.
 #[cfg(feature = "train")]
 pub(crate) fn bench_train(a: &crate::cli::BenchArgs) -> anyhow::Result<()> {
-    // Candle's matrix products read this on every call; one thread each, so that --threads is
-    // the number of cores the step uses (what `train` does too).
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
-    }
     let threads = a.threads.map_or_else(
         || std::thread::available_parallelism().map_or(1, usize::from),
         usize::from,

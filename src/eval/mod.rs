@@ -4,7 +4,7 @@
 //! the paper's Fig. 3 and a Markdown table in the form of its Table II for several models.
 //!
 //! Models run through the flight runtime ([`crate::model::YawModel`], tract), so what is evaluated
-//! is exactly what flies. Needs no candle: available without the `train` feature.
+//! is exactly what flies. Needs no trainer: available without the `train` feature.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -1,19 +1,20 @@
-//! The trainable network of any [`Arch`]: candle variables in channels-last layouts, the forward
-//! pass for training and inference on the custom ops of [`super::ops`] (any kernel, stride and
-//! padding; the fused convolution + pool + activation where no batch norm sits in between,
-//! which is TrailNet's paper variants), and the conversion to/from [`ArchWeights`] (PyTorch
-//! layouts, batch norm folded, dropout dropped) for export.
+//! The trainable network of any [`Arch`]: its parameters as plain vectors in channels-last
+//! layouts, the forward pass for training and inference on the ops of [`super::ops`] (any
+//! kernel, stride and padding; batch norm fused with the activation and pool after it), the
+//! backward pass through the same layers in reverse (a [`Tape`] of what each forward kept), and
+//! the conversion to/from [`ArchWeights`] (PyTorch layouts, batch norm folded, dropout dropped)
+//! for export.
 //!
 //! Layouts inside: a conv weight is `[k·k·c_in, maps]` with rows `(ky, kx, c)`; a dense weight
 //! (and the head's) is `[inputs, units]`, its rows in HWC order when its input is a map stack
 //! (the NHWC flatten), which [`ArchNet::to_weights`] permutes to the CHW order of `ArchWeights`.
 
-use candle_core::{Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::net::{nchw_to_nhwc, BatchNorm, BnStats, BN_EPS, BN_MOMENTUM};
-use super::ops::{conv_bn_act, conv_pool_act_with, conv_rows_with, pool_act, Act, ConvGeom};
+use super::ops::{self, Act, BnSaved, ConvGeom, ConvSaved};
+use super::trainer::Grads;
 use super::TrainError;
 use crate::model::arch::{Arch, ArchWeights, Head, Init, Layer, LayerParams, Shape};
 use crate::model::onnx::Activation;
@@ -24,9 +25,9 @@ pub enum ArchLayer {
     /// Convolution (+ batch norm) + activation (+ 2x2/2 max-pool).
     Conv {
         /// `[k·k·c_in, maps]`, rows `(ky, kx, c)`.
-        w: Var,
+        w: Vec<f32>,
         /// `[maps]`.
-        b: Var,
+        b: Vec<f32>,
         /// Batch norm between the convolution and the activation.
         bn: Option<BatchNorm>,
         /// Kernel, stride, padding.
@@ -45,9 +46,9 @@ pub enum ArchLayer {
     /// Dense layer.
     Dense {
         /// `[inputs, units]` (inputs in HWC order after a map stack).
-        w: Var,
+        w: Vec<f32>,
         /// `[units]`.
-        b: Var,
+        b: Vec<f32>,
         /// Activation.
         act: Act,
     },
@@ -67,9 +68,9 @@ pub struct ArchNet {
     /// The body, one entry per `arch.layers` entry.
     pub layers: Vec<ArchLayer>,
     /// Head weight `[inputs, outputs]`.
-    pub head_w: Var,
+    pub head_w: Vec<f32>,
     /// Head bias `[outputs]`.
-    pub head_b: Var,
+    pub head_b: Vec<f32>,
 }
 
 /// Serialisable [`ArchNet`] state (checkpoints).
@@ -98,14 +99,6 @@ fn gain(a: Activation) -> f32 {
         Activation::Relu => std::f32::consts::SQRT_2,
         Activation::Leaky { alpha } => (2.0 / (1.0 + alpha * alpha)).sqrt(),
     }
-}
-
-fn var(data: Vec<f32>, shape: &[usize]) -> Result<Var, TrainError> {
-    Ok(Var::from_vec(data, shape, &Device::Cpu)?)
-}
-
-fn vec_of(v: &Var) -> Result<Vec<f32>, TrainError> {
-    Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Channels of a shape (a flat vector's length).
@@ -263,8 +256,8 @@ impl ArchNet {
                     }
                     let bn = if batch_norm {
                         Some(BatchNorm {
-                            gamma: var(vec![1.0; maps], &[maps])?,
-                            beta: var(vec![0.0; maps], &[maps])?,
+                            gamma: vec![1.0; maps],
+                            beta: vec![0.0; maps],
                             running_mean: vec![0.0; maps],
                             running_var: vec![1.0; maps],
                         })
@@ -272,8 +265,8 @@ impl ArchNet {
                         None
                     };
                     ArchLayer::Conv {
-                        w: var(m, &[k * k * ci, maps])?,
-                        b: var(bias.clone(), &[maps])?,
+                        w: m,
+                        b: bias.clone(),
                         bn,
                         geom: ConvGeom::new(k, stride, pad),
                         act: act_of(act),
@@ -287,8 +280,8 @@ impl ArchNet {
                         return bad(i, "dense");
                     }
                     ArchLayer::Dense {
-                        w: var(dense_in(weight, prev, units), &[prev.len(), units])?,
-                        b: var(bias.clone(), &[units])?,
+                        w: dense_in(weight, prev, units),
+                        b: bias.clone(),
                         act: act_of(act),
                     }
                 }
@@ -310,8 +303,8 @@ impl ArchNet {
             arch: arch.clone(),
             shapes,
             layers,
-            head_w: var(dense_in(&w.head_weight, prev, outs), &[prev.len(), outs])?,
-            head_b: var(w.head_bias.clone(), &[outs])?,
+            head_w: dense_in(&w.head_weight, prev, outs),
+            head_b: w.head_bias.clone(),
         })
     }
 
@@ -325,24 +318,43 @@ impl ArchNet {
         self.arch.head.outputs()
     }
 
-    /// All trainable variables in a fixed order (checkpoints and optimisers rely on it): per
-    /// layer, conv weight, bias (then BN gamma, beta) or dense weight, bias; then the head's
-    /// weight and bias.
-    pub fn vars(&self) -> Vec<&Var> {
-        let mut v: Vec<&Var> = Vec::new();
+    /// All trainable variables in a fixed order (checkpoints, gradients and optimisers rely on
+    /// it): per layer, conv weight, bias (then BN gamma, beta) or dense weight, bias; then the
+    /// head's weight and bias.
+    pub fn vars(&self) -> Vec<&[f32]> {
+        let mut v: Vec<&[f32]> = Vec::new();
         for l in &self.layers {
+            match l {
+                ArchLayer::Conv { w, b, bn, .. } => {
+                    v.extend([w.as_slice(), b.as_slice()]);
+                    if let Some(bn) = bn {
+                        v.extend([bn.gamma.as_slice(), bn.beta.as_slice()]);
+                    }
+                }
+                ArchLayer::Dense { w, b, .. } => v.extend([w.as_slice(), b.as_slice()]),
+                ArchLayer::GlobalAvgPool | ArchLayer::Dropout { .. } => {}
+            }
+        }
+        v.extend([self.head_w.as_slice(), self.head_b.as_slice()]);
+        v
+    }
+
+    /// [`Self::vars`], mutable.
+    pub fn vars_mut(&mut self) -> Vec<&mut Vec<f32>> {
+        let mut v: Vec<&mut Vec<f32>> = Vec::new();
+        for l in &mut self.layers {
             match l {
                 ArchLayer::Conv { w, b, bn, .. } => {
                     v.extend([w, b]);
                     if let Some(bn) = bn {
-                        v.extend([&bn.gamma, &bn.beta]);
+                        v.extend([&mut bn.gamma, &mut bn.beta]);
                     }
                 }
                 ArchLayer::Dense { w, b, .. } => v.extend([w, b]),
                 ArchLayer::GlobalAvgPool | ArchLayer::Dropout { .. } => {}
             }
         }
-        v.extend([&self.head_w, &self.head_b]);
+        v.extend([&mut self.head_w, &mut self.head_b]);
         v
     }
 
@@ -360,134 +372,241 @@ impl ArchNet {
         })
     }
 
-    /// Forward pass on NHWC input `[n, height, width, 3]`. Training mode uses batch statistics
-    /// (returned, one entry per batch-normed conv in layer order) and dropout masks drawn from
-    /// `dropout_seed`; inference uses running statistics and no dropout. Returns `[n, outputs]`:
-    /// after tanh for a regression head, logits for class3 and bins.
+    /// Forward pass on `n` NHWC pictures (`n·height·width·3` values). Training mode uses batch
+    /// statistics (returned, one entry per batch-normed conv in layer order) and dropout masks
+    /// drawn from `dropout_seed`; inference uses running statistics and no dropout. Returns
+    /// `n·outputs` values: after tanh for a regression head, logits for class3 and bins.
     pub fn forward(
         &self,
-        x: &Tensor,
+        x: &[f32],
+        n: usize,
         train: bool,
         dropout_seed: u64,
-    ) -> Result<(Tensor, BnStats), TrainError> {
-        self.run(x, train, dropout_seed, None)
+    ) -> Result<(Vec<f32>, BnStats), TrainError> {
+        let (out, stats, _) = self.run(x, n, train, dropout_seed, false, None)?;
+        Ok((out, stats))
     }
 
-    /// [`Self::forward`], recording the dims after each body layer into `trace`.
+    /// [`Self::forward`] in training mode, keeping what [`Self::backward`] needs.
+    pub fn forward_train(
+        &self,
+        x: &[f32],
+        n: usize,
+        dropout_seed: u64,
+    ) -> Result<(Vec<f32>, BnStats, Tape), TrainError> {
+        let (out, stats, tape) = self.run(x, n, true, dropout_seed, true, None)?;
+        let tape = tape.ok_or_else(|| TrainError::Shape("forward kept no tape".into()))?;
+        Ok((out, stats, tape))
+    }
+
+    /// The forward pass; keeps a [`Tape`] when `keep`, and records the dims after each body
+    /// layer into `trace`.
     fn run(
         &self,
-        x: &Tensor,
+        x: &[f32],
+        n: usize,
         train: bool,
         dropout_seed: u64,
+        keep: bool,
         mut trace: Option<&mut Vec<Vec<usize>>>,
-    ) -> Result<(Tensor, BnStats), TrainError> {
+    ) -> Result<(Vec<f32>, BnStats, Option<Tape>), TrainError> {
         let g = &self.arch.input;
-        let (_, h0, w0, c0) = x.dims4()?;
-        if (h0, w0, c0) != (g.height, g.width, 3) {
+        if n == 0 || x.len() != n * g.height * g.width * 3 {
             return Err(TrainError::Config(format!(
-                "input {h0}x{w0}x{c0}, the network takes {}x{}x3 (NHWC)",
-                g.height, g.width
+                "{} input values for {n} pictures, the network takes {}x{}x3 (NHWC)",
+                x.len(),
+                g.height,
+                g.width
             )));
         }
-        let mut h = x.clone();
-        // Whether `h` still is the input (no variable upstream: no input gradient needed).
-        let mut is_input = true;
+        let mut h = x.to_vec();
+        let mut dims = Dims::Maps([n, g.height, g.width, 3]);
         let mut stats = Vec::new();
+        let mut saved = Vec::with_capacity(self.layers.len());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(dropout_seed);
         for l in &self.layers {
-            h = match l {
+            let (next, next_dims, keep_this) = match l {
                 ArchLayer::Conv {
                     w,
                     b,
-                    bn: None,
-                    geom,
-                    act,
-                    pool: true,
-                    ..
-                } => conv_pool_act_with(&h, w.as_tensor(), b.as_tensor(), *geom, !is_input, *act)?,
-                ArchLayer::Conv {
-                    w,
-                    b,
-                    bn: Some(bn),
-                    geom,
-                    act,
-                    pool,
-                    ..
-                } => {
-                    let running =
-                        (!train).then(|| (bn.running_mean.clone(), bn.running_var.clone()));
-                    let (y, batch) = conv_bn_act(
-                        &h,
-                        w.as_tensor(),
-                        b.as_tensor(),
-                        bn.gamma.as_tensor(),
-                        bn.beta.as_tensor(),
-                        *geom,
-                        !is_input,
-                        *act,
-                        *pool,
-                        BN_EPS,
-                        running,
-                    )?;
-                    if train {
-                        let (n, oh, ow) = conv_out_rows(&h, *geom)?;
-                        let (mean, var) = batch.ok_or_else(|| {
-                            TrainError::Config("batch norm: no batch statistics".into())
-                        })?;
-                        stats.push((mean, var, n * oh * ow));
-                    }
-                    y
-                }
-                ArchLayer::Conv {
-                    w,
-                    b,
-                    bn: None,
+                    bn,
                     geom,
                     act,
                     pool,
                     maps,
                     ..
                 } => {
-                    let (rows, [n, oh, ow]) =
-                        conv_rows_with(&h, w.as_tensor(), b.as_tensor(), *geom, !is_input)?;
-                    if *pool {
-                        pool_act(&rows.reshape((n, oh, ow, *maps))?, *act)?
+                    let Dims::Maps(d) = dims else {
+                        return Err(TrainError::Shape("a convolution after a flat layer".into()));
+                    };
+                    let (y, conv) = ops::conv_fwd(&h, d, w, b, *geom)?;
+                    let (oh, ow) = geom
+                        .out(d[1], d[2])
+                        .ok_or_else(|| TrainError::Shape("conv does not fit".into()))?;
+                    let yd = [n, oh, ow, *maps];
+                    let (out, post) = match bn {
+                        Some(bn) => {
+                            let running = (!train)
+                                .then_some((bn.running_mean.as_slice(), bn.running_var.as_slice()));
+                            let (out, s, batch) = ops::bn_act_fwd(
+                                y, yd, &bn.gamma, &bn.beta, BN_EPS, running, *act, *pool,
+                            )?;
+                            if let Some((mean, var)) = batch {
+                                stats.push((mean, var, n * oh * ow));
+                            }
+                            (out, Post::Bn(s))
+                        }
+                        None if *pool => (ops::pool_act_fwd(&y, yd, *act)?, Post::Pool(y)),
+                        None => (act.forward(&y), Post::Act(y)),
+                    };
+                    let od = if *pool {
+                        [n, oh / 2, ow / 2, *maps]
                     } else {
-                        act.apply(&rows)?.reshape((n, oh, ow, *maps))?
-                    }
+                        yd
+                    };
+                    (out, Dims::Maps(od), Saved::Conv { conv, post })
                 }
-                ArchLayer::GlobalAvgPool => h.mean((1, 2))?,
-                ArchLayer::Dense { w, b, act } => act.apply(
-                    &h.flatten_from(1)?
-                        .matmul(w.as_tensor())?
-                        .broadcast_add(b.as_tensor())?,
-                )?,
+                ArchLayer::GlobalAvgPool => {
+                    let Dims::Maps(d) = dims else {
+                        return Err(TrainError::Shape("global pool after a flat layer".into()));
+                    };
+                    let out = ops::global_avg_pool(&h, d)?;
+                    (out, Dims::Flat(n, d[3]), Saved::Gap(d))
+                }
+                ArchLayer::Dense { w, b, act } => {
+                    let z = ops::dense_fwd(&h, n, w, b)?;
+                    let out = act.forward(&z);
+                    let units = b.len();
+                    (out, Dims::Flat(n, units), Saved::Dense { x: h, z })
+                }
                 ArchLayer::Dropout { p } => {
                     if train && *p > 0.0 {
                         let keep = 1.0 / (1.0 - p);
-                        let mask: Vec<f32> = (0..h.elem_count())
+                        let mask: Vec<f32> = (0..h.len())
                             .map(|_| if rng.gen::<f32>() < *p { 0.0 } else { keep })
                             .collect();
-                        (&h * Tensor::from_vec(mask, h.shape(), &Device::Cpu)?)?
+                        let out = h.iter().zip(&mask).map(|(v, m)| v * m).collect();
+                        (out, dims, Saved::Dropout(Some(mask)))
                     } else {
-                        h
+                        (h, dims, Saved::Dropout(None))
                     }
                 }
             };
-            is_input &= matches!(l, ArchLayer::Dropout { .. });
+            h = next;
+            dims = next_dims;
+            if keep {
+                saved.push(keep_this);
+            }
             if let Some(t) = trace.as_deref_mut() {
-                t.push(h.dims().to_vec());
+                t.push(dims.to_vec());
             }
         }
-        let out = h
-            .flatten_from(1)?
-            .matmul(self.head_w.as_tensor())?
-            .broadcast_add(self.head_b.as_tensor())?;
+        let z = ops::dense_fwd(&h, n, &self.head_w, &self.head_b)?;
         let out = match self.arch.head {
-            Head::Regression { .. } => out.tanh()?,
-            Head::Class3 { .. } | Head::Bins { .. } => out,
+            Head::Regression { .. } => Act::Tanh.forward(&z),
+            Head::Class3 { .. } | Head::Bins { .. } => z,
         };
-        Ok((out, stats))
+        let tape = keep.then(|| Tape {
+            n,
+            layers: saved,
+            head_x: h,
+            out: out.clone(),
+        });
+        Ok((out, stats, tape))
+    }
+
+    /// The gradients of every variable ([`Self::vars`] order) from the gradient `dout` of the
+    /// outputs of the forward pass that kept `tape` (w.r.t. the tanh output of a regression
+    /// head, the logits of the others).
+    pub fn backward(&self, tape: Tape, dout: &[f32]) -> Result<Grads, TrainError> {
+        let Tape {
+            n,
+            layers: saved,
+            head_x,
+            out,
+        } = tape;
+        if saved.len() != self.layers.len() || dout.len() != out.len() {
+            return Err(TrainError::Shape(
+                "backward: tape of another network".into(),
+            ));
+        }
+        let dz = match self.arch.head {
+            Head::Regression { .. } => dout
+                .iter()
+                .zip(&out)
+                .map(|(g, t)| g * (1.0 - t * t))
+                .collect(),
+            Head::Class3 { .. } | Head::Bins { .. } => dout.to_vec(),
+        };
+        // A layer needs its input gradient when a layer with parameters lies before it.
+        let first = self
+            .layers
+            .iter()
+            .position(|l| !matches!(l, ArchLayer::Dropout { .. }));
+        let wants_dx = |i: usize| first.is_some_and(|f| i > f);
+        let (gx, hw, hb) = ops::dense_bwd(&head_x, n, &self.head_w, &dz, !self.layers.is_empty())?;
+        drop(head_x);
+        let mut per_layer: Vec<Vec<Vec<f32>>> = Vec::with_capacity(self.layers.len());
+        let mut g = gx.unwrap_or_default();
+        for (i, (l, s)) in self.layers.iter().zip(saved).enumerate().rev() {
+            let (dx, grads) = match (l, s) {
+                (
+                    ArchLayer::Conv {
+                        w,
+                        bn,
+                        geom,
+                        act,
+                        pool,
+                        maps,
+                        ..
+                    },
+                    Saved::Conv { conv, post },
+                ) => {
+                    let d = conv.dims();
+                    let (oh, ow) = geom
+                        .out(d[1], d[2])
+                        .ok_or_else(|| TrainError::Shape("conv does not fit".into()))?;
+                    let yd = [n, oh, ow, *maps];
+                    let (dy, bn_grads) = match (post, bn) {
+                        (Post::Bn(s), Some(bn)) => {
+                            let (dy, dg, db) = ops::bn_act_bwd(s, &g, yd, &bn.gamma, *act, *pool)?;
+                            (dy, Some((dg, db)))
+                        }
+                        (Post::Pool(y), None) => (ops::pool_act_bwd(&y, &g, yd, *act)?, None),
+                        (Post::Act(y), None) => (ops::act_grad(&y, &g, *act)?, None),
+                        _ => {
+                            return Err(TrainError::Shape("backward: tape of another layer".into()))
+                        }
+                    };
+                    let (dx, gw, gb) = ops::conv_bwd(conv, w, &dy, *geom, wants_dx(i))?;
+                    let mut v = vec![gw, gb];
+                    if let Some((dg, db)) = bn_grads {
+                        v.extend([dg, db]);
+                    }
+                    (dx, v)
+                }
+                (ArchLayer::GlobalAvgPool, Saved::Gap(d)) => {
+                    (Some(ops::global_avg_pool_bwd(&g, d)?), Vec::new())
+                }
+                (ArchLayer::Dense { w, act, .. }, Saved::Dense { x, z }) => {
+                    let dz = ops::act_grad(&z, &g, *act)?;
+                    let (dx, gw, gb) = ops::dense_bwd(&x, n, w, &dz, wants_dx(i))?;
+                    (dx, vec![gw, gb])
+                }
+                (ArchLayer::Dropout { .. }, Saved::Dropout(mask)) => {
+                    if let Some(m) = mask {
+                        g.iter_mut().zip(&m).for_each(|(v, m)| *v *= m);
+                    }
+                    (Some(g), Vec::new())
+                }
+                _ => return Err(TrainError::Shape("backward: tape of another layer".into())),
+            };
+            per_layer.push(grads);
+            g = dx.unwrap_or_default();
+        }
+        let mut grads: Grads = per_layer.into_iter().rev().flatten().collect();
+        grads.extend([hw, hb]);
+        Ok(grads)
     }
 
     /// Inference on an NCHW batch (`n·3·height·width` values): `n·outputs` values (regression:
@@ -501,13 +620,11 @@ impl ArchNet {
                 data.len()
             )));
         }
-        let x = Tensor::from_vec(nchw_to_nhwc(data, n, 3, h, w), (n, h, w, 3), &Device::Cpu)?;
-        let (out, _) = self.forward(&x, false, 0)?;
-        let out = match self.arch.head {
+        let (out, _) = self.forward(&nchw_to_nhwc(data, n, 3, h, w), n, false, 0)?;
+        Ok(match self.arch.head {
             Head::Regression { .. } => out,
-            Head::Class3 { .. } | Head::Bins { .. } => crate::train::ops::softmax(&out, 1)?,
-        };
-        Ok(out.flatten_all()?.to_vec1::<f32>()?)
+            Head::Class3 { .. } | Head::Bins { .. } => ops::softmax_rows(&out, self.outputs()),
+        })
     }
 
     /// Folds one training step's batch statistics (micro-batches' [`BnStats`], combined by
@@ -540,11 +657,7 @@ impl ArchNet {
     pub fn state(&self) -> Result<ArchNetState, TrainError> {
         Ok(ArchNetState {
             arch: self.arch.clone(),
-            vars: self
-                .vars()
-                .into_iter()
-                .map(vec_of)
-                .collect::<Result<_, _>>()?,
+            vars: self.vars().into_iter().map(<[f32]>::to_vec).collect(),
             bn_running: self
                 .batch_norms()
                 .map(|b| (b.running_mean.clone(), b.running_var.clone()))
@@ -560,15 +673,6 @@ impl ArchNet {
                 s.arch.name, self.arch.name
             )));
         }
-        let vars = self.vars();
-        if vars.len() != s.vars.len() {
-            return Err(TrainError::Checkpoint("wrong number of tensors".into()));
-        }
-        for (v, data) in vars.iter().zip(&s.vars) {
-            let t = Tensor::from_slice(data, v.as_tensor().shape(), &Device::Cpu)
-                .map_err(|e| TrainError::Checkpoint(format!("tensor shape: {e}")))?;
-            v.set(&t)?;
-        }
         let n_bn = self.batch_norms().count();
         if s.bn_running.len() != n_bn {
             return Err(TrainError::Checkpoint(format!(
@@ -576,12 +680,35 @@ impl ArchNet {
                 s.bn_running.len()
             )));
         }
-        for (b, (m, v)) in self.batch_norms_mut().zip(&s.bn_running) {
+        for (b, (m, v)) in self.batch_norms().zip(&s.bn_running) {
             if m.len() != b.running_mean.len() || v.len() != b.running_var.len() {
                 return Err(TrainError::Checkpoint(
                     "batch-norm statistics of the wrong size".into(),
                 ));
             }
+        }
+        {
+            let vars = self.vars_mut();
+            if vars.len() != s.vars.len() {
+                return Err(TrainError::Checkpoint("wrong number of tensors".into()));
+            }
+            if let Some((i, (v, d))) = vars
+                .iter()
+                .zip(&s.vars)
+                .enumerate()
+                .find(|(_, (v, d))| v.len() != d.len())
+            {
+                return Err(TrainError::Checkpoint(format!(
+                    "tensor {i} has {} values, the network's {}",
+                    d.len(),
+                    v.len()
+                )));
+            }
+            for (v, d) in vars.into_iter().zip(&s.vars) {
+                v.copy_from_slice(d);
+            }
+        }
+        for (b, (m, v)) in self.batch_norms_mut().zip(&s.bn_running) {
             b.running_mean = m.clone();
             b.running_var = v.clone();
         }
@@ -606,12 +733,12 @@ impl ArchNet {
                     ..
                 } => {
                     let (k, ci, co) = (geom.k, *c_in, *maps);
-                    let m = vec_of(w)?;
-                    let mut bias = vec_of(b)?;
+                    let m = w;
+                    let mut bias = b.clone();
                     let mut scale = vec![1.0f32; co];
                     if let Some(bn) = bn {
-                        let g = vec_of(&bn.gamma)?;
-                        let be = vec_of(&bn.beta)?;
+                        let g = &bn.gamma;
+                        let be = &bn.beta;
                         for o in 0..co {
                             scale[o] = g[o] / (bn.running_var[o] + BN_EPS).sqrt();
                             bias[o] = (bias[o] - bn.running_mean[o]) * scale[o] + be[o];
@@ -633,8 +760,8 @@ impl ArchNet {
                 ArchLayer::Dense { w, b, .. } => {
                     let units = channels(*s);
                     LayerParams::Dense {
-                        weight: dense_out(&vec_of(w)?, prev, units),
-                        bias: vec_of(b)?,
+                        weight: dense_out(w, prev, units),
+                        bias: b.clone(),
                     }
                 }
                 ArchLayer::GlobalAvgPool | ArchLayer::Dropout { .. } => LayerParams::None,
@@ -643,19 +770,105 @@ impl ArchNet {
         }
         Ok(ArchWeights {
             layers,
-            head_weight: dense_out(&vec_of(&self.head_w)?, prev, self.outputs()),
-            head_bias: vec_of(&self.head_b)?,
+            head_weight: dense_out(&self.head_w, prev, self.outputs()),
+            head_bias: self.head_b.clone(),
         })
     }
 }
 
-/// `(n, oh, ow)` of a convolution of geometry `g` on the NHWC `x`.
-fn conv_out_rows(x: &Tensor, g: ConvGeom) -> Result<(usize, usize, usize), TrainError> {
-    let (n, h, w, _) = x.dims4()?;
-    let (oh, ow) = g
-        .out(h, w)
-        .ok_or_else(|| TrainError::Config(format!("conv {g:?} does not fit {h}x{w}")))?;
-    Ok((n, oh, ow))
+/// The layout of an activation between layers.
+#[derive(Debug, Clone, Copy)]
+enum Dims {
+    /// NHWC maps.
+    Maps([usize; 4]),
+    /// `n` rows of `k` values.
+    Flat(usize, usize),
+}
+
+impl Dims {
+    fn to_vec(self) -> Vec<usize> {
+        match self {
+            Dims::Maps(d) => d.to_vec(),
+            Dims::Flat(n, k) => vec![n, k],
+        }
+    }
+}
+
+/// What a convolution layer's forward kept after the convolution itself.
+#[derive(Debug)]
+enum Post {
+    /// Batch norm + activation (+ pool).
+    Bn(BnSaved),
+    /// The convolution output before the fused pool + activation.
+    Pool(Vec<f32>),
+    /// The convolution output before the activation.
+    Act(Vec<f32>),
+}
+
+/// What one body layer's forward kept for the backward.
+#[derive(Debug)]
+enum Saved {
+    Conv { conv: ConvSaved, post: Post },
+    Gap([usize; 4]),
+    Dense { x: Vec<f32>, z: Vec<f32> },
+    Dropout(Option<Vec<f32>>),
+}
+
+/// What a training forward pass ([`ArchNet::forward_train`]) keeps for [`ArchNet::backward`]:
+/// per layer its inputs or intermediate values, the head's input and the outputs.
+#[derive(Debug)]
+pub struct Tape {
+    n: usize,
+    layers: Vec<Saved>,
+    head_x: Vec<f32>,
+    out: Vec<f32>,
+}
+
+/// The loss of `n` outputs of a head (`outs` per sample) against their targets and its
+/// gradient w.r.t. those outputs, both divided by `n_total` (the whole batch's size, so that
+/// micro-batches add up): the squared error of the tanh output (regression), the cross-entropy
+/// `-Σ t·log softmax(z)` of the logits against the one-hot or soft targets (class3, bins).
+pub fn head_loss(
+    head: &Head,
+    out: &[f32],
+    targets: &[f32],
+    outs: usize,
+    n_total: usize,
+) -> Result<(f64, Vec<f32>), TrainError> {
+    if out.len() != targets.len() || outs == 0 || !out.len().is_multiple_of(outs) {
+        return Err(TrainError::Shape(format!(
+            "{} outputs for {} targets",
+            out.len(),
+            targets.len()
+        )));
+    }
+    let k = 1.0 / n_total.max(1) as f32;
+    match head {
+        Head::Regression { .. } => {
+            let loss = out
+                .iter()
+                .zip(targets)
+                .map(|(o, t)| f64::from(o - t).powi(2))
+                .sum::<f64>();
+            let grad = out
+                .iter()
+                .zip(targets)
+                .map(|(o, t)| 2.0 * (o - t) * k)
+                .collect();
+            Ok((loss * f64::from(k), grad))
+        }
+        Head::Class3 { .. } | Head::Bins { .. } => {
+            let lsm = ops::log_softmax_rows(out, outs);
+            let mut loss = 0f64;
+            let mut grad = Vec::with_capacity(out.len());
+            for (l, t) in lsm.chunks_exact(outs).zip(targets.chunks_exact(outs)) {
+                let mass: f32 = t.iter().sum();
+                loss -= l.iter().zip(t).map(|(l, t)| f64::from(l * t)).sum::<f64>();
+                grad.extend(l.iter().zip(t).map(|(l, t)| (l.exp() * mass - t) * k));
+            }
+            Ok((loss * f64::from(k), grad))
+        }
+    }
 }
 
 #[cfg(test)]
@@ -721,9 +934,9 @@ mod tests {
         rnd(n * arch.input.input_len(), seed, -1.0, 1.0)
     }
 
-    fn nhwc(arch: &Arch, data: &[f32], n: usize) -> Tensor {
+    fn nhwc(arch: &Arch, data: &[f32], n: usize) -> Vec<f32> {
         let (h, w) = (arch.input.height, arch.input.width);
-        Tensor::from_vec(nchw_to_nhwc(data, n, 3, h, w), (n, h, w, 3), &Device::Cpu).unwrap()
+        nchw_to_nhwc(data, n, 3, h, w)
     }
 
     /// A plain NCHW forward of one picture from the inference weights (the definition: conv
@@ -841,16 +1054,12 @@ mod tests {
     /// Non-trivial batch norm: gamma, beta random; running statistics near one batch's.
     fn perturb_bn(net: &mut ArchNet, seed: u64) {
         let x = nhwc(net.arch(), &input(net.arch(), 3, seed), 3);
-        let (_, stats) = net.forward(&x, true, 0).unwrap();
+        let (_, stats) = net.forward(&x, 3, true, 0).unwrap();
         for (i, (bn, (m, v, _))) in net.batch_norms_mut().zip(stats).enumerate() {
             let n = m.len();
             let s = seed + 10 * i as u64;
-            bn.gamma
-                .set(&Tensor::from_vec(rnd(n, s, 0.5, 1.5), n, &Device::Cpu).unwrap())
-                .unwrap();
-            bn.beta
-                .set(&Tensor::from_vec(rnd(n, s + 1, -0.2, 0.2), n, &Device::Cpu).unwrap())
-                .unwrap();
+            bn.gamma = rnd(n, s, 0.5, 1.5);
+            bn.beta = rnd(n, s + 1, -0.2, 0.2);
             let dm = rnd(n, s + 2, -0.1, 0.1);
             let fv = rnd(n, s + 3, 0.8, 1.2);
             bn.running_mean = m.iter().zip(&dm).map(|(a, b)| a + b).collect();
@@ -858,40 +1067,106 @@ mod tests {
         }
     }
 
-    fn loss(net: &ArchNet, out: &Tensor, targets: &Tensor) -> Tensor {
-        match net.arch().head {
-            Head::Regression { .. } => (out - targets).unwrap().sqr().unwrap().mean_all().unwrap(),
-            _ => {
-                let ls = crate::train::ops::log_softmax(out, 1).unwrap();
-                (ls * targets)
-                    .unwrap()
-                    .sum(1)
-                    .unwrap()
-                    .mean_all()
-                    .unwrap()
-                    .neg()
-                    .unwrap()
-            }
-        }
-    }
-
-    fn targets(arch: &Arch, headings: &[f64]) -> Tensor {
+    fn targets(arch: &Arch, headings: &[f64]) -> Vec<f32> {
         let m = arch.heading_map();
-        let t: Vec<f32> = headings.iter().flat_map(|h| m.target(*h)).collect();
-        Tensor::from_vec(t, (headings.len(), m.outputs()), &Device::Cpu).unwrap()
+        headings.iter().flat_map(|h| m.target(*h)).collect()
     }
 
-    fn sgd_step(net: &ArchNet, x: &Tensor, t: &Tensor, lr: f64) -> (f32, BnStats) {
-        let (out, stats) = net.forward(x, true, 7).unwrap();
-        let l = loss(net, &out, t);
-        let g = l.backward().unwrap();
-        for v in net.vars() {
-            if let Some(gv) = g.get(v.as_tensor()) {
-                v.set(&(v.as_tensor() - (gv * lr).unwrap()).unwrap())
-                    .unwrap();
-            }
+    /// The mean loss of a training forward of `n` pictures, and its gradients.
+    fn loss_and_grads(net: &ArchNet, x: &[f32], n: usize, t: &[f32]) -> (f64, Grads, BnStats) {
+        let (out, stats, tape) = net.forward_train(x, n, 7).unwrap();
+        let (l, dout) = head_loss(&net.arch().head, &out, t, net.outputs(), n).unwrap();
+        (l, net.backward(tape, &dout).unwrap(), stats)
+    }
+
+    fn sgd_step(net: &mut ArchNet, x: &[f32], n: usize, t: &[f32], lr: f32) -> (f64, BnStats) {
+        let (l, g, stats) = loss_and_grads(net, x, n, t);
+        for (v, g) in net.vars_mut().into_iter().zip(&g) {
+            v.iter_mut().zip(g).for_each(|(v, g)| *v -= lr * g);
         }
-        (l.to_scalar::<f32>().unwrap(), stats)
+        (l, stats)
+    }
+
+    /// The backward pass against central differences of the loss along a random direction of
+    /// all parameters at once (training mode: batch statistics, a fixed dropout mask), for
+    /// every head, every conv kind (fused pool, batch norm with and without pool, plain), the
+    /// global pool, dense layers and dropout; the gradients have the variables' sizes.
+    #[test]
+    fn gradients_match_finite_differences_of_the_loss() {
+        let mut plain = custom_arch();
+        plain.name = "test-plain".into();
+        plain.layers = vec![
+            Layer::Conv {
+                k: 3,
+                maps: 4,
+                stride: 2,
+                pad: 1,
+                batch_norm: false,
+                act: Activation::Tanh,
+                pool: false,
+            },
+            Layer::Conv {
+                k: 3,
+                maps: 6,
+                stride: 1,
+                pad: 1,
+                batch_norm: true,
+                act: Activation::Tanh,
+                pool: true,
+            },
+            Layer::GlobalAvgPool,
+            Layer::Dropout { p: 0.2 },
+        ];
+        plain.head = Head::Regression { range_deg: 60.0 };
+        let mut all = archs();
+        all.push(plain);
+        for (i, arch) in all.iter().enumerate() {
+            let net = ArchNet::init(arch, 100 + i as u64).unwrap();
+            let n = 3;
+            let x = nhwc(arch, &input(arch, n, 200 + i as u64), n);
+            let t = targets(arch, &[60.0, 95.0, 130.0]);
+            let (_, g, _) = loss_and_grads(&net, &x, n, &t);
+            let sizes: Vec<usize> = net.vars().iter().map(|v| v.len()).collect();
+            assert_eq!(
+                g.iter().map(Vec::len).collect::<Vec<_>>(),
+                sizes,
+                "{}",
+                arch.name
+            );
+            let dir: Vec<Vec<f32>> = sizes
+                .iter()
+                .enumerate()
+                .map(|(k, &len)| rnd(len, 300 + k as u64, -1.0, 1.0))
+                .collect();
+            let along: f64 = g
+                .iter()
+                .zip(&dir)
+                .flat_map(|(g, d)| g.iter().zip(d))
+                .map(|(g, d)| f64::from(*g) * f64::from(*d))
+                .sum();
+            // Small enough that few ReLU, max-pool or batch-norm kinks are crossed (the figures
+            // converge as it shrinks: TrailNet-bins -16.6, -15.7, -14.6 at 1e-3, 3e-4, 1e-4
+            // against -14.57), large enough for f32.
+            let eps = 1e-4f32;
+            let at = |e: f32| {
+                let mut moved = ArchNet::init(arch, 100 + i as u64).unwrap();
+                for (v, d) in moved.vars_mut().into_iter().zip(&dir) {
+                    v.iter_mut().zip(d).for_each(|(v, d)| *v += e * d);
+                }
+                loss_and_grads(&moved, &x, n, &t).0
+            };
+            let numeric = (at(eps) - at(-eps)) / (2.0 * f64::from(eps));
+            assert!(
+                (numeric - along).abs() <= 0.03 * numeric.abs().max(along.abs()) + 1e-4,
+                "{}: finite differences {numeric}, backward {along}",
+                arch.name
+            );
+            assert!(
+                along.abs() > 1e-3,
+                "{}: a vanishing gradient {along}",
+                arch.name
+            );
+        }
     }
 
     #[test]
@@ -902,7 +1177,7 @@ mod tests {
             let x = nhwc(&arch, &input(&arch, n, 2), n);
             for train in [true, false] {
                 let mut trace = Vec::new();
-                let (out, stats) = net.run(&x, train, 3, Some(&mut trace)).unwrap();
+                let (out, stats, _) = net.run(&x, n, train, 3, false, Some(&mut trace)).unwrap();
                 let want: Vec<Vec<usize>> = arch
                     .shapes()
                     .unwrap()
@@ -914,7 +1189,7 @@ mod tests {
                     })
                     .collect();
                 assert_eq!(trace, want, "{}", arch.name);
-                assert_eq!(out.dims(), [n, arch.head.outputs()], "{}", arch.name);
+                assert_eq!(out.len(), n * arch.head.outputs(), "{}", arch.name);
                 let n_bn = arch
                     .layers
                     .iter()
@@ -930,9 +1205,9 @@ mod tests {
                     .count();
                 assert_eq!(stats.len(), if train { n_bn } else { 0 });
             }
-            let params: usize = net.vars().iter().map(|v| v.as_tensor().elem_count()).sum();
+            let params: usize = net.vars().iter().map(|v| v.len()).sum();
             assert_eq!(params, arch.param_count().unwrap(), "{}", arch.name);
-            assert!(net.forward(&x.narrow(1, 0, 10).unwrap(), false, 0).is_err());
+            assert!(net.forward(&x[..x.len() - 3], n, false, 0).is_err());
         }
     }
 
@@ -988,7 +1263,7 @@ mod tests {
         assert!(bias.iter().all(|b| *b == 0.0));
         let gi = ArchNet::init(&Arch::preset("leaky0.05").unwrap(), 1).unwrap();
         for v in gi.vars() {
-            let d = vec_of(v).unwrap();
+            let d = v;
             let max = d.iter().fold(0f32, |m, v| m.max(v.abs()));
             assert!(max <= 0.05 && (d.len() < 10 || max > 0.03), "{max}");
         }
@@ -1008,7 +1283,7 @@ mod tests {
             let t = targets(&arch, &[55.0, 80.0, 100.0, 135.0]);
             let mut losses = Vec::new();
             for _ in 0..6 {
-                let (l, stats) = sgd_step(&net, &x, &t, 0.02);
+                let (l, stats) = sgd_step(&mut net, &x, n, &t, 0.02);
                 net.update_bn(&[stats]);
                 losses.push(l);
             }
@@ -1030,7 +1305,7 @@ mod tests {
         let arch = custom_arch();
         let mut net = ArchNet::init(&arch, 1).unwrap();
         let x = nhwc(&arch, &input(&arch, 3, 2), 3);
-        let (_, stats) = net.forward(&x, true, 0).unwrap();
+        let (_, stats) = net.forward(&x, 3, true, 0).unwrap();
         assert_eq!(stats.len(), 2);
         net.update_bn(std::slice::from_ref(&stats));
         let bn: Vec<&BatchNorm> = net.batch_norms().collect();
@@ -1049,7 +1324,7 @@ mod tests {
             let mut net = ArchNet::init(&arch, 60 + i as u64).unwrap();
             let x = nhwc(&arch, &input(&arch, 2, 70), 2);
             let t = targets(&arch, &[70.0, 110.0]);
-            let (_, stats) = sgd_step(&net, &x, &t, 0.01);
+            let (_, stats) = sgd_step(&mut net, &x, 2, &t, 0.01);
             net.update_bn(&[stats]);
             let s = net.state().unwrap();
             let json = serde_json::to_string(&s).unwrap();
@@ -1076,8 +1351,7 @@ mod tests {
     }
 
     /// Samples/s of a training step (forward in training mode, loss, backward, SGD update) at
-    /// batch 16 on one thread (run with `RAYON_NUM_THREADS=1`), for ArchNet's presets and the
-    /// hard-wired `Net` on the same TrailNet. `cargo test --release --lib arch_net_bench --
+    /// batch 16 on one thread, for ArchNet's presets. `cargo test --release --lib arch_net_bench --
     /// --ignored --nocapture`.
     #[test]
     #[ignore = "benchmark"]
@@ -1108,7 +1382,7 @@ mod tests {
             let headings: Vec<f64> = (0..n).map(|i| 40.0 + 6.0 * i as f64).collect();
             let t = targets(&arch, &headings);
             let sps = time(n, steps, || {
-                let (_, stats) = sgd_step(&net, &x, &t, 1e-4);
+                let (_, stats) = sgd_step(&mut net, &x, n, &t, 1e-4);
                 net.update_bn(&[stats]);
             });
             println!("ArchNet {name}: batch {n}, {sps:.1} samples/s");

@@ -20,7 +20,7 @@ pub struct TrainBenchConfig {
     pub arch: Arch,
     /// Samples per step.
     pub batch: usize,
-    /// Micro-batch threads (the cores the step may use; candle's own matmuls run on one).
+    /// Micro-batch threads (the cores the step may use; each matrix product runs on its thread).
     pub threads: usize,
     /// Timed steps, after two warm-up steps.
     pub steps: usize,
@@ -45,7 +45,7 @@ pub struct TrainBenchReport {
     pub step_p50_ms: f64,
     /// Fastest step.
     pub step_min_ms: f64,
-    /// Whether gemm (candle's and the convolution ops' matrix products) may pick its AVX-512
+    /// Whether gemm (the training ops' matrix products) may pick its AVX-512
     /// kernels (the `avx512` cargo feature; it still needs a CPU that has them).
     pub gemm_avx512_enabled: bool,
     /// Whether this CPU has AVX-512F.
@@ -73,8 +73,8 @@ impl std::fmt::Display for TrainBenchReport {
     }
 }
 
-/// Runs the benchmark. Candle's matrix products must be single-threaded for `threads` to be
-/// the number of cores used: the caller sets `RAYON_NUM_THREADS=1` before any candle call.
+/// Runs the benchmark: `threads` micro-batch threads, each matrix product on its own thread, so
+/// `threads` is the number of cores used.
 pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainError> {
     if cfg.batch == 0 || cfg.steps == 0 || cfg.threads == 0 {
         return Err(TrainError::Config(format!(
@@ -82,7 +82,7 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
             cfg.batch, cfg.steps, cfg.threads
         )));
     }
-    let net = ArchNet::init(&cfg.arch, 1)?;
+    let mut net = ArchNet::init(&cfg.arch, 1)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let n = cfg.batch;
     let (h, w) = (cfg.arch.input.height, cfg.arch.input.width);
@@ -107,7 +107,7 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
     };
     let mut step = || -> Result<(), TrainError> {
         let s = grad_step(&net, &batch, cfg.threads, 0)?;
-        opt.step(&net.vars(), &s.grads, 1e-4)
+        opt.step(net.vars_mut(), &s.grads, 1e-4)
     };
     step()?;
     step()?;

@@ -1,6 +1,7 @@
 //! Training any network description ([`crate::model::arch::Arch`]: the paper's nine TrailNet
-//! variants, the 3-class and binned heads, the newer presets) with candle on the CPU (feature
-//! `train`, on by default): the trainable network ([`arch_net`]), fast custom ops ([`ops`]), the paper's
+//! variants, the 3-class and binned heads, the newer presets) on the CPU (feature `train`, on by
+//! default) with no tensor library: the trainable network and its backward pass ([`arch_net`]),
+//! its layers on plain slices ([`ops`]), the paper's
 //! and a fast recipe with resumable checkpoints, micro-batch parallelism and early stopping
 //! ([`trainer`]), ONNX export through [`crate::model::arch_onnx::write_arch_model`] with a filled-in sidecar,
 //! and a synthetic 360° dataset writer for tests and demos ([`synth`]).
@@ -66,9 +67,9 @@ pub enum TrainError {
     /// The dataset could not be opened or yielded nothing usable.
     #[error("dataset")]
     Dataset(#[from] crate::dataset::DatasetError),
-    /// A tensor operation failed.
-    #[error("tensor op")]
-    Candle(#[from] candle_core::Error),
+    /// A layer got arrays of the wrong size (a bug, not the user's input).
+    #[error("tensor shapes: {0}")]
+    Shape(String),
     /// Export failed.
     #[error("export")]
     Model(#[from] crate::model::ModelError),

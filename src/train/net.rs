@@ -2,8 +2,6 @@
 //! constants, the per-step batch statistics, and the NCHW -> NHWC transpose of a batch. The
 //! networks themselves are [`super::arch_net::ArchNet`], built from a [`crate::model::arch::Arch`].
 
-use candle_core::Var;
-
 /// Batch-norm epsilon (PyTorch's default).
 pub const BN_EPS: f32 = 1e-5;
 /// Running-statistics momentum (PyTorch's default).
@@ -13,9 +11,9 @@ pub const BN_MOMENTUM: f32 = 0.1;
 #[derive(Debug)]
 pub struct BatchNorm {
     /// Scale, one per map.
-    pub gamma: Var,
+    pub gamma: Vec<f32>,
     /// Shift, one per map.
-    pub beta: Var,
+    pub beta: Vec<f32>,
     /// Running mean (not trained by gradient).
     pub running_mean: Vec<f32>,
     /// Running variance (unbiased, as PyTorch).

@@ -1,21 +1,32 @@
-//! Custom candle ops (through candle's public `CustomOp1`/`CustomOp2` API) that make TrailNet
-//! training fast on a CPU, all channels-last (NHWC):
+//! The training network's layer operations on plain `f32` slices, all channels-last (NHWC): each
+//! a forward that returns what its backward needs, and that backward. The network
+//! ([`super::arch_net::ArchNet`]) chains them; there is no tensor library and no tape.
 //!
-//! * [`Im2Col`]: the k x k patches of an NHWC image (any [`ConvGeom`]: kernel, stride, zero
-//!   padding) as rows of a matrix, so that a convolution is one matmul with a `[k·k·c_in, c_out]`
-//!   weight (column order `(ky, kx, c)`); its backward is [`Col2Im`]. When the input is not a
-//!   variable (conv1 on the image) candle never calls the backward, so the image gradient is
-//!   skipped for free. Stride 1 without padding (TrailNet) keeps its own copy loops.
-//! * [`PoolAct`]: a fused 2x2/2 max-pool + activation (`act(max(x))`, which equals
-//!   `max(act(x))` for the monotone activations used here); its backward is [`PoolActBwd`].
+//! * Convolution (any [`ConvGeom`]: kernel, stride, zero padding) as im2col with a ones column
+//!   for the bias and one matrix product with a `[k·k·c_in, c_out]` weight (rows `(ky, kx, c)`);
+//!   its backward is `[dW; db] = colsᵀ·dY` and, only when asked, `dX = col2im(dY·Wᵀ)` (nothing is
+//!   spent on the image gradient of the first layer). Stride 1 without padding (TrailNet) keeps
+//!   its own copy loops.
+//! * Batch norm fused with the activation (and pool) after it: batch statistics in training
+//!   (per channel over the `n·oh·ow` rows, biased variance, sums in f64 across blocks), running
+//!   statistics in inference; the standard backward.
+//! * A fused 2x2/2 max-pool + activation (`act(max(x))`, which equals `max(act(x))` for the
+//!   monotone activations used here).
+//! * Dense layers, global average pooling, softmax rows.
 //!
-//! They are checked against candle's stock `conv2d` / `max_pool2d` / activations in the tests.
+//! Matrix products go to the `gemm` crate on the calling thread. The tests check every op
+//! against a plain definition: forwards against direct loops, backwards as adjoints (the linear
+//! ops) and against finite differences (the rest).
 
-use candle_core::{
-    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Device, Layout, Result, Shape, Tensor,
-};
+use super::TrainError;
 
-/// Activation fused into [`PoolAct`] (and used by the dense layer).
+type Result<T> = std::result::Result<T, TrainError>;
+
+fn shape_err(msg: impl Into<String>) -> TrainError {
+    TrainError::Shape(msg.into())
+}
+
+/// An activation (of convolutions, dense layers, fused into the pool).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Act {
     /// tanh.
@@ -67,23 +78,9 @@ impl Act {
         }
     }
 
-    /// The activation as candle ops (for the dense layer).
-    pub fn apply(self, t: &Tensor) -> Result<Tensor> {
-        match self {
-            Act::Tanh => t.tanh(),
-            Act::Relu => t.relu(),
-            Act::Leaky(a) => t.maximum(&(t * f64::from(a))?),
-        }
-    }
-}
-
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    let data = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => Err(candle_core::Error::Msg(
-            "custom op needs a contiguous input".into(),
-        )),
+    /// `act` of every value of `z`, one loop per activation (so that it vectorises).
+    pub fn forward(self, z: &[f32]) -> Vec<f32> {
+        act_fwd(z, self)
     }
 }
 
@@ -138,7 +135,7 @@ impl ConvGeom {
 
     fn out_or_err(&self, h: usize, w: usize) -> Result<(usize, usize)> {
         self.out(h, w).ok_or_else(|| {
-            candle_core::Error::Msg(format!(
+            shape_err(format!(
                 "conv: a {k}x{k} kernel (stride {s}, pad {p}) does not fit {h}x{w}",
                 k = self.k,
                 s = self.stride,
@@ -146,13 +143,6 @@ impl ConvGeom {
             ))
         })
     }
-}
-
-/// NHWC image -> `[n·oh·ow, k·k·c]` patch matrix (zero padding, any stride).
-#[derive(Debug, Clone, Copy)]
-pub struct Im2Col {
-    /// The convolution's geometry.
-    pub geom: ConvGeom,
 }
 
 /// Patch matrix of an NHWC image, with a trailing column of ones when `ones` (the bias). The
@@ -209,71 +199,9 @@ fn im2col(x: &[f32], [n, h, w, c]: [usize; 4], g: ConvGeom, ones: bool) -> Vec<f
     out
 }
 
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "im2col-nhwc"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (n, h, w, c) = l.shape().dims4()?;
-        let x = f32_slice(s, l)?;
-        let g = self.geom;
-        let (oh, ow) = g.out_or_err(h, w)?;
-        let out = im2col(x, [n, h, w, c], g, false);
-        Ok((
-            CpuStorage::F32(out),
-            Shape::from((n * oh * ow, g.k * g.k * c)),
-        ))
-    }
-
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let (_, h, w, c) = arg.dims4()?;
-        let g = grad.contiguous()?.apply_op1_no_bwd(&Col2Im {
-            geom: self.geom,
-            h,
-            w,
-            c,
-        })?;
-        Ok(Some(g))
-    }
-}
-
-/// The adjoint of [`Im2Col`]: sums patch-matrix gradients back into an NHWC image (what fell on
-/// the padding is dropped).
-#[derive(Debug, Clone, Copy)]
-pub struct Col2Im {
-    /// The convolution's geometry.
-    pub geom: ConvGeom,
-    /// Image height.
-    pub h: usize,
-    /// Image width.
-    pub w: usize,
-    /// Channels.
-    pub c: usize,
-}
-
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "col2im-nhwc"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (m, kkc) = l.shape().dims2()?;
-        let g = f32_slice(s, l)?;
-        let Col2Im { geom, h, w, c } = *self;
-        let (oh, ow) = geom.out_or_err(h, w)?;
-        if kkc != geom.k * geom.k * c || m % (oh * ow) != 0 {
-            return Err(candle_core::Error::Msg("col2im: bad shape".into()));
-        }
-        let n = m / (oh * ow);
-        let out = col2im(g, kkc, *self);
-        Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
-    }
-}
-
 /// Sum the rows of a patch-matrix gradient (`row_len` floats per row, the first `k·k·c` used)
 /// back into an NHWC image.
-fn col2im(g: &[f32], row_len: usize, Col2Im { geom, h, w, c }: Col2Im) -> Vec<f32> {
+fn col2im(g: &[f32], row_len: usize, geom: ConvGeom, [h, w, c]: [usize; 3]) -> Vec<f32> {
     let (oh, ow) = geom.out(h, w).unwrap_or((1, 1));
     let k = geom.k;
     let kc = k * c;
@@ -360,16 +288,15 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `a · b` as a new row-major matrix, by the `gemm` crate (what candle's CPU matmul calls) on
+/// `a · b` as a new row-major matrix, by the `gemm` crate on
 /// this thread, straight into an uninitialised buffer: no zero-fill and no copy of the result.
 fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     if b.rows != k || !a.fits() || !b.fits() {
-        return Err(candle_core::Error::Msg("matmul: bad shapes".into()));
+        return Err(shape_err("matmul: bad shapes"));
     }
     let mut out: Vec<f32> = Vec::with_capacity(m * n);
-    let signed =
-        |v: usize| isize::try_from(v).map_err(|_| candle_core::Error::Msg("matmul: stride".into()));
+    let signed = |v: usize| isize::try_from(v).map_err(|_| shape_err("matmul: stride"));
     let (a_rs, a_cs, b_rs, b_cs, o_rs) = (
         signed(a.rs)?,
         signed(a.cs)?,
@@ -411,340 +338,227 @@ fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
     Ok(out)
 }
 
-/// A whole convolution (any [`ConvGeom`]) as one op: `(x NHWC, w [k·k·c_in, c_out], b [c_out]) -> y NHWC`,
-/// computed as im2col (with a ones column for the bias) + one matmul. The backward computes
-/// `dW, db = colsᵀ·dY` and, only when `input_grad`, `dX = col2im(dY·Wᵀ)`: nothing is spent on
-/// the image gradient of conv1 (candle's own matmul backward would always build it).
-#[derive(Debug, Default)]
-pub struct ConvOp {
-    /// Kernel, stride, padding.
-    pub geom: ConvGeom,
-    /// Compute the input gradient.
-    pub input_grad: bool,
-    /// The forward pass's patch matrix, kept for the backward pass (taken by it).
-    cols: std::sync::Mutex<Option<Vec<f32>>>,
+/// The gradients of a linear layer (convolution or dense): the input's (when asked for), the
+/// weight's and the bias's.
+pub type LinearGrads = (Option<Vec<f32>>, Vec<f32>, Vec<f32>);
+
+/// What a convolution's forward keeps for its backward: the patch matrix (with its ones column)
+/// and the input's dims.
+#[derive(Debug)]
+pub struct ConvSaved {
+    cols: Vec<f32>,
+    dims: [usize; 4],
 }
 
-impl ConvOp {
-    /// A valid stride-1 convolution with kernel side `k`.
-    pub fn new(k: usize, input_grad: bool) -> Self {
-        Self::with_geom(ConvGeom::valid(k), input_grad)
-    }
-
-    /// A convolution of any geometry.
-    pub fn with_geom(geom: ConvGeom, input_grad: bool) -> Self {
-        Self {
-            geom,
-            input_grad,
-            cols: std::sync::Mutex::new(None),
-        }
+impl ConvSaved {
+    /// The NHWC dims of the convolution's input.
+    pub fn dims(&self) -> [usize; 4] {
+        self.dims
     }
 }
 
-impl CustomOp3 for ConvOp {
-    fn name(&self) -> &'static str {
-        "conv-im2col-nhwc"
+/// A convolution of the NHWC `x` (`dims`) with the `[k·k·c_in, c_out]` weight `w` and the
+/// `[c_out]` bias `b`: the `[n·oh·ow, c_out]` output (rows in NHW order) and what the backward
+/// needs.
+pub fn conv_fwd(
+    x: &[f32],
+    dims: [usize; 4],
+    w: &[f32],
+    b: &[f32],
+    geom: ConvGeom,
+) -> Result<(Vec<f32>, ConvSaved)> {
+    let [n, h, wd, c] = dims;
+    let co = b.len();
+    let kkc = geom.k * geom.k * c;
+    let (oh, ow) = geom.out_or_err(h, wd)?;
+    if x.len() != n * h * wd * c || w.len() != kkc * co {
+        return Err(shape_err(format!(
+            "conv: {} input values for {n}x{h}x{wd}x{c}, {} weights for {kkc}x{co}",
+            x.len(),
+            w.len()
+        )));
     }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let ([n, h, w, c], co, [oh, ow]) = conv_dims(self.geom, l1, l2, l3)?;
-        let out = self.forward(
-            f32_slice(s1, l1)?,
-            [n, h, w, c],
-            f32_slice(s2, l2)?,
-            f32_slice(s3, l3)?,
-        )?;
-        Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, co))))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad = grad.contiguous()?;
-        let (g_store, g_layout) = grad.storage_and_layout();
-        let g = cpu_f32(&g_store, g_layout)?;
-        self.backward(x, w, g)
-    }
+    let m = n * oh * ow;
+    let cols = im2col(x, dims, geom, true);
+    let mut wa = Vec::with_capacity((kkc + 1) * co);
+    wa.extend_from_slice(w);
+    wa.extend_from_slice(b);
+    let y = matmul(Mat::rows(&cols, m, kkc + 1), Mat::rows(&wa, kkc + 1, co))?;
+    Ok((y, ConvSaved { cols, dims }))
 }
 
-impl ConvOp {
-    /// Forward on raw NHWC data: the `[n·oh·ow, c_out]` output; keeps the patch matrix.
-    fn forward(
-        &self,
-        x: &[f32],
-        [n, h, w, c]: [usize; 4],
-        wt: &[f32],
-        b: &[f32],
-    ) -> Result<Vec<f32>> {
-        let g = self.geom;
-        let co = b.len();
-        let kkc = g.k * g.k * c;
-        let (oh, ow) = g.out_or_err(h, w)?;
-        let m = n * oh * ow;
-        let cols = im2col(x, [n, h, w, c], g, true);
-        let mut wa = Vec::with_capacity((kkc + 1) * co);
-        wa.extend_from_slice(wt);
-        wa.extend_from_slice(b);
-        let out = matmul(Mat::rows(&cols, m, kkc + 1), Mat::rows(&wa, kkc + 1, co))?;
-        if let Ok(mut slot) = self.cols.lock() {
-            *slot = Some(cols);
-        }
-        Ok(out)
-    }
-
-    /// Backward from the output gradient `g` (`[n·oh·ow, c_out]`): `(dX if wanted, dW, db)`.
-    fn backward(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        g: &[f32],
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (n, h, wd, c) = x.dims4()?;
-        let (kkc, co) = w.dims2()?;
-        let geom = self.geom;
-        let (oh, ow) = geom.out_or_err(h, wd)?;
-        let m = n * oh * ow;
-        if g.len() != m * co {
-            return Err(candle_core::Error::Msg(
-                "conv backward: bad grad shape".into(),
-            ));
-        }
-        let cached = self.cols.lock().ok().and_then(|mut c| c.take());
-        let cols = match cached {
-            Some(c) if c.len() == m * (kkc + 1) => c,
-            _ => {
-                let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-                im2col(&xv, [n, h, wd, c], geom, true)
-            }
-        };
-        let dev = Device::Cpu;
-        // [dW; db] = colsᵀ · dY.
-        let gwa = matmul(Mat::rows(&cols, m, kkc + 1).t(), Mat::rows(g, m, co))?;
-        drop(cols);
-        let gwa = Tensor::from_vec(gwa, (kkc + 1, co), &dev)?;
-        let gw = gwa.narrow(0, 0, kkc)?;
-        let gb = gwa.narrow(0, kkc, 1)?.reshape(co)?;
-        let gx = if self.input_grad {
-            // dX = col2im(dY · Wᵀ).
-            let wv = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-            let gc = matmul(Mat::rows(g, m, co), Mat::rows(&wv, kkc, co).t())?;
-            let img = col2im(&gc, kkc, Col2Im { geom, h, w: wd, c });
-            Some(Tensor::from_vec(img, (n, h, wd, c), &dev)?)
-        } else {
-            None
-        };
-        Ok((gx, Some(gw), Some(gb)))
-    }
-}
-
-/// `(NHWC input dims, output channels, output height and width)` of a convolution's three
-/// operands, checked.
-fn conv_dims(
-    g: ConvGeom,
-    x: &Layout,
-    w: &Layout,
-    b: &Layout,
-) -> Result<([usize; 4], usize, [usize; 2])> {
-    let (n, h, wd, c) = x.shape().dims4()?;
-    let (kkc, co) = w.shape().dims2()?;
-    let (oh, ow) = g.out_or_err(h, wd)?;
-    if kkc != g.k * g.k * c || b.shape().elem_count() != co {
-        return Err(candle_core::Error::Msg("conv: bad shapes".into()));
-    }
-    Ok(([n, h, wd, c], co, [oh, ow]))
-}
-
-/// The f32 data of a CPU tensor's storage (contiguous layouts only).
-fn cpu_f32<'a>(s: &'a candle_core::Storage, l: &Layout) -> Result<&'a [f32]> {
-    match s {
-        candle_core::Storage::Cpu(s) => f32_slice(s, l),
-        _ => Err(candle_core::Error::Msg(
-            "custom op: CPU tensors only".into(),
-        )),
-    }
-}
-
-/// Convolution, 2x2/2 max-pool and activation as one op: `(x, w, b) -> act(maxpool(conv(x)))`,
-/// NHWC. Same arithmetic as [`ConvOp`] then [`PoolAct`], but the full-size convolution output
-/// and its gradient never become candle tensors (no graph node, no zero-filled gradient
-/// accumulator of the biggest activation). Not used with batch norm, which sits in between.
-#[derive(Debug, Default)]
-pub struct ConvPoolAct {
-    conv: ConvOp,
-    act: Option<Act>,
-    /// The convolution output, kept for the backward pass.
-    y: std::sync::Mutex<Option<Vec<f32>>>,
-}
-
-impl CustomOp3 for ConvPoolAct {
-    fn name(&self) -> &'static str {
-        "conv-maxpool2-act-nhwc"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let ([n, h, w, c], co, [oh, ow]) = conv_dims(self.conv.geom, l1, l2, l3)?;
-        let act = self
-            .act
-            .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
-        let y = self.conv.forward(
-            f32_slice(s1, l1)?,
-            [n, h, w, c],
-            f32_slice(s2, l2)?,
-            f32_slice(s3, l3)?,
-        )?;
-        let out = pool_fwd(&y, [n, oh, ow, co], act);
-        if let Ok(mut slot) = self.y.lock() {
-            *slot = Some(y);
-        }
-        Ok((CpuStorage::F32(out), Shape::from((n, oh / 2, ow / 2, co))))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (n, h, wd, _) = x.dims4()?;
-        let co = w.dim(1)?;
-        let act = self
-            .act
-            .ok_or_else(|| candle_core::Error::Msg("conv-pool: no activation".into()))?;
-        let (oh, ow) = self.conv.geom.out_or_err(h, wd)?;
-        let y = self
-            .y
-            .lock()
-            .ok()
-            .and_then(|mut y| y.take())
-            .ok_or_else(|| candle_core::Error::Msg("conv-pool backward before forward".into()))?;
-        let grad = grad.contiguous()?;
-        let (g_store, g_layout) = grad.storage_and_layout();
-        let g = cpu_f32(&g_store, g_layout)?;
-        if y.len() != n * oh * ow * co || g.len() != n * (oh / 2) * (ow / 2) * co {
-            return Err(candle_core::Error::Msg(
-                "conv-pool backward: bad shapes".into(),
-            ));
-        }
-        let gy = pool_bwd_act(&y, g, [n, oh, ow, co], act);
-        drop(y);
-        self.conv.backward(x, w, &gy)
-    }
-}
-
-/// [`ConvPoolAct`] as a tensor op: `act(maxpool2(conv(x)))`, NHWC, valid stride-1 `k` x `k`.
-pub fn conv_pool_act(
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    k: usize,
-    input_grad: bool,
-    act: Act,
-) -> Result<Tensor> {
-    conv_pool_act_with(x, w, b, ConvGeom::valid(k), input_grad, act)
-}
-
-/// [`ConvPoolAct`] as a tensor op for any geometry.
-pub fn conv_pool_act_with(
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
+/// The gradients of a convolution from the gradient `g` of its `[n·oh·ow, c_out]` output:
+/// `(dX if input_grad, dW, db)`, `dX` NHWC as the input.
+pub fn conv_bwd(
+    saved: ConvSaved,
+    w: &[f32],
+    g: &[f32],
     geom: ConvGeom,
     input_grad: bool,
-    act: Act,
-) -> Result<Tensor> {
-    let op = ConvPoolAct {
-        conv: ConvOp::with_geom(geom, input_grad),
-        act: Some(act),
-        y: std::sync::Mutex::new(None),
+) -> Result<LinearGrads> {
+    let ConvSaved { cols, dims } = saved;
+    let [n, h, wd, c] = dims;
+    let kkc = geom.k * geom.k * c;
+    let (oh, ow) = geom.out_or_err(h, wd)?;
+    let m = n * oh * ow;
+    let co = w.len() / kkc.max(1);
+    if g.len() != m * co || cols.len() != m * (kkc + 1) {
+        return Err(shape_err("conv backward: bad gradient shape"));
+    }
+    // [dW; db] = colsᵀ · dY.
+    let mut gw = matmul(Mat::rows(&cols, m, kkc + 1).t(), Mat::rows(g, m, co))?;
+    drop(cols);
+    let gb = gw.split_off(kkc * co);
+    let gx = if input_grad {
+        // dX = col2im(dY · Wᵀ).
+        let gc = matmul(Mat::rows(g, m, co), Mat::rows(w, kkc, co).t())?;
+        Some(col2im(&gc, kkc, geom, [h, wd, c]))
+    } else {
+        None
     };
-    x.contiguous()?.apply_op3(w, b, op)
+    Ok((gx, gw, gb))
 }
 
 /// Per-channel (mean, variance) of a batch norm.
 pub type MeanVar = (Vec<f32>, Vec<f32>);
 
-/// Batch statistics of a [`ConvBnAct`] in training mode, per channel: (mean, biased variance),
-/// filled by the forward pass.
-pub type BnBatchStats = std::sync::Arc<std::sync::Mutex<Option<MeanVar>>>;
-
-/// What [`ConvBnAct`]'s forward keeps for its backward.
+/// What [`bn_act_fwd`] keeps for its backward.
 #[derive(Debug)]
-struct BnSaved {
+pub struct BnSaved {
     /// The normalised convolution output `(y - mean)·inv`, `[m, c]`.
     xhat: Vec<f32>,
     /// The pre-activation `gamma·xhat + beta`, `[m, c]`.
     z: Vec<f32>,
     /// `1 / sqrt(var + eps)` per channel.
     inv: Vec<f32>,
+    /// Normalised with the batch's statistics (training) rather than given ones.
+    batch: bool,
 }
 
-/// Convolution, batch norm, activation and optionally a 2x2/2 max-pool as one op:
-/// `(x NHWC, w [k·k·c_in, c_out], p = [bias; gamma; beta] (3·c_out)) -> act(bn(conv(x)))`
-/// (then pooled), NHWC. Training mode normalises with the batch statistics (per channel over
-/// the `n·oh·ow` rows, biased variance, accumulated in f64), which it publishes through
-/// [`Self::batch_stats`]; inference mode with given running statistics. The backward is the
-/// standard batch-norm backward fused with the activation (and pool) derivative, then the
-/// convolution's. Neither the convolution output nor its gradient becomes a candle tensor.
-#[derive(Debug)]
-pub struct ConvBnAct {
-    conv: ConvOp,
+/// Batch norm, activation and optionally a 2x2/2 max-pool on a convolution's output `y`
+/// (`[n·oh·ow, c]`, `dims = [n, oh, ow, c]`): `act(gamma·(y - mean)·inv + beta)`, then pooled.
+/// `running: None` normalises with the batch's per-channel (mean, biased variance), which are
+/// returned; `Some` with the given (inference) statistics. Returns the NHWC output, what the
+/// backward needs, and the batch statistics.
+#[allow(clippy::too_many_arguments)]
+pub fn bn_act_fwd(
+    mut y: Vec<f32>,
+    dims: [usize; 4],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    running: Option<(&[f32], &[f32])>,
     act: Act,
     pool: bool,
-    eps: f32,
-    /// `Some((mean, var))`: normalise with these (inference); `None`: batch statistics.
-    running: Option<MeanVar>,
-    saved: std::sync::Mutex<Option<BnSaved>>,
-    stats: BnBatchStats,
-}
-
-impl ConvBnAct {
-    /// The op; `running` as in the struct (inference statistics, or `None` for training).
-    pub fn new(
-        geom: ConvGeom,
-        input_grad: bool,
-        act: Act,
-        pool: bool,
-        eps: f32,
-        running: Option<MeanVar>,
-    ) -> Self {
-        Self {
-            conv: ConvOp::with_geom(geom, input_grad),
-            act,
-            pool,
-            eps,
-            running,
-            saved: std::sync::Mutex::new(None),
-            stats: BnBatchStats::default(),
+) -> Result<(Vec<f32>, BnSaved, Option<MeanVar>)> {
+    let [n, oh, ow, co] = dims;
+    if y.len() != n * oh * ow * co || gamma.len() != co || beta.len() != co {
+        return Err(shape_err("batch norm: bad shapes"));
+    }
+    let (mean, var) = match running {
+        Some((m, v)) if m.len() == co && v.len() == co => (m.to_vec(), v.to_vec()),
+        Some(_) => {
+            return Err(shape_err(
+                "batch norm: running statistics of the wrong size",
+            ))
+        }
+        None => channel_stats(&y, co),
+    };
+    let inv: Vec<f32> = var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
+    let mut z = vec![0f32; y.len()];
+    for (row, zrow) in y.chunks_exact_mut(co).zip(z.chunks_exact_mut(co)) {
+        let per = mean.iter().zip(&inv).zip(gamma.iter().zip(beta));
+        for ((x, zv), ((mu, i), (g, b))) in row.iter_mut().zip(zrow.iter_mut()).zip(per) {
+            let v = (*x - mu) * i;
+            *x = v;
+            *zv = g * v + b;
         }
     }
+    let out = if pool {
+        pool_fwd(&z, dims, act)
+    } else {
+        act_fwd(&z, act)
+    };
+    let batch = running.is_none();
+    let saved = BnSaved {
+        xhat: y,
+        z,
+        inv,
+        batch,
+    };
+    Ok((out, saved, batch.then_some((mean, var))))
+}
 
-    /// Where the forward pass leaves its batch statistics (training mode).
-    pub fn batch_stats(&self) -> BnBatchStats {
-        self.stats.clone()
+/// The backward of [`bn_act_fwd`] from the output gradient `g`: `(dY, dgamma, dbeta)`, `dY`
+/// `[n·oh·ow, c]` as the convolution's output.
+pub fn bn_act_bwd(
+    saved: BnSaved,
+    g: &[f32],
+    dims: [usize; 4],
+    gamma: &[f32],
+    act: Act,
+    pool: bool,
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let [n, oh, ow, co] = dims;
+    let m = n * oh * ow;
+    let BnSaved {
+        xhat,
+        z,
+        inv,
+        batch,
+    } = saved;
+    let want = if pool {
+        n * (oh / 2) * (ow / 2) * co
+    } else {
+        m * co
+    };
+    if xhat.len() != m * co || g.len() != want || gamma.len() != co {
+        return Err(shape_err("batch norm backward: bad shapes"));
     }
+    let mut dz = if pool {
+        pool_bwd_act(&z, g, dims, act)
+    } else {
+        act_bwd(&z, g, act)
+    };
+    drop(z);
+    let dbeta = channel_sums(&dz, co, |v, _| v);
+    // Sum of dz·xhat: the pairs interleaved through one pass over both buffers.
+    let mut dgamma = vec![0f64; co];
+    let mut acc = vec![0f32; co];
+    for (db, xb) in dz.chunks(co * SUM_BLOCK).zip(xhat.chunks(co * SUM_BLOCK)) {
+        acc.iter_mut().for_each(|a| *a = 0.0);
+        for (drow, xrow) in db.chunks_exact(co).zip(xb.chunks_exact(co)) {
+            for ((a, d), x) in acc.iter_mut().zip(drow).zip(xrow) {
+                *a += d * x;
+            }
+        }
+        for (s, a) in dgamma.iter_mut().zip(&acc) {
+            *s += f64::from(*a);
+        }
+    }
+    let scale: Vec<f32> = gamma.iter().zip(&inv).map(|(g, i)| g * i).collect();
+    if batch {
+        // dy = gamma·inv·(dz - mean(dz) - xhat·mean(dz·xhat)).
+        let mb: Vec<f32> = dbeta.iter().map(|v| (v / m as f64) as f32).collect();
+        let mg: Vec<f32> = dgamma.iter().map(|v| (v / m as f64) as f32).collect();
+        for (drow, xrow) in dz.chunks_exact_mut(co).zip(xhat.chunks_exact(co)) {
+            let per = scale.iter().zip(mb.iter().zip(&mg));
+            for ((d, x), (sc, (b, g))) in drow.iter_mut().zip(xrow).zip(per) {
+                *d = sc * (*d - b - x * g);
+            }
+        }
+    } else {
+        for drow in dz.chunks_exact_mut(co) {
+            for (d, sc) in drow.iter_mut().zip(&scale) {
+                *d *= sc;
+            }
+        }
+    }
+    Ok((
+        dz,
+        dgamma.iter().map(|v| *v as f32).collect(),
+        dbeta.iter().map(|v| *v as f32).collect(),
+    ))
 }
 
 /// Rows per block of the per-channel sums: f32 within a block (vectorised), f64 across blocks.
@@ -813,183 +627,6 @@ fn act_fwd(z: &[f32], act: Act) -> Vec<f32> {
     }
 }
 
-impl CustomOp3 for ConvBnAct {
-    fn name(&self) -> &'static str {
-        "conv-bn-act-nhwc"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (n, h, wd, c) = l1.shape().dims4()?;
-        let (kkc, co) = l2.shape().dims2()?;
-        let g = self.conv.geom;
-        let (oh, ow) = g.out_or_err(h, wd)?;
-        let p = f32_slice(s3, l3)?;
-        if kkc != g.k * g.k * c || p.len() != 3 * co {
-            return Err(candle_core::Error::Msg("conv-bn: bad shapes".into()));
-        }
-        let (bias, rest) = p.split_at(co);
-        let (gamma, beta) = rest.split_at(co);
-        // The convolution output, normalised in place into xhat.
-        let mut xhat =
-            self.conv
-                .forward(f32_slice(s1, l1)?, [n, h, wd, c], f32_slice(s2, l2)?, bias)?;
-        let (mean, var) = match &self.running {
-            Some((m, v)) if m.len() == co && v.len() == co => (m.clone(), v.clone()),
-            Some(_) => {
-                return Err(candle_core::Error::Msg(
-                    "conv-bn: running statistics of the wrong size".into(),
-                ))
-            }
-            None => channel_stats(&xhat, co),
-        };
-        let inv: Vec<f32> = var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
-        let mut z = vec![0f32; xhat.len()];
-        for (row, zrow) in xhat.chunks_exact_mut(co).zip(z.chunks_exact_mut(co)) {
-            let per = mean.iter().zip(&inv).zip(gamma.iter().zip(beta));
-            for ((x, zv), ((mu, i), (g, b))) in row.iter_mut().zip(zrow.iter_mut()).zip(per) {
-                let v = (*x - mu) * i;
-                *x = v;
-                *zv = g * v + b;
-            }
-        }
-        let (out, shape) = if self.pool {
-            (
-                pool_fwd(&z, [n, oh, ow, co], self.act),
-                Shape::from((n, oh / 2, ow / 2, co)),
-            )
-        } else {
-            (act_fwd(&z, self.act), Shape::from((n, oh, ow, co)))
-        };
-        if self.running.is_none() {
-            if let Ok(mut s) = self.stats.lock() {
-                *s = Some((mean, var));
-            }
-        }
-        if let Ok(mut slot) = self.saved.lock() {
-            *slot = Some(BnSaved { xhat, z, inv });
-        }
-        Ok((CpuStorage::F32(out), shape))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        p: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (n, h, wd, _) = x.dims4()?;
-        let co = w.dim(1)?;
-        let (oh, ow) = self.conv.geom.out_or_err(h, wd)?;
-        let m = n * oh * ow;
-        let BnSaved { xhat, z, inv } = self
-            .saved
-            .lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .ok_or_else(|| candle_core::Error::Msg("conv-bn backward before forward".into()))?;
-        let grad = grad.contiguous()?;
-        let (g_store, g_layout) = grad.storage_and_layout();
-        let g = cpu_f32(&g_store, g_layout)?;
-        let want = if self.pool {
-            n * (oh / 2) * (ow / 2) * co
-        } else {
-            m * co
-        };
-        if xhat.len() != m * co || g.len() != want {
-            return Err(candle_core::Error::Msg(
-                "conv-bn backward: bad shapes".into(),
-            ));
-        }
-        let mut dz = if self.pool {
-            pool_bwd_act(&z, g, [n, oh, ow, co], self.act)
-        } else {
-            act_bwd(&z, g, self.act)
-        };
-        drop(z);
-        let pv = p.contiguous()?.to_vec1::<f32>()?;
-        let gamma = &pv[co..2 * co];
-        let dbeta = channel_sums(&dz, co, |v, _| v);
-        // Sum of dz·xhat: the pairs interleaved through one pass over both buffers.
-        let mut dgamma = vec![0f64; co];
-        let mut acc = vec![0f32; co];
-        for (db, xb) in dz.chunks(co * SUM_BLOCK).zip(xhat.chunks(co * SUM_BLOCK)) {
-            acc.iter_mut().for_each(|a| *a = 0.0);
-            for (drow, xrow) in db.chunks_exact(co).zip(xb.chunks_exact(co)) {
-                for ((a, d), x) in acc.iter_mut().zip(drow).zip(xrow) {
-                    *a += d * x;
-                }
-            }
-            for (s, a) in dgamma.iter_mut().zip(&acc) {
-                *s += f64::from(*a);
-            }
-        }
-        let scale: Vec<f32> = gamma.iter().zip(&inv).map(|(g, i)| g * i).collect();
-        if self.running.is_none() {
-            // dy = gamma·inv·(dz - mean(dz) - xhat·mean(dz·xhat)).
-            let mb: Vec<f32> = dbeta.iter().map(|v| (v / m as f64) as f32).collect();
-            let mg: Vec<f32> = dgamma.iter().map(|v| (v / m as f64) as f32).collect();
-            for (drow, xrow) in dz.chunks_exact_mut(co).zip(xhat.chunks_exact(co)) {
-                let per = scale.iter().zip(mb.iter().zip(&mg));
-                for ((d, x), (sc, (b, g))) in drow.iter_mut().zip(xrow).zip(per) {
-                    *d = sc * (*d - b - x * g);
-                }
-            }
-        } else {
-            for drow in dz.chunks_exact_mut(co) {
-                for (d, sc) in drow.iter_mut().zip(&scale) {
-                    *d *= sc;
-                }
-            }
-        }
-        drop(xhat);
-        let (gx, gw, gb) = self.conv.backward(x, w, &dz)?;
-        let gb = gb
-            .ok_or_else(|| candle_core::Error::Msg("conv-bn: no bias gradient".into()))?
-            .to_vec1::<f32>()?;
-        let mut gp = gb;
-        gp.extend(dgamma.iter().map(|v| *v as f32));
-        gp.extend(dbeta.iter().map(|v| *v as f32));
-        let gp = Tensor::from_vec(gp, 3 * co, &Device::Cpu)?;
-        Ok((gx, gw, Some(gp)))
-    }
-}
-
-/// Convolution + batch norm + activation (+ 2x2/2 max-pool when `pool`) on NHWC `x` as one
-/// [`ConvBnAct`] op. `running: None` is training mode: the batch's per-channel (mean, biased
-/// variance) are returned too. Gradients flow to `w`, `b`, `gamma`, `beta` (and to `x` when
-/// `input_grad`).
-#[allow(clippy::too_many_arguments)]
-pub fn conv_bn_act(
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    geom: ConvGeom,
-    input_grad: bool,
-    act: Act,
-    pool: bool,
-    eps: f32,
-    running: Option<MeanVar>,
-) -> Result<(Tensor, Option<MeanVar>)> {
-    let p = Tensor::cat(&[b, gamma, beta], 0)?;
-    let op = ConvBnAct::new(geom, input_grad, act, pool, eps, running);
-    let stats = op.batch_stats();
-    let y = x.contiguous()?.apply_op3(w, &p, op)?;
-    let s = stats.lock().ok().and_then(|mut s| s.take());
-    Ok((y, s))
-}
-
 /// 2x2/2 max-pool (floor) then `act` on NHWC data.
 fn pool_fwd(x: &[f32], [n, h, w, c]: [usize; 4], act: Act) -> Vec<f32> {
     let (ph, pw) = (h / 2, w / 2);
@@ -1023,66 +660,6 @@ fn pool_bwd_act(x: &[f32], g: &[f32], dims: [usize; 4], act: Act) -> Vec<f32> {
         Act::Tanh => pool_bwd(x, g, &mut out, dims, |m| Act::Tanh.df(m)),
     }
     out
-}
-
-/// Fused 2x2/2 max-pool (floor: an odd last row/column is dropped) + activation on NHWC.
-#[derive(Debug, Clone, Copy)]
-pub struct PoolAct {
-    /// The activation applied after the max.
-    pub act: Act,
-}
-
-impl CustomOp1 for PoolAct {
-    fn name(&self) -> &'static str {
-        "maxpool2-act-nhwc"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (n, h, w, c) = l.shape().dims4()?;
-        let x = f32_slice(s, l)?;
-        let (ph, pw) = (h / 2, w / 2);
-        let out = pool_fwd(x, [n, h, w, c], self.act);
-        Ok((CpuStorage::F32(out), Shape::from((n, ph, pw, c))))
-    }
-
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let g = arg.apply_op2_no_bwd(&grad.contiguous()?, &PoolActBwd { act: self.act })?;
-        Ok(Some(g))
-    }
-}
-
-/// Backward of [`PoolAct`]: `(x, grad_out) -> grad_x` (the gradient goes to the first max of each
-/// window, times the activation's derivative there).
-#[derive(Debug, Clone, Copy)]
-pub struct PoolActBwd {
-    /// The fused activation.
-    pub act: Act,
-}
-
-impl CustomOp2 for PoolActBwd {
-    fn name(&self) -> &'static str {
-        "maxpool2-act-nhwc-bwd"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (n, h, w, c) = l1.shape().dims4()?;
-        let x = f32_slice(s1, l1)?;
-        let g = f32_slice(s2, l2)?;
-        let (ph, pw) = (h / 2, w / 2);
-        if g.len() != n * ph * pw * c {
-            return Err(candle_core::Error::Msg(
-                "pool backward: bad grad shape".into(),
-            ));
-        }
-        let out = pool_bwd_act(x, g, [n, h, w, c], self.act);
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
-    }
 }
 
 /// The backward of a 2x2/2 max-pool + activation with derivative `df` (at the pre-activation
@@ -1133,391 +710,366 @@ fn pool_bwd(
     }
 }
 
-/// A valid stride-1 `k` x `k` convolution on NHWC `x` with a `[k·k·c_in, c_out]` weight and
-/// `[c_out]` bias, returned as the `[n·oh·ow, c_out]` matrix (rows in NHW order) plus
-/// `(n, oh, ow)`. `input_grad: false` skips the input gradient (conv1 on the image).
-pub fn conv_rows(
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    k: usize,
+/// The gradient w.r.t. the input of a 2x2/2 max-pool + `act` (`x` NHWC with `dims`, `g` the
+/// pooled output's gradient): the gradient goes to the first maximum of each window.
+pub fn pool_act_bwd(x: &[f32], g: &[f32], dims: [usize; 4], act: Act) -> Result<Vec<f32>> {
+    let [n, h, w, c] = dims;
+    if x.len() != n * h * w * c || g.len() != n * (h / 2) * (w / 2) * c {
+        return Err(shape_err("pool backward: bad shapes"));
+    }
+    Ok(pool_bwd_act(x, g, dims, act))
+}
+
+/// 2x2/2 max-pool (floor) then `act` of the NHWC `x` (`dims`).
+pub fn pool_act_fwd(x: &[f32], dims: [usize; 4], act: Act) -> Result<Vec<f32>> {
+    let [n, h, w, c] = dims;
+    if x.len() != n * h * w * c {
+        return Err(shape_err("pool: bad shape"));
+    }
+    Ok(pool_fwd(x, dims, act))
+}
+
+/// `act'(z)·g` for the pre-activation `z`.
+pub fn act_grad(z: &[f32], g: &[f32], act: Act) -> Result<Vec<f32>> {
+    if z.len() != g.len() {
+        return Err(shape_err("activation backward: bad shapes"));
+    }
+    Ok(act_bwd(z, g, act))
+}
+
+/// A dense layer `x·W + b` on `n` rows of `x` (`[n, inputs]`), `W` `[inputs, units]`.
+pub fn dense_fwd(x: &[f32], n: usize, w: &[f32], b: &[f32]) -> Result<Vec<f32>> {
+    let units = b.len();
+    let inputs = x.len() / n.max(1);
+    if x.len() != n * inputs || w.len() != inputs * units {
+        return Err(shape_err(format!(
+            "dense: {} inputs per row, {} weights for {units} units",
+            inputs,
+            w.len()
+        )));
+    }
+    let mut z = matmul(Mat::rows(x, n, inputs), Mat::rows(w, inputs, units))?;
+    for row in z.chunks_exact_mut(units.max(1)) {
+        for (v, bb) in row.iter_mut().zip(b) {
+            *v += bb;
+        }
+    }
+    Ok(z)
+}
+
+/// The gradients of [`dense_fwd`] from the output gradient `dz` (`[n, units]`): `(dX if
+/// input_grad, dW, db)`.
+pub fn dense_bwd(
+    x: &[f32],
+    n: usize,
+    w: &[f32],
+    dz: &[f32],
     input_grad: bool,
-) -> Result<(Tensor, [usize; 3])> {
-    conv_rows_with(x, w, b, ConvGeom::valid(k), input_grad)
+) -> Result<LinearGrads> {
+    let units = dz.len() / n.max(1);
+    let inputs = x.len() / n.max(1);
+    if dz.len() != n * units || w.len() != inputs * units {
+        return Err(shape_err("dense backward: bad shapes"));
+    }
+    let gw = matmul(Mat::rows(x, n, inputs).t(), Mat::rows(dz, n, units))?;
+    let mut gb = vec![0f32; units];
+    for row in dz.chunks_exact(units.max(1)) {
+        for (s, v) in gb.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+    let gx = if input_grad {
+        Some(matmul(
+            Mat::rows(dz, n, units),
+            Mat::rows(w, inputs, units).t(),
+        )?)
+    } else {
+        None
+    };
+    Ok((gx, gw, gb))
 }
 
-/// [`conv_rows`] for any geometry (kernel, stride, zero padding).
-pub fn conv_rows_with(
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    geom: ConvGeom,
-    input_grad: bool,
-) -> Result<(Tensor, [usize; 3])> {
-    let (n, h, wd, _) = x.dims4()?;
-    let co = w.dim(1)?;
-    let (oh, ow) = geom.out_or_err(h, wd)?;
-    let y = x
-        .contiguous()?
-        .apply_op3(w, b, ConvOp::with_geom(geom, input_grad))?;
-    Ok((y.reshape((n * oh * ow, co))?, [n, oh, ow]))
+/// The mean over height and width of the NHWC `x` (`dims`): `[n, c]`.
+pub fn global_avg_pool(x: &[f32], dims: [usize; 4]) -> Result<Vec<f32>> {
+    let [n, h, w, c] = dims;
+    if x.len() != n * h * w * c || h * w == 0 {
+        return Err(shape_err("global average pool: bad shape"));
+    }
+    let mut out = vec![0f32; n * c];
+    for (b, o) in out.chunks_exact_mut(c.max(1)).enumerate() {
+        for px in x[b * h * w * c..(b + 1) * h * w * c].chunks_exact(c) {
+            for (s, v) in o.iter_mut().zip(px) {
+                *s += v;
+            }
+        }
+        let k = 1.0 / (h * w) as f32;
+        o.iter_mut().for_each(|v| *v *= k);
+    }
+    Ok(out)
 }
 
-/// [`PoolAct`] as a tensor op.
-pub fn pool_act(x: &Tensor, act: Act) -> Result<Tensor> {
-    x.contiguous()?.apply_op1(PoolAct { act })
+/// The backward of [`global_avg_pool`]: every pixel gets its channel's `g / (h·w)`.
+pub fn global_avg_pool_bwd(g: &[f32], dims: [usize; 4]) -> Result<Vec<f32>> {
+    let [n, h, w, c] = dims;
+    if g.len() != n * c {
+        return Err(shape_err("global average pool backward: bad shape"));
+    }
+    let k = 1.0 / (h * w).max(1) as f32;
+    let mut out = Vec::with_capacity(n * h * w * c);
+    for gb in g.chunks_exact(c.max(1)) {
+        for _ in 0..h * w {
+            out.extend(gb.iter().map(|v| v * k));
+        }
+    }
+    Ok(out)
 }
 
-/// Softmax over dimension `dim`, from candle's differentiable ops: `exp(x - max)` over its sum
-/// (the maximum taken out first, so no exponent overflows).
-pub fn softmax(x: &Tensor, dim: usize) -> Result<Tensor> {
-    let e = x.broadcast_sub(&x.max_keepdim(dim)?)?.exp()?;
-    e.broadcast_div(&e.sum_keepdim(dim)?)
+/// Softmax of each row of `cols` values: `exp(x - max)` over its sum (the maximum taken out
+/// first, so no exponent overflows).
+pub fn softmax_rows(x: &[f32], cols: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(x.len());
+    for row in x.chunks(cols.max(1)) {
+        let m = row.iter().fold(f32::NEG_INFINITY, |a, b| a.max(*b));
+        let start = out.len();
+        out.extend(row.iter().map(|v| (v - m).exp()));
+        let s: f32 = out[start..].iter().sum();
+        out[start..].iter_mut().for_each(|v| *v /= s);
+    }
+    out
 }
 
-/// Log-softmax over dimension `dim`: `(x - max) - ln(sum(exp(x - max)))`, differentiable.
-pub fn log_softmax(x: &Tensor, dim: usize) -> Result<Tensor> {
-    let shifted = x.broadcast_sub(&x.max_keepdim(dim)?)?;
-    let log_sum = shifted.exp()?.sum_keepdim(dim)?.log()?;
-    shifted.broadcast_sub(&log_sum)
+/// Log-softmax of each row: `(x - max) - ln(sum(exp(x - max)))`.
+pub fn log_softmax_rows(x: &[f32], cols: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(x.len());
+    for row in x.chunks(cols.max(1)) {
+        let m = row.iter().fold(f32::NEG_INFINITY, |a, b| a.max(*b));
+        let s: f32 = row.iter().map(|v| (v - m).exp()).sum();
+        let ls = s.ln();
+        out.extend(row.iter().map(|v| (v - m) - ls));
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
 
-    fn rnd(shape: &[usize], seed: u64) -> Vec<f32> {
+    fn rnd(n: usize, seed: u64) -> Vec<f32> {
         use rand::{Rng, SeedableRng};
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        (0..shape.iter().product::<usize>())
-            .map(|_| r.gen_range(-1.0f32..1.0))
-            .collect()
+        (0..n).map(|_| r.gen_range(-1.0f32..1.0)).collect()
     }
 
-    fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
-        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    fn dot(a: &[f32], b: &[f32]) -> f64 {
         assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
         a.iter()
-            .zip(&b)
-            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
-            / scale
+            .zip(b)
+            .map(|(x, y)| f64::from(*x) * f64::from(*y))
+            .sum()
     }
 
-    /// `[k·k·c_in, c_out]` (rows `(ky, kx, c)`) from an OIHW weight tensor.
-    fn oihw_to_rows(w: &Tensor) -> Tensor {
-        let (co, c, k, _) = w.dims4().unwrap();
-        w.permute((2, 3, 1, 0))
-            .unwrap()
-            .reshape((k * k * c, co))
-            .unwrap()
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol * a.abs().max(b.abs()).max(1.0)
     }
 
-    fn grads3(loss: &Tensor, vars: [&Var; 3]) -> [Tensor; 3] {
-        let g = loss.backward().unwrap();
-        vars.map(|v| g.get(v.as_tensor()).unwrap().clone())
-    }
-
-    fn assert_grads_close(a: &[Tensor; 3], b: &[Tensor; 3], what: &str) {
-        let e: Vec<f32> = a.iter().zip(b).map(|(x, y)| max_rel(x, y)).collect();
-        assert!(e.iter().all(|v| *v < 1e-5), "{what}: dx dw db {e:?}");
-    }
-
-    /// Custom conv (alone, with the pool/act op after it, and fused with it) against stock
-    /// candle (NCHW conv2d with stride and padding, max as reshape + max, activation): forward
-    /// values and the gradients w.r.t. input, weight and bias, for TrailNet's valid 4x4 and
-    /// strided / padded / odd-sized geometries (an odd conv output drops its last row/column
-    /// in the pool).
-    #[test]
-    fn custom_ops_match_stock_candle_with_gradients() {
-        let dev = Device::Cpu;
-        // (h, w, c_in, c_out, geometry). Candle 0.11's conv2d backward takes the output
-        // padding of its transposed convolution from the height alone, so the strided cases
-        // leave the same remainder `(size + 2·pad - k) % stride` in both directions (the
-        // adjoint test below covers unequal remainders).
-        let cases = [
-            (13, 13, 3, 5, ConvGeom::valid(4)),
-            (12, 10, 3, 4, ConvGeom::new(3, 2, 1)),
-            (9, 10, 4, 3, ConvGeom::new(5, 1, 2)),
-            (11, 9, 2, 6, ConvGeom::new(3, 1, 1)),
-            (14, 18, 3, 4, ConvGeom::new(7, 4, 3)),
-            (8, 10, 5, 3, ConvGeom::new(1, 2, 0)),
-            (10, 13, 3, 2, ConvGeom::new(5, 3, 1)),
-            (9, 8, 2, 3, ConvGeom::new(2, 1, 1)),
-        ];
-        let acts = [Act::Tanh, Act::Relu, Act::Leaky(0.05)];
-        for (i, &(h, w, c, co, g)) in cases.iter().enumerate() {
-            let act = acts[i % 3];
-            let n = 2;
-            let what = format!("{g:?} {h}x{w}x{c}->{co} {act:?}");
-            let (oh, ow) = g.out(h, w).unwrap();
-            let (ph, pw) = (oh / 2, ow / 2);
-            let x = Var::from_vec(rnd(&[n, c, h, w], 1), (n, c, h, w), &dev).unwrap();
-            let wt = Var::from_vec(rnd(&[co, c, g.k, g.k], 2), (co, c, g.k, g.k), &dev).unwrap();
-            let bias = Var::from_vec(rnd(&[co], 3), co, &dev).unwrap();
-            let proj_conv =
-                Tensor::from_vec(rnd(&[n, co, oh, ow], 4), (n, co, oh, ow), &dev).unwrap();
-            let proj = Tensor::from_vec(rnd(&[n, co, ph, pw], 5), (n, co, ph, pw), &dev).unwrap();
-            let vars = [&x, &wt, &bias];
-
-            // Stock.
-            let y = x
-                .as_tensor()
-                .conv2d(wt.as_tensor(), g.pad, g.stride, 1, 1)
-                .unwrap()
-                .broadcast_add(&bias.as_tensor().reshape((1, co, 1, 1)).unwrap())
-                .unwrap();
-            assert_eq!(y.dims4().unwrap(), (n, co, oh, ow), "{what}");
-            let g_conv = grads3(&(&y * &proj_conv).unwrap().sum_all().unwrap(), vars);
-            // Max-pool as reshape + max: candle 0.11's `max_pool2d` backward multiplies the
-            // gradient by the window's share of maxima (1/4 for a unique max) instead of routing
-            // it to the max, so it is 4x too small; the reduction's backward is correct.
-            let yp = act
-                .apply(&y)
-                .unwrap()
-                .narrow(2, 0, 2 * ph)
-                .unwrap()
-                .narrow(3, 0, 2 * pw)
-                .unwrap()
-                .reshape((n, co, ph, 2, pw, 2))
-                .unwrap()
-                .max(5)
-                .unwrap()
-                .max(3)
-                .unwrap();
-            let g_pool = grads3(&(&yp * &proj).unwrap().sum_all().unwrap(), vars);
-
-            // Custom: weight as [(ky, kx, ci), co], input NHWC.
-            let wmat = oihw_to_rows(wt.as_tensor());
-            let xn = x
-                .as_tensor()
-                .permute((0, 2, 3, 1))
-                .unwrap()
-                .contiguous()
-                .unwrap();
-            let (rows, [_, oh2, ow2]) =
-                conv_rows_with(&xn, &wmat, bias.as_tensor(), g, true).unwrap();
-            assert_eq!((oh2, ow2), (oh, ow), "{what}");
-            let z = rows
-                .reshape((n, oh, ow, co))
-                .unwrap()
-                .permute((0, 3, 1, 2))
-                .unwrap();
-            assert!(max_rel(&z, &y) < 1e-5, "{what}: conv forward");
-            let g2 = grads3(&(&z * &proj_conv).unwrap().sum_all().unwrap(), vars);
-            assert_grads_close(&g2, &g_conv, &format!("{what}: conv"));
-
-            // Then the pool/act op.
-            let zp = pool_act(&rows.reshape((n, oh, ow, co)).unwrap(), act)
-                .unwrap()
-                .permute((0, 3, 1, 2))
-                .unwrap();
-            assert!(max_rel(&zp, &yp) < 1e-5, "{what}: pool forward");
-            let g3 = grads3(&(&zp * &proj).unwrap().sum_all().unwrap(), vars);
-            assert_grads_close(&g3, &g_pool, &format!("{what}: conv + pool"));
-
-            // The fused op (convolution + pool + activation in one).
-            let z4 = conv_pool_act_with(&xn, &wmat, bias.as_tensor(), g, true, act)
-                .unwrap()
-                .permute((0, 3, 1, 2))
-                .unwrap();
-            assert!(max_rel(&z4, &yp) < 1e-5, "{what}: fused forward");
-            let g4 = grads3(&(&z4 * &proj).unwrap().sum_all().unwrap(), vars);
-            assert_grads_close(&g4, &g_pool, &format!("{what}: fused"));
-
-            // Without the input gradient (conv1 on the image, not a variable): the same weight
-            // gradients.
-            let g5 = (&conv_pool_act_with(&xn.detach(), &wmat, bias.as_tensor(), g, false, act)
-                .unwrap()
-                .permute((0, 3, 1, 2))
-                .unwrap()
-                * &proj)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            assert!(max_rel(g5.get(wt.as_tensor()).unwrap(), &g_pool[1]) < 1e-5);
-        }
-        // TrailNet's entry points are the valid stride-1 geometry.
-        assert_eq!(ConvGeom::valid(4), ConvGeom::new(4, 1, 0));
-        assert_eq!(ConvGeom::new(3, 2, 1).out(101, 101), Some((51, 51)));
-        assert_eq!(ConvGeom::new(5, 1, 0).out(4, 9), None);
-    }
-
-    /// The fused convolution + batch norm + activation (+ pool) against stock candle (NCHW
-    /// conv2d, batch norm from tensor ops, activation, max as reshape + max): forward values,
-    /// the batch statistics and the gradients w.r.t. input, weight, bias, gamma and beta, in
-    /// training mode (batch statistics) and inference mode (given running statistics).
-    #[test]
-    fn conv_bn_act_matches_stock_candle_with_gradients() {
-        let dev = Device::Cpu;
-        let eps = 1e-5f32;
-        let cases = [
-            (13, 13, 3, 5, ConvGeom::valid(4), true),
-            (12, 10, 3, 4, ConvGeom::new(3, 2, 1), false),
-            (9, 10, 4, 3, ConvGeom::new(5, 1, 2), true),
-            (11, 9, 2, 6, ConvGeom::new(3, 1, 1), false),
-            (10, 12, 3, 4, ConvGeom::new(3, 2, 1), true),
-            (8, 10, 5, 3, ConvGeom::new(1, 2, 0), false),
-        ];
-        let acts = [Act::Relu, Act::Tanh, Act::Leaky(0.05)];
-        for (i, &(h, w, c, co, g, pool)) in cases.iter().enumerate() {
-            for train in [true, false] {
-                let act = acts[i % 3];
-                let n = 3;
-                let what = format!("{g:?} {h}x{w}x{c}->{co} {act:?} pool {pool} train {train}");
-                let (oh, ow) = g.out(h, w).unwrap();
-                let (ph, pw) = if pool { (oh / 2, ow / 2) } else { (oh, ow) };
-                let x = Var::from_vec(rnd(&[n, c, h, w], 11), (n, c, h, w), &dev).unwrap();
-                let wt =
-                    Var::from_vec(rnd(&[co, c, g.k, g.k], 12), (co, c, g.k, g.k), &dev).unwrap();
-                let bias = Var::from_vec(rnd(&[co], 13), co, &dev).unwrap();
-                let gam: Vec<f32> = rnd(&[co], 14).iter().map(|v| 1.0 + 0.5 * v).collect();
-                let gamma = Var::from_vec(gam, co, &dev).unwrap();
-                let beta = Var::from_vec(rnd(&[co], 15), co, &dev).unwrap();
-                let rm: Vec<f32> = rnd(&[co], 16).iter().map(|v| 0.3 * v).collect();
-                let rv: Vec<f32> = rnd(&[co], 17).iter().map(|v| 1.0 + 0.5 * v).collect();
-                let proj =
-                    Tensor::from_vec(rnd(&[n, co, ph, pw], 18), (n, co, ph, pw), &dev).unwrap();
-                let vars = [&x, &wt, &bias, &gamma, &beta];
-                let grads = |loss: &Tensor| -> Vec<Tensor> {
-                    let gs = loss.backward().unwrap();
-                    vars.iter()
-                        .map(|v| gs.get(v.as_tensor()).unwrap().clone())
-                        .collect()
-                };
-                let per_ch = |v: &Tensor| v.reshape((1, co, 1, 1)).unwrap();
-
-                // Stock.
-                let y = x
-                    .as_tensor()
-                    .conv2d(wt.as_tensor(), g.pad, g.stride, 1, 1)
-                    .unwrap()
-                    .broadcast_add(&per_ch(bias.as_tensor()))
-                    .unwrap();
-                let (mean, var) = if train {
-                    let mean = y.mean_keepdim(3).unwrap().mean_keepdim(2).unwrap();
-                    let mean = mean.mean_keepdim(0).unwrap();
-                    let d = y.broadcast_sub(&mean).unwrap();
-                    let var = d.sqr().unwrap().mean_keepdim(3).unwrap();
-                    let var = var.mean_keepdim(2).unwrap().mean_keepdim(0).unwrap();
-                    (mean, var)
-                } else {
-                    (
-                        Tensor::from_slice(&rm, (1, co, 1, 1), &dev).unwrap(),
-                        Tensor::from_slice(&rv, (1, co, 1, 1), &dev).unwrap(),
-                    )
-                };
-                let zs = y
-                    .broadcast_sub(&mean)
-                    .unwrap()
-                    .broadcast_div(&(var.clone() + f64::from(eps)).unwrap().sqrt().unwrap())
-                    .unwrap()
-                    .broadcast_mul(&per_ch(gamma.as_tensor()))
-                    .unwrap()
-                    .broadcast_add(&per_ch(beta.as_tensor()))
-                    .unwrap();
-                let mut ys = act.apply(&zs).unwrap();
-                if pool {
-                    ys = ys
-                        .narrow(2, 0, 2 * ph)
-                        .unwrap()
-                        .narrow(3, 0, 2 * pw)
-                        .unwrap()
-                        .reshape((n, co, ph, 2, pw, 2))
-                        .unwrap()
-                        .max(5)
-                        .unwrap()
-                        .max(3)
-                        .unwrap();
-                }
-                let g_stock = grads(&(&ys * &proj).unwrap().sum_all().unwrap());
-
-                // Fused.
-                let xn = x
-                    .as_tensor()
-                    .permute((0, 2, 3, 1))
-                    .unwrap()
-                    .contiguous()
-                    .unwrap();
-                let running = (!train).then(|| (rm.clone(), rv.clone()));
-                let (yf, stats) = conv_bn_act(
-                    &xn,
-                    &oihw_to_rows(wt.as_tensor()),
-                    bias.as_tensor(),
-                    gamma.as_tensor(),
-                    beta.as_tensor(),
-                    g,
-                    true,
-                    act,
-                    pool,
-                    eps,
-                    running,
-                )
-                .unwrap();
-                let yf = yf.permute((0, 3, 1, 2)).unwrap();
-                assert!(max_rel(&yf, &ys) < 1e-5, "{what}: forward");
-                assert_eq!(stats.is_some(), train, "{what}");
-                if let Some((m, v)) = stats {
-                    let m = Tensor::from_vec(m, co, &dev).unwrap();
-                    let v = Tensor::from_vec(v, co, &dev).unwrap();
-                    assert!(max_rel(&m, &mean) < 1e-5, "{what}: mean");
-                    assert!(max_rel(&v, &var) < 1e-5, "{what}: var");
-                }
-                let g_fused = grads(&(&yf * &proj).unwrap().sum_all().unwrap());
-                for (j, (a, b)) in g_fused.iter().zip(&g_stock).enumerate() {
-                    if train && j == 2 {
-                        // The bias gradient is zero through batch statistics: rounding only.
-                        let m = a
-                            .abs()
-                            .unwrap()
-                            .max_all()
-                            .unwrap()
-                            .to_scalar::<f32>()
-                            .unwrap();
-                        assert!(m < 1e-4, "{what}: bias grad {m}");
-                    } else {
-                        let e = max_rel(a, b);
-                        assert!(e < 1e-4, "{what}: grad {j}: {e}");
+    /// The definition: a zero-padded, strided convolution of NHWC `x` with `[k·k·c, co]` rows
+    /// `(ky, kx, c)`, in f64.
+    fn direct_conv(
+        x: &[f32],
+        [n, h, w, c]: [usize; 4],
+        wt: &[f32],
+        b: &[f32],
+        g: ConvGeom,
+    ) -> Vec<f32> {
+        let co = b.len();
+        let (oh, ow) = g.out(h, w).unwrap();
+        let mut y = vec![0f32; n * oh * ow * co];
+        for bi in 0..n {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for o in 0..co {
+                        let mut s = f64::from(b[o]);
+                        for ky in 0..g.k {
+                            for kx in 0..g.k {
+                                let iy = (oy * g.stride + ky) as isize - g.pad as isize;
+                                let ix = (ox * g.stride + kx) as isize - g.pad as isize;
+                                if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
+                                    continue;
+                                }
+                                for ci in 0..c {
+                                    let xv = x[((bi * h + iy as usize) * w + ix as usize) * c + ci];
+                                    let wv = wt[((ky * g.k + kx) * c + ci) * co + o];
+                                    s += f64::from(xv) * f64::from(wv);
+                                }
+                            }
+                        }
+                        y[((bi * oh + oy) * ow + ox) * co + o] = s as f32;
                     }
                 }
             }
         }
+        y
     }
 
-    /// Timing of the weight-gradient product in both orientations for TrailNet's and the
-    /// small net's first layers: `colsᵀ·dY` against `(dYᵀ·cols)ᵀ`.
+    const CASES: [(usize, usize, usize, usize, ConvGeom); 8] = [
+        (
+            13,
+            13,
+            3,
+            5,
+            ConvGeom {
+                k: 4,
+                stride: 1,
+                pad: 0,
+            },
+        ),
+        (
+            12,
+            10,
+            3,
+            4,
+            ConvGeom {
+                k: 3,
+                stride: 2,
+                pad: 1,
+            },
+        ),
+        (
+            9,
+            10,
+            4,
+            3,
+            ConvGeom {
+                k: 5,
+                stride: 1,
+                pad: 2,
+            },
+        ),
+        (
+            11,
+            9,
+            2,
+            6,
+            ConvGeom {
+                k: 3,
+                stride: 1,
+                pad: 1,
+            },
+        ),
+        (
+            14,
+            18,
+            3,
+            4,
+            ConvGeom {
+                k: 7,
+                stride: 4,
+                pad: 3,
+            },
+        ),
+        (
+            8,
+            10,
+            5,
+            3,
+            ConvGeom {
+                k: 1,
+                stride: 2,
+                pad: 0,
+            },
+        ),
+        (
+            10,
+            13,
+            3,
+            2,
+            ConvGeom {
+                k: 5,
+                stride: 3,
+                pad: 1,
+            },
+        ),
+        (
+            9,
+            8,
+            2,
+            3,
+            ConvGeom {
+                k: 2,
+                stride: 1,
+                pad: 1,
+            },
+        ),
+    ];
+
+    /// The convolution against its definition, and its backward as the adjoint of the
+    /// forward in the weight, the bias and the input (the convolution is linear in each):
+    /// `<r, conv(x, d, 0)> = <dW(r), d>`, `<r, conv(dx, w, 0)> = <dX(r), dx>`, `db` = the
+    /// column sums of `r`.
     #[test]
-    #[ignore = "benchmark"]
-    fn weight_grad_orientation_bench() {
-        for (m, k, n) in [
-            (153664, 49, 32),
-            (33856, 513, 32),
-            (41616, 28, 32),
-            (10816, 289, 64),
-        ] {
-            let cols = rnd(&[m, k], 1);
-            let g = rnd(&[m, n], 2);
-            let time = |f: &dyn Fn() -> Vec<f32>| {
-                let t = std::time::Instant::now();
-                for _ in 0..5 {
-                    std::hint::black_box(f());
-                }
-                t.elapsed().as_secs_f64() / 5.0 * 1e3
-            };
-            let a = time(&|| matmul(Mat::rows(&cols, m, k).t(), Mat::rows(&g, m, n)).unwrap());
-            let b = time(&|| matmul(Mat::rows(&g, m, n).t(), Mat::rows(&cols, m, k)).unwrap());
-            println!("{m}x{k}x{n}: colsT.dY {a:.2} ms, dYT.cols {b:.2} ms");
+    fn the_convolution_matches_its_definition_and_its_backward_is_the_adjoint() {
+        for (i, &(h, w, c, co, g)) in CASES.iter().enumerate() {
+            let n = 2;
+            let dims = [n, h, w, c];
+            let (oh, ow) = g.out(h, w).unwrap();
+            let s = 10 * i as u64;
+            let x = rnd(n * h * w * c, s);
+            let wt = rnd(g.k * g.k * c * co, s + 1);
+            let b = rnd(co, s + 2);
+            let (y, saved) = conv_fwd(&x, dims, &wt, &b, g).unwrap();
+            let want = direct_conv(&x, dims, &wt, &b, g);
+            let err = y
+                .iter()
+                .zip(&want)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err < 1e-4, "{g:?}: forward off by {err}");
+            let r = rnd(n * oh * ow * co, s + 3);
+            let (gx, gw, gb) = conv_bwd(saved, &wt, &r, g, true).unwrap();
+            let (gx, zero) = (gx.unwrap(), vec![0f32; co]);
+            let d = rnd(wt.len(), s + 4);
+            let lhs = dot(&r, &direct_conv(&x, dims, &d, &zero, g));
+            assert!(
+                close(lhs, dot(&gw, &d), 1e-4),
+                "{g:?}: dW {lhs} {}",
+                dot(&gw, &d)
+            );
+            let dx = rnd(x.len(), s + 5);
+            let lhs = dot(&r, &direct_conv(&dx, dims, &wt, &zero, g));
+            assert!(
+                close(lhs, dot(&gx, &dx), 1e-4),
+                "{g:?}: dX {lhs} {}",
+                dot(&gx, &dx)
+            );
+            for o in 0..co {
+                let sum: f64 = r.chunks_exact(co).map(|row| f64::from(row[o])).sum();
+                assert!(close(sum, f64::from(gb[o]), 1e-4), "{g:?}: db");
+            }
+            // Without the input gradient (the first layer) the rest is the same.
+            let (_, saved) = conv_fwd(&x, dims, &wt, &b, g).unwrap();
+            let (none, gw2, gb2) = conv_bwd(saved, &wt, &r, g, false).unwrap();
+            assert!(none.is_none());
+            assert_eq!((gw2, gb2), (gw, gb));
         }
+        assert!(conv_fwd(
+            &[0.0; 10],
+            [1, 2, 5, 1],
+            &[0.0; 9],
+            &[0.0],
+            ConvGeom::valid(3)
+        )
+        .is_err());
+        assert!(conv_fwd(
+            &[0.0; 9],
+            [1, 3, 3, 1],
+            &[0.0; 8],
+            &[0.0],
+            ConvGeom::valid(3)
+        )
+        .is_err());
     }
 
-    /// The standalone im2col / col2im ops are adjoint: <im2col(x), g> = <x, col2im(g)>.
     #[test]
     fn im2col_and_col2im_are_adjoint() {
-        let dev = Device::Cpu;
         for g in [
             ConvGeom::valid(3),
             ConvGeom::new(3, 2, 1),
@@ -1525,28 +1077,209 @@ mod tests {
         ] {
             let (n, h, w, c) = (2, 7, 9, 3);
             let (oh, ow) = g.out(h, w).unwrap();
-            let x = Tensor::from_vec(rnd(&[n, h, w, c], 7), (n, h, w, c), &dev).unwrap();
-            let cols = x.apply_op1_no_bwd(&Im2Col { geom: g }).unwrap();
+            let x = rnd(n * h * w * c, 7);
+            let cols = im2col(&x, [n, h, w, c], g, false);
             let m = n * oh * ow;
-            assert_eq!(cols.dims2().unwrap(), (m, g.k * g.k * c));
-            let gv = Tensor::from_vec(rnd(&[m, g.k * g.k * c], 8), cols.shape(), &dev).unwrap();
-            let back = gv.apply_op1_no_bwd(&Col2Im { geom: g, h, w, c }).unwrap();
-            let lhs = (&cols * &gv)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            let rhs = (&x * &back)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            assert!(
-                (lhs - rhs).abs() < 1e-3 * lhs.abs().max(1.0),
-                "{g:?}: {lhs} {rhs}"
-            );
+            assert_eq!(cols.len(), m * g.k * g.k * c);
+            let gv = rnd(cols.len(), 8);
+            let back = col2im(&gv, g.k * g.k * c, g, [h, w, c]);
+            let (lhs, rhs) = (dot(&cols, &gv), dot(&x, &back));
+            assert!(close(lhs, rhs, 1e-5), "{g:?}: {lhs} {rhs}");
         }
+    }
+
+    /// The pool against a direct 2x2 max (an odd last row and column dropped), its backward
+    /// routing each gradient to the window's first maximum times the activation's slope there.
+    #[test]
+    fn the_pool_takes_the_window_maximum_and_routes_the_gradient_to_it() {
+        let (n, h, w, c) = (2, 5, 7, 3);
+        let dims = [n, h, w, c];
+        let mut x = rnd(n * h * w * c, 1);
+        // A tie: the first of two equal maxima gets the gradient.
+        x[0] = 2.0;
+        x[c] = 2.0;
+        for act in [Act::Tanh, Act::Relu, Act::Leaky(0.1)] {
+            let y = pool_act_fwd(&x, dims, act).unwrap();
+            let (ph, pw) = (h / 2, w / 2);
+            let g = rnd(n * ph * pw * c, 2);
+            let gx = pool_act_bwd(&x, &g, dims, act).unwrap();
+            let mut want = vec![0f32; x.len()];
+            for b in 0..n {
+                for py in 0..ph {
+                    for px in 0..pw {
+                        for ch in 0..c {
+                            let at = |dy: usize, dx: usize| {
+                                ((b * h + 2 * py + dy) * w + 2 * px + dx) * c + ch
+                            };
+                            let idx = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)];
+                            let m = idx.iter().map(|&i| x[i]).fold(f32::MIN, f32::max);
+                            let o = ((b * ph + py) * pw + px) * c + ch;
+                            assert_eq!(y[o], act.f(m));
+                            let first = idx.iter().find(|&&i| x[i] == m).copied().unwrap();
+                            want[first] = g[o] * act.df(m);
+                        }
+                    }
+                }
+            }
+            assert_eq!(gx, want, "{act:?}");
+            assert_eq!(gx[c], 0.0);
+        }
+        assert!(pool_act_bwd(&x, &[0.0; 3], dims, Act::Relu).is_err());
+    }
+
+    /// `<r, out>` of batch norm + activation (+ pool) as a function of one input.
+    fn bn_probe(
+        y: &[f32],
+        dims: [usize; 4],
+        gamma: &[f32],
+        beta: &[f32],
+        act: Act,
+        pool: bool,
+        r: &[f32],
+    ) -> f64 {
+        let (out, _, _) = bn_act_fwd(y.to_vec(), dims, gamma, beta, 1e-5, None, act, pool).unwrap();
+        dot(&out, r)
+    }
+
+    /// Batch norm's backward (batch statistics, with and without the pool) against central
+    /// differences of the forward in the input, gamma and beta; inference mode uses the given
+    /// statistics and returns none.
+    #[test]
+    fn batch_norm_gradients_match_finite_differences() {
+        let dims = [2, 4, 6, 3];
+        let m = 2 * 4 * 6;
+        for (act, pool) in [
+            (Act::Tanh, false),
+            (Act::Leaky(0.1), true),
+            (Act::Tanh, true),
+        ] {
+            let y = rnd(m * 3, 1);
+            let gamma: Vec<f32> = rnd(3, 2).iter().map(|v| 1.0 + 0.5 * v).collect();
+            let beta = rnd(3, 3);
+            let outs = if pool { 2 * 2 * 3 * 3 } else { m * 3 };
+            let r = rnd(outs, 4);
+            let (_, saved, stats) =
+                bn_act_fwd(y.clone(), dims, &gamma, &beta, 1e-5, None, act, pool).unwrap();
+            assert!(stats.is_some());
+            let (dy, dg, db) = bn_act_bwd(saved, &r, dims, &gamma, act, pool).unwrap();
+            let eps = 1e-2f32;
+            let fd = |f: &dyn Fn(f32) -> f64| (f(eps) - f(-eps)) / (2.0 * f64::from(eps));
+            for i in [0, 5, 17, 40, 77, 100, 143] {
+                let num = fd(&|e| {
+                    let mut v = y.clone();
+                    v[i] += e;
+                    bn_probe(&v, dims, &gamma, &beta, act, pool, &r)
+                });
+                assert!(
+                    close(num, f64::from(dy[i]), 2e-2),
+                    "{act:?} {pool}: dy[{i}] {num} {}",
+                    dy[i]
+                );
+            }
+            for ch in 0..3 {
+                let num = fd(&|e| {
+                    let mut g = gamma.clone();
+                    g[ch] += e;
+                    bn_probe(&y, dims, &g, &beta, act, pool, &r)
+                });
+                assert!(
+                    close(num, f64::from(dg[ch]), 2e-2),
+                    "dgamma {num} {}",
+                    dg[ch]
+                );
+                let num = fd(&|e| {
+                    let mut b = beta.clone();
+                    b[ch] += e;
+                    bn_probe(&y, dims, &gamma, &b, act, pool, &r)
+                });
+                assert!(
+                    close(num, f64::from(db[ch]), 2e-2),
+                    "dbeta {num} {}",
+                    db[ch]
+                );
+            }
+        }
+        let (mean, var) = (vec![0.5; 3], vec![2.0; 3]);
+        let y = rnd(6, 5);
+        let (out, _, stats) = bn_act_fwd(
+            y.clone(),
+            [1, 1, 2, 3],
+            &[1.0; 3],
+            &[0.0; 3],
+            0.0,
+            Some((&mean, &var)),
+            Act::Leaky(1.0),
+            false,
+        )
+        .unwrap();
+        assert!(stats.is_none());
+        for (o, v) in out.iter().zip(&y) {
+            assert!((o - (v - 0.5) / 2f32.sqrt()).abs() < 1e-6);
+        }
+    }
+
+    /// The dense layer and the global average pool: forwards by hand, backwards as adjoints.
+    #[test]
+    fn dense_and_global_pool_backwards_are_adjoints() {
+        let (n, inputs, units) = (3, 5, 4);
+        let x = rnd(n * inputs, 1);
+        let w = rnd(inputs * units, 2);
+        let b = rnd(units, 3);
+        let z = dense_fwd(&x, n, &w, &b).unwrap();
+        for r in 0..n {
+            for j in 0..units {
+                let s: f32 = b[j]
+                    + (0..inputs)
+                        .map(|i| x[r * inputs + i] * w[i * units + j])
+                        .sum::<f32>();
+                assert!((z[r * units + j] - s).abs() < 1e-5);
+            }
+        }
+        let g = rnd(n * units, 4);
+        let (gx, gw, gb) = dense_bwd(&x, n, &w, &g, true).unwrap();
+        let zero = vec![0f32; units];
+        let d = rnd(w.len(), 5);
+        assert!(close(
+            dot(&g, &dense_fwd(&x, n, &d, &zero).unwrap()),
+            dot(&gw, &d),
+            1e-5
+        ));
+        let dx = rnd(x.len(), 6);
+        assert!(close(
+            dot(&g, &dense_fwd(&dx, n, &w, &zero).unwrap()),
+            dot(gx.as_deref().unwrap(), &dx),
+            1e-5
+        ));
+        let sums: Vec<f32> = (0..units)
+            .map(|j| (0..n).map(|r| g[r * units + j]).sum())
+            .collect();
+        assert_eq!(gb.len(), units);
+        assert!(gb.iter().zip(&sums).all(|(a, b)| (a - b).abs() < 1e-6));
+        assert!(dense_fwd(&x, n, &w[1..], &b).is_err());
+
+        let dims = [2, 3, 4, 5];
+        let x = rnd(2 * 3 * 4 * 5, 7);
+        let p = global_avg_pool(&x, dims).unwrap();
+        let mean: f32 = (0..12).map(|i| x[i * 5 + 2]).sum::<f32>() / 12.0;
+        assert!((p[2] - mean).abs() < 1e-6);
+        let g = rnd(10, 8);
+        let back = global_avg_pool_bwd(&g, dims).unwrap();
+        assert!(close(dot(&g, &p), dot(&back, &x), 1e-5));
+    }
+
+    #[test]
+    fn softmax_rows_are_distributions_and_log_softmax_their_logs() {
+        let x = vec![1.0, 2.0, 3.0, 1000.0, 0.0, -1000.0];
+        let p = softmax_rows(&x, 3);
+        let l = log_softmax_rows(&x, 3);
+        for row in p.chunks(3) {
+            assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        }
+        assert!(p
+            .iter()
+            .zip(&l)
+            .all(|(p, l)| (p.ln() - l).abs() < 1e-5 || *p == 0.0));
+        assert!(l.iter().all(|v| v.is_finite()));
+        assert!((p[2] - 0.665_240_9).abs() < 1e-6);
     }
 }

@@ -1,7 +1,6 @@
 //! The optimiser's update and its state (serialisable, for checkpoints): SGD, or Adam with
 //! bias correction.
 
-use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{Optimiser, TrainError};
@@ -32,7 +31,7 @@ impl OptState {
     /// One update of every variable with its (summed, already averaged) gradient.
     pub fn step(
         &mut self,
-        vars: &[&candle_core::Var],
+        vars: Vec<&mut Vec<f32>>,
         grads: &[Vec<f32>],
         lr: f32,
     ) -> Result<(), TrainError> {
@@ -44,8 +43,10 @@ impl OptState {
         let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
         let t = self.t as i32;
         let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
-        for (i, (v, g)) in vars.iter().zip(grads).enumerate() {
-            let mut w = v.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+        if vars.len() != grads.len() || vars.iter().zip(grads).any(|(v, g)| v.len() != g.len()) {
+            return Err(TrainError::Shape("gradients of another network".into()));
+        }
+        for (i, (w, g)) in vars.into_iter().zip(grads).enumerate() {
             match self.kind {
                 Optimiser::Sgd => w.iter_mut().zip(g).for_each(|(w, g)| *w -= lr * g),
                 Optimiser::Adam => {
@@ -57,7 +58,6 @@ impl OptState {
                     }
                 }
             }
-            v.set(&Tensor::from_vec(w, v.as_tensor().shape(), &Device::Cpu)?)?;
         }
         Ok(())
     }

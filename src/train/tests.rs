@@ -180,7 +180,7 @@ fn smoke_training_reduces_loss_and_exports() {
     // The 360° dataset's square views (pano geometry) for the paper's network.
     let mut arch = Arch::preset("leaky0.05").unwrap();
     arch.input = crate::model::arch::InputGeometry::pano(101, 90.0);
-    let net = ArchNet::init(&arch, 1).unwrap();
+    let mut net = ArchNet::init(&arch, 1).unwrap();
     let mut opt = OptState {
         kind: Optimiser::Adam,
         t: 0,
@@ -191,7 +191,7 @@ fn smoke_training_reduces_loss_and_exports() {
     for _ in 0..8 {
         let s = grad_step(&net, &batch, 2, 0).unwrap();
         losses.push(s.loss);
-        opt.step(&net.vars(), &s.grads, 1e-3).unwrap();
+        opt.step(net.vars_mut(), &s.grads, 1e-3).unwrap();
     }
     eprintln!("smoke losses: {losses:?}");
     assert!(

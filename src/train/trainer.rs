@@ -6,10 +6,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::arch_net::{ArchNet, ArchNetState};
+use super::arch_net::{head_loss, ArchNet, ArchNetState};
 use super::net::{nchw_to_nhwc, BnStats};
 pub use super::optim::OptState;
 pub use super::progress::Progress;
@@ -210,26 +209,11 @@ pub fn grad_step(
     let run = |k: usize| -> Result<Part, TrainError> {
         let (a, b) = (k * size, ((k + 1) * size).min(n));
         let m = b - a;
-        let xt = Tensor::from_slice(&x[a * per..b * per], (m, h, w, 3), &Device::Cpu)?;
-        let (out, stats) =
-            net.forward(&xt, true, dropout_seed ^ (k as u64).wrapping_mul(0x9e37))?;
-        let t = Tensor::from_slice(&targets[a * outs..b * outs], (m, outs), &Device::Cpu)?;
-        let loss = match map.head() {
-            Head::Regression { .. } => ((out - t)?.sqr()?.sum_all()? / n as f64)?,
-            Head::Class3 { .. } | Head::Bins { .. } => {
-                let lsm = crate::train::ops::log_softmax(&out, 1)?;
-                ((lsm * t)?.sum_all()? / (-(n as f64)))?
-            }
-        };
-        let value = f64::from(loss.to_scalar::<f32>()?);
-        let grads = loss.backward()?;
-        let mut g = Vec::new();
-        for v in net.vars() {
-            g.push(match grads.get(v.as_tensor()) {
-                Some(t) => t.flatten_all()?.to_vec1::<f32>()?,
-                None => vec![0.0; v.as_tensor().elem_count()],
-            });
-        }
+        let seed = dropout_seed ^ (k as u64).wrapping_mul(0x9e37);
+        let (out, stats, tape) = net.forward_train(&x[a * per..b * per], m, seed)?;
+        let t = &targets[a * outs..b * outs];
+        let (value, dout) = head_loss(&map.head(), &out, t, outs, n)?;
+        let g = net.backward(tape, &dout)?;
         Ok((value, g, stats))
     };
     let results: Vec<Result<Part, TrainError>> = if chunks == 1 {
@@ -747,7 +731,7 @@ fn train_epoch(
         }
         let frac = epoch_len.map_or(0.0, |n| seen as f64 / n.max(1) as f64);
         ck.opt
-            .step(&net.vars(), &grads, r.lr_at(epoch, frac, cycle))?;
+            .step(net.vars_mut(), &grads, r.lr_at(epoch, frac, cycle))?;
         net.update_bn(&stats);
         loss_sum += loss * batch.n as f64;
         seen += batch.n as u64;
