@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{CommandFactory, FromArgMatches};
 use tello_yaw::cli::{Cli, Cmd, ModelCmd};
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 
 fn main() -> ExitCode {
     let matches = Cli::command().get_matches();
@@ -17,9 +19,17 @@ fn main() -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(tello_yaw::exit::USAGE);
     }
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // `RUST_LOG`, else `--log`, else `info`: a level and `target=level` pairs (no span filters,
+    // so the build needs no regex engine).
+    let parse = |s: &str| s.parse::<tracing_subscriber::filter::Targets>().ok();
+    let filter = std::env::var("RUST_LOG")
+        .ok()
+        .and_then(|s| parse(&s))
+        .or_else(|| parse(&cli.log))
+        .unwrap_or_else(|| {
+            tracing_subscriber::filter::Targets::new()
+                .with_default(tracing_subscriber::filter::LevelFilter::INFO)
+        });
     // While the terminal UI owns the screen, diagnostics go to a file.
     let tui = match &cli.command {
         Cmd::Fly(a) => !a.flight.headless,
@@ -38,9 +48,10 @@ fn main() -> ExitCode {
         {
             Ok(f) => {
                 let _ = tracing_subscriber::fmt()
-                    .with_env_filter(filter)
                     .with_ansi(false)
                     .with_writer(std::sync::Mutex::new(f))
+                    .finish()
+                    .with(filter)
                     .try_init();
             }
             Err(e) => eprintln!(
@@ -50,8 +61,9 @@ fn main() -> ExitCode {
         }
     } else {
         let _ = tracing_subscriber::fmt()
-            .with_env_filter(filter)
             .with_writer(std::io::stderr)
+            .finish()
+            .with(filter)
             .try_init();
     }
     let result = match cli.command {

@@ -14,7 +14,7 @@
 //!   monotone activations used here).
 //! * Dense layers, global average pooling, softmax rows.
 //!
-//! Matrix products go to the `gemm` crate on the calling thread. The tests check every op
+//! Matrix products go to gemm's f32 kernels (`gemm-f32`) on the calling thread. The tests check every op
 //! against a plain definition: forwards against direct loops, backwards as adjoints (the linear
 //! ops) and against finite differences (the rest).
 
@@ -288,7 +288,7 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `a · b` as a new row-major matrix, by the `gemm` crate on
+/// `a · b` as a new row-major matrix, by gemm's f32 kernels on
 /// this thread, straight into an uninitialised buffer: no zero-fill and no copy of the result.
 fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
     let (m, k, n) = (a.rows, a.cols, b.cols);
@@ -311,7 +311,7 @@ fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
         // buffers are distinct and live across the call; single-threaded (`Parallelism::None`).
         #[allow(unsafe_code)]
         unsafe {
-            gemm::gemm(
+            gemm_f32::gemm::f32::get_gemm_fn()(
                 m,
                 n,
                 k,
@@ -330,7 +330,7 @@ fn matmul(a: Mat<'_>, b: Mat<'_>) -> Result<Vec<f32>> {
                 false,
                 false,
                 false,
-                gemm::Parallelism::None,
+                gemm_common::Parallelism::None,
             );
             out.set_len(m * n);
         }
