@@ -13,7 +13,8 @@
 # Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, ROOMS rooms (env,
 # default 180: E5 in docs/EXPERIMENTS.md), 60 halls), labels whose visible target lies at most
 # RANGE cm along the route (env, default 75: E12), the learning rate's SCHEDULE (env,
-# exponential or cosine; see `tello-yaw train --help`),
+# exponential or cosine; see `tello-yaw train --help`), the network's ARCH (env, a preset name or an
+# Arch JSON file; default small-bins-full-frame),
 # 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
 # DAGGER_ROUNDS) ends after that round of the schedule. The shipped model is
 # `scripts/train-default.sh runs/default 150 2 4 40 1`: round 1 of a 4-round schedule (beta 0.3).
@@ -30,7 +31,7 @@ stop_after=${6:-$rounds}
 rooms=${ROOMS:-180}
 range=${RANGE:-75}
 schedule=${SCHEDULE:-exponential}
-arch=small-bins-full-frame
+arch=${ARCH:-small-bins-full-frame}
 bin=${TELLO_YAW:-target/release/tello-yaw}
 [ -x "$bin" ] || cargo build --release
 views=$out/views

@@ -9,7 +9,7 @@
 //! - [`flightlog`]: the versioned JSONL flight log, written off the control loop.
 //! - [`app`]: `fly` wiring: tasks, threads, the control loop, the TUI shell, the shutdown order.
 //! - [`replay`]: recorded streams through the flight's decode -> preprocess -> model path.
-//! - [`sim`]: the simulated Tello (pure drone model + UDP server + video thread).
+//! - [`sim`]: the simulated Tello (pure drone model + UDP server + video stream).
 //! - [`pano`]: equirect (360°) -> planar views: geometry, anti-aliased resampling, test scenes (pure, imports
 //!   nothing of the project).
 //! - [`dataset`]: 360° dataset manifest, image/video frame sources, the streaming view/label generator

@@ -2,10 +2,15 @@
 //! order that leaves the drone safe.
 //!
 //! ```text
-//! link task (tokio) --video datagrams--> reassembler --AUs--> decode thread --latest frame-->
-//!   inference thread --latest prediction + notify--> control loop (tokio) --rc--> link task
+//! link task (tokio) --video datagrams--> reassembler --AUs--> decode task --latest frame-->
+//!   inference task --latest prediction + notify--> control loop (tokio) --rc--> link task
 //! keyboard thread --actions--> control loop;  control loop --status--> TUI task
 //! ```
+//!
+//! Decoding and the network run on tokio's blocking pool, one batch or frame at a time, awaited
+//! by their tasks: the runtime never stalls on them, and under tokio's paused clock (the tests)
+//! virtual time stands still while they run, so a whole flight with video is a deterministic
+//! function of its inputs.
 //!
 //! The control loop sends `rc` at once for every new prediction in Auto (low latency), and
 //! otherwise at the fixed rate `rc_hz`, whatever the mode. Shutdown, on quit, Ctrl-C, mission end,
@@ -162,7 +167,7 @@ impl FlyConfig {
     }
 }
 
-/// A prediction from the inference thread, with its frame's timings.
+/// A prediction from the inference task, with its frame's timings.
 #[derive(Debug, Clone, Copy)]
 struct PredSample {
     seq: u64,
@@ -242,69 +247,93 @@ fn open_flight_log(
     Ok((l, Some(w)))
 }
 
-/// The inference thread: the latest frame in, its prediction out to the control loop (or a
-/// scripted heading, `--headings`). It keeps no clock of its own beyond the CPU time it
-/// measures; the control loop timestamps.
+/// The inference task: the latest frame in, its prediction out to the control loop (or a
+/// scripted heading, `--headings`). The network runs on tokio's blocking pool, one frame at a
+/// time, so it never stalls the runtime and, under a paused test clock, time stands still while
+/// it runs. It keeps no clock of its own beyond the CPU time it measures; the control loop
+/// timestamps.
 struct InferenceJob {
     slot: Arc<FrameSlot>,
     shared: Arc<Shared>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
+    predictor: Predictor,
+    out: mpsc::Sender<PredSample>,
+}
+
+/// What turns a decoded frame into a heading: the network (or the scripted headings) and how its
+/// input is made and its output read.
+struct Predictor {
     headings: Option<HeadingSource>,
     model: YawModel,
     heading_map: crate::model::arch::HeadingMap,
     geometry: crate::model::arch::InputGeometry,
     norm: crate::model::contract::Normalisation,
-    out: mpsc::Sender<PredSample>,
+}
+
+/// A prediction: the network's output, the heading in degrees and the confidence (bins heads).
+type Prediction = (f32, f32, Option<f32>);
+
+impl Predictor {
+    fn predict(&mut self, f: &crate::video::pipeline::DecodedFrame) -> anyhow::Result<Prediction> {
+        let g = self.geometry;
+        match &self.headings {
+            Some(h) => {
+                let degrees = (h.0)();
+                let y = self.heading_map.regression_target(f64::from(degrees));
+                Ok((y, degrees, None))
+            }
+            None => {
+                let t = rgb_to_tensor(&f.model.data, g.width, g.height, self.norm)?;
+                let p = self.model.predict(t.as_slice())?;
+                Ok((p.y, p.degrees as f32, p.confidence.map(|c| c as f32)))
+            }
+        }
+    }
 }
 
 impl InferenceJob {
-    fn spawn(self) -> std::io::Result<std::thread::JoinHandle<()>> {
-        std::thread::Builder::new()
-            .name("inference".into())
-            .spawn(move || self.run())
+    fn spawn(self) -> tokio::task::JoinHandle<()> {
+        tokio::spawn(self.run())
     }
 
-    fn run(mut self) {
+    async fn run(self) {
+        let InferenceJob {
+            slot,
+            shared,
+            stop,
+            mut predictor,
+            out,
+        } = self;
         let mut last = 0u64;
-        while !self.stop.load(Ordering::Relaxed) {
-            let Some(f) = self.slot.wait_newer(last, Duration::from_millis(100)) else {
-                continue;
+        loop {
+            let f = tokio::select! {
+                biased;
+                () = stop.cancelled() => break,
+                f = slot.newer(last) => f,
             };
+            let Some(f) = f else { break };
             last = f.seq;
-            let started = std::time::Instant::now();
-            let g = self.geometry;
-            let pred = match &self.headings {
-                Some(h) => {
-                    let degrees = (h.0)();
-                    let y = self.heading_map.regression_target(f64::from(degrees));
-                    Ok((y, degrees, None))
-                }
-                None => rgb_to_tensor(&f.model.data, g.width, g.height, self.norm)
-                    .and_then(|t| self.model.predict(t.as_slice()))
-                    .map(|p| (p.y, p.degrees as f32, p.confidence.map(|c| c as f32))),
+            let job = tokio::task::spawn_blocking(move || {
+                let started = std::time::Instant::now();
+                let pred = predictor.predict(&f);
+                (predictor, f, pred, started.elapsed())
+            })
+            .await;
+            let Ok((p, f, pred, infer)) = job else {
+                tracing::error!("inference panicked; no more predictions this flight");
+                break;
             };
-            let infer = started.elapsed();
+            predictor = p;
             let (y, degrees, confidence) = match pred {
                 Ok(p) => p,
                 Err(e) => {
-                    tracing::warn!(%e, "inference failed on a frame");
+                    tracing::warn!(e = %crate::exit::causes(e.as_ref()), "inference failed on a frame");
                     continue;
                 }
             };
-            let shared = &self.shared;
-            shared.predicted.fetch_add(1, Ordering::Relaxed);
-            if let Some(c) = confidence {
-                let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
-                shared
-                    .confidence_micros
-                    .fetch_add(micros, Ordering::Relaxed);
-                shared.confident_count.fetch_add(1, Ordering::Relaxed);
-                if c < 0.5 {
-                    shared.low_confidence.fetch_add(1, Ordering::Relaxed);
-                }
-            }
+            shared.count_prediction(confidence);
             // Full only if the control loop is stuck: drop, never block.
-            let _ = self.out.try_send(PredSample {
+            let _ = out.try_send(PredSample {
                 seq: f.seq,
                 arrival: f.last_arrival,
                 y,
@@ -314,6 +343,21 @@ impl InferenceJob {
                 convert_us: f.convert.as_micros() as u64,
                 infer_us: infer.as_micros() as u64,
             });
+        }
+    }
+}
+
+impl Shared {
+    /// One more prediction, with its confidence if the head gives one.
+    fn count_prediction(&self, confidence: Option<f32>) {
+        self.predicted.fetch_add(1, Ordering::Relaxed);
+        if let Some(c) = confidence {
+            let micros = (f64::from(c.clamp(0.0, 1.0)) * 1e6) as u64;
+            self.confidence_micros.fetch_add(micros, Ordering::Relaxed);
+            self.confident_count.fetch_add(1, Ordering::Relaxed);
+            if c < 0.5 {
+                self.low_confidence.fetch_add(1, Ordering::Relaxed);
+            }
         }
     }
 }
@@ -515,7 +559,7 @@ pub async fn fly_report_with_keys(
 
     let (log, writer) = open_flight_log(&cfg, &model)?;
 
-    // Video: reassembly on the link task, decoding on its own thread.
+    // Video: reassembly on the link task, decoding in a task of its own (on the blocking pool).
     let mut pipeline = PipelineConfig {
         fast_decode: cfg.fast_decode,
         publish_damaged: true,
@@ -533,23 +577,24 @@ pub async fn fly_report_with_keys(
         .await
         .context("opening the UDP link")?;
 
-    // Inference thread: latest frame in, its prediction out to the control loop. It keeps no
-    // clock of its own beyond the CPU time it measures; the control loop timestamps.
+    // Inference: latest frame in, its prediction out to the control loop.
     let shared = Arc::new(Shared::default());
-    let stop = Arc::new(AtomicBool::new(false));
+    let stop = CancellationToken::new();
     let (pred_tx, pred_rx) = mpsc::channel::<PredSample>(8);
     let inference = InferenceJob {
         slot: slot.clone(),
         shared: shared.clone(),
         stop: stop.clone(),
-        headings: cfg.headings.clone(),
-        model,
-        heading_map,
-        geometry,
-        norm,
+        predictor: Predictor {
+            headings: cfg.headings.clone(),
+            model,
+            heading_map,
+            geometry,
+            norm,
+        },
         out: pred_tx,
     }
-    .spawn()?;
+    .spawn();
 
     // Link traffic -> flight log.
     let log_task = spawn_link_log(&link, log.clone(), cancel.clone(), t0);
@@ -634,10 +679,10 @@ pub async fn fly_report_with_keys(
     if let Some(ui) = ui {
         ui.join().await;
     }
-    stop.store(true, Ordering::Relaxed);
-    let _ = inference.join();
+    stop.cancel();
+    let _ = inference.await;
     let _ = log_task.await;
-    let vstats = worker.shutdown().unwrap_or_default();
+    let vstats = worker.shutdown().await.unwrap_or_default();
     if let Some(r) = recorder {
         finish_recording(r, &mut summary);
     }

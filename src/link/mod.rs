@@ -52,6 +52,21 @@ pub struct LinkConfig {
     pub session: SessionConfig,
     /// How many times `command` is sent before giving up (it is idempotent).
     pub connect_attempts: u32,
+    /// Who reads the video socket (default: a thread of its own).
+    pub video_reader: VideoReader,
+}
+
+/// Who reads the video socket.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum VideoReader {
+    /// A thread that does nothing else, with a large receive buffer and the kernel's drop count
+    /// (`video_rx`): a burst of datagrams never waits for the runtime. For flights.
+    #[default]
+    Thread,
+    /// A task on the runtime. Under tokio's paused clock (tests) the datagrams are then read at
+    /// the virtual instant they arrive: a thread reads them in real time, and the paused clock
+    /// may move on first.
+    Task,
 }
 
 impl Default for LinkConfig {
@@ -67,6 +82,7 @@ impl Default for LinkConfig {
             video_bind: Some(any(VIDEO_PORT)),
             session: SessionConfig::default(),
             connect_attempts: 3,
+            video_reader: VideoReader::Thread,
         }
     }
 }
@@ -278,7 +294,14 @@ impl Link {
                     tracing::warn!("{w}");
                 }
                 let (tx, rx) = mpsc::channel(video_rx::QUEUE_DATAGRAMS);
-                video_rx::spawn(sock, info, tx, counters.clone()).map_err(io)?;
+                match cfg.video_reader {
+                    VideoReader::Thread => {
+                        video_rx::spawn(sock, info, tx, counters.clone()).map_err(io)?;
+                    }
+                    VideoReader::Task => {
+                        video_rx::spawn_task(sock, tx, counters.clone()).map_err(io)?;
+                    }
+                }
                 (Some(rx), Some(port), Some(info))
             }
             None => (None, None, None),

@@ -1,5 +1,6 @@
 //! The video socket's own reader: a thread that only receives datagrams and forwards them to
-//! the link task, which timestamps them on the flight's clock.
+//! the link task, which timestamps them on the flight's clock (or, for tests under tokio's paused
+//! clock, a task doing the same: [`spawn_task`]).
 //!
 //! A frame leaves the drone as a burst of ~1.4 kB datagrams (an IDR is 30-60 of them). With the
 //! default receive buffer (212 kB) and a reader that shares a runtime with everything else, a
@@ -134,6 +135,46 @@ pub fn spawn(
                 }
             }
         })
+}
+
+/// Starts a reader task on the current runtime instead ([`super::VideoReader::Task`]): the same
+/// queue to the link task, no kernel drop count. It ends when the receiving side of `tx` is
+/// dropped.
+pub fn spawn_task(
+    sock: std::net::UdpSocket,
+    tx: mpsc::Sender<VideoDatagram>,
+    counters: Arc<LinkCounters>,
+) -> io::Result<tokio::task::JoinHandle<()>> {
+    sock.set_nonblocking(true)?;
+    let sock = tokio::net::UdpSocket::from_std(sock)?;
+    Ok(tokio::spawn(async move {
+        let mut buf = vec![0u8; 65536];
+        loop {
+            let got = tokio::select! {
+                () = tx.closed() => break,
+                r = sock.recv_from(&mut buf) => r,
+            };
+            match got {
+                Ok((n, from)) => {
+                    let dg = VideoDatagram {
+                        data: buf.get(..n).unwrap_or_default().to_vec(),
+                        from,
+                    };
+                    match tx.try_send(dg) {
+                        Ok(()) => {}
+                        Err(mpsc::error::TrySendError::Full(_)) => {
+                            counters.video_queue_drops.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(mpsc::error::TrySendError::Closed(_)) => break,
+                    }
+                }
+                Err(e) => {
+                    tracing::debug!(%e, "video socket");
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+            }
+        }
+    }))
 }
 
 /// `recv_from`, with the kernel's drop count where the platform gives it.

@@ -1,6 +1,6 @@
 //! The simulator's UDP shell: one socket on the command port (replies and state lines leave from
 //! it, so their source is the drone's address, as on the real drone), a timer that drives
-//! [`SimDrone`], and a video thread that streams H.264 after `streamon`.
+//! [`SimDrone`], and a video stream (a thread encoding, paced by a task on tokio's clock) of H.264 after `streamon`.
 //!
 //! Usable in-process ([`SimServer::spawn`], for tests) and as `tello-yaw sim`.
 

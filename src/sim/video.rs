@@ -1,12 +1,13 @@
 //! The simulator's video: a thread that asks a picture source for each frame's datagrams (already
-//! H.264-encoded and cut like the drone's) and sends them at a fixed frame rate, paced in real
-//! time, to the client's video port. CPU-heavy encoding stays off the async runtime.
+//! H.264-encoded and cut like the drone's) and sends them to the client's video port, at a fixed
+//! frame rate paced by a task on tokio's clock (so paused-time tests see the stream in virtual
+//! time). CPU-heavy encoding stays off the async runtime.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rand::SeedableRng;
 
@@ -55,18 +56,34 @@ pub struct StreamCounters {
     pub fault_flipped: AtomicU64,
 }
 
-/// A running video thread.
+/// One frame the pacing task asks the video thread for: its index, the drone's pose and fault
+/// time then, and where to send it; the thread answers on `done` when the datagrams are out.
+struct FrameRequest {
+    index: u64,
+    pose: Pose,
+    fault_time: Option<Duration>,
+    to: SocketAddr,
+    done: mpsc::SyncSender<()>,
+}
+
+/// A running video stream: a task on tokio's clock paces the frames; a thread owns the picture
+/// source (encoders are not `Send`) and sends each frame's datagrams when asked. The task waits
+/// for each frame on tokio's blocking pool, so under a paused test clock time stands still while
+/// a frame is made and sent (tokio does not auto-advance while a blocking task runs): a flight
+/// under paused time sees the same stream at the same virtual times on every run.
 #[derive(Debug)]
 pub struct VideoStreamer {
     enabled: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
     target: Arc<Mutex<SocketAddr>>,
     counters: Arc<StreamCounters>,
+    requests: Arc<Mutex<Option<mpsc::Sender<FrameRequest>>>>,
+    pacer: Option<tokio::task::JoinHandle<()>>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl VideoStreamer {
-    /// Starts the thread, sending from the simulator's IP.
+    /// Starts the thread and the pacing task (on the current tokio runtime), sending from the
+    /// simulator's IP.
     pub fn start(
         source: VideoSource,
         to: SocketAddr,
@@ -76,15 +93,15 @@ impl VideoStreamer {
         let bind = SocketAddr::new(from.map_or_else(|| to.ip(), |f| f.ip()), 0);
         let sock = UdpSocket::bind(bind)?;
         let enabled = Arc::new(AtomicBool::new(true));
-        let stop = Arc::new(AtomicBool::new(false));
         let target = Arc::new(Mutex::new(to));
         let counters = Arc::new(StreamCounters::default());
-        let (e, s, t, c) = (
-            enabled.clone(),
-            stop.clone(),
-            target.clone(),
-            counters.clone(),
-        );
+        let (faults, seed) = drone
+            .lock()
+            .map(|d| (d.faults().clone(), d.config().seed))
+            .unwrap_or_default();
+        let (req_tx, req_rx) = mpsc::channel::<FrameRequest>();
+        let (fps_tx, fps_rx) = mpsc::channel::<Option<f64>>();
+        let c = counters.clone();
         let thread = std::thread::Builder::new()
             .name("sim-video".into())
             .spawn(move || {
@@ -92,36 +109,26 @@ impl VideoStreamer {
                     Ok(s) => s,
                     Err(err) => {
                         tracing::error!(%err, "sim video source failed");
+                        let _ = fps_tx.send(None);
                         return;
                     }
                 };
-                let period = Duration::from_secs_f64(1.0 / source.fps().clamp(1.0, 120.0));
-                let (faults, seed) = drone
-                    .lock()
-                    .map(|d| (d.faults().clone(), d.config().seed))
-                    .unwrap_or_default();
+                let _ = fps_tx.send(Some(source.fps()));
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
                     faults.seed.unwrap_or(seed) ^ 0x71de_0fa1,
                 );
                 let mut fc = super::faults::VideoFaultCounts::default();
-                let mut next = Instant::now();
-                let mut index = 0u64;
-                while !s.load(Ordering::Relaxed) {
-                    if !e.load(Ordering::Relaxed) {
-                        std::thread::sleep(Duration::from_millis(20));
-                        next = Instant::now();
-                        continue;
-                    }
-                    let (pose, ft) = drone
-                        .lock()
-                        .map(|d| (d.pose(), d.fault_time(Instant::now())))
-                        .unwrap_or_default();
-                    let to = t.lock().map(|a| *a).unwrap_or(to);
-                    match source.frame(index, pose) {
+                while let Ok(req) = req_rx.recv() {
+                    match source.frame(req.index, req.pose) {
                         Ok(datagrams) => {
                             let datagrams = if faults.has_video_faults() {
                                 let before = fc;
-                                let d = faults.apply_video(&mut rng, ft, datagrams, &mut fc);
+                                let d = faults.apply_video(
+                                    &mut rng,
+                                    req.fault_time,
+                                    datagrams,
+                                    &mut fc,
+                                );
                                 c.fault_dropped.fetch_add(
                                     (fc.lost + fc.truncated + fc.stalled)
                                         - (before.lost + before.truncated + before.stalled),
@@ -134,7 +141,7 @@ impl VideoStreamer {
                                 datagrams
                             };
                             for d in &datagrams {
-                                if sock.send_to(d, to).is_ok() {
+                                if sock.send_to(d, req.to).is_ok() {
                                     c.datagrams.fetch_add(1, Ordering::Relaxed);
                                 }
                             }
@@ -142,22 +149,24 @@ impl VideoStreamer {
                         }
                         Err(err) => tracing::warn!(%err, "sim video frame failed"),
                     }
-                    index += 1;
-                    next += period;
-                    let now = Instant::now();
-                    if next > now {
-                        std::thread::sleep(next - now);
-                    } else if now - next > period {
-                        c.late_frames.fetch_add(1, Ordering::Relaxed);
-                        next = now;
-                    }
+                    let _ = req.done.send(());
                 }
             })?;
+        let requests = Arc::new(Mutex::new(Some(req_tx)));
+        let pacer = tokio::spawn(pace(
+            fps_rx,
+            requests.clone(),
+            drone,
+            enabled.clone(),
+            target.clone(),
+            counters.clone(),
+        ));
         Ok(VideoStreamer {
             enabled,
-            stop,
             target,
             counters,
+            requests,
+            pacer: Some(pacer),
             thread: Some(thread),
         })
     }
@@ -179,18 +188,91 @@ impl VideoStreamer {
         self.counters.clone()
     }
 
-    /// Stops the thread and waits for it.
+    /// Stops the stream: no frame is asked for after this, the thread ends after the frame it
+    /// is making, and is waited for.
     pub fn stop(mut self) {
-        self.stop.store(true, Ordering::Relaxed);
+        self.end();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
+        }
+    }
+
+    fn end(&mut self) {
+        if let Some(p) = self.pacer.take() {
+            p.abort();
+        }
+        if let Ok(mut r) = self.requests.lock() {
+            r.take();
         }
     }
 }
 
 impl Drop for VideoStreamer {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
+        self.end();
+    }
+}
+
+/// The pacing task: one frame request per period of the source's frame rate on tokio's clock,
+/// each awaited on the blocking pool (see [`VideoStreamer`]).
+async fn pace(
+    fps: mpsc::Receiver<Option<f64>>,
+    requests: Arc<Mutex<Option<mpsc::Sender<FrameRequest>>>>,
+    drone: Arc<Mutex<SimDrone>>,
+    enabled: Arc<AtomicBool>,
+    target: Arc<Mutex<SocketAddr>>,
+    counters: Arc<StreamCounters>,
+) {
+    let Ok(Ok(Some(fps))) = tokio::task::spawn_blocking(move || fps.recv()).await else {
+        return;
+    };
+    let period = Duration::from_secs_f64(1.0 / fps.clamp(1.0, 120.0));
+    let mut ticks = tokio::time::interval(period);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut index = 0u64;
+    loop {
+        let due = ticks.tick().await;
+        if !enabled.load(Ordering::Relaxed) {
+            continue;
+        }
+        let now = crate::time::now();
+        let (pose, fault_time) = drone
+            .lock()
+            .map(|d| (d.pose(), d.fault_time(now)))
+            .unwrap_or_default();
+        let Ok(to) = target.lock().map(|a| *a) else {
+            return;
+        };
+        let (done, finished) = mpsc::sync_channel(1);
+        let req = FrameRequest {
+            index,
+            pose,
+            fault_time,
+            to,
+            done,
+        };
+        let sent = requests
+            .lock()
+            .ok()
+            .and_then(|r| r.as_ref().map(|tx| tx.send(req).is_ok()));
+        if sent != Some(true) {
+            return;
+        }
+        if tokio::task::spawn_blocking(move || finished.recv())
+            .await
+            .is_err()
+        {
+            return;
+        }
+        // The datagrams are in the client's socket now. A yield lets the runtime look at its
+        // sockets without moving a paused clock, so the client reads them at this instant
+        // whether or not it woke while the frame was being sent (without it, a paused clock
+        // could first jump to the next timer: the frame would arrive a tick late, sometimes).
+        tokio::task::yield_now().await;
+        index += 1;
+        if tokio::time::Instant::now() > due + period {
+            counters.late_frames.fetch_add(1, Ordering::Relaxed);
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! H.264 video for the Tello: from UDP datagrams to model-size RGB frames.
 //!
 //! Data flow: datagrams → [`annexb::Reassembler`] (pure) → [`annexb::AccessUnit`] →
-//! [`pipeline::DecodeWorker`] (thread running [`decode::H264Decoder`]) → latest
+//! [`pipeline::DecodeWorker`] (a task running [`decode::H264Decoder`] on tokio's blocking pool) → latest
 //! [`pipeline::DecodedFrame`] slot read by the controller. [`record`] stores and replays raw
 //! streams; [`encode`] makes Tello-shaped test streams with libx264.
 //!
@@ -18,7 +18,7 @@
 //!   one frame out, then one swscale pass from the decoder's YUV straight to the requested size,
 //!   pixel format and crop ([`decode::Target`]); scalers are cached; the last YUV frame is kept so
 //!   a full-size preview can be made on demand. Decode and convert durations are returned.
-//! - [`pipeline`]: [`pipeline::DecodeWorker`], a decode thread fed by a bounded channel of access
+//! - [`pipeline`]: [`pipeline::DecodeWorker`], a decode task fed by a bounded channel of access
 //!   units, publishing into a "latest frame wins" slot ([`pipeline::FrameSlot`]) the model-size
 //!   RGB (default 101x101 of the centre 720x720 square), an optional preview, arrival time and
 //!   timings; live counters in [`pipeline::PipelineStats`]. After a decode error it drops

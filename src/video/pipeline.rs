@@ -1,8 +1,13 @@
-//! The decode worker: a thread that turns access units into the latest model-size frame.
+//! The decode worker: a task that turns access units into the latest model-size frame.
 //!
-//! [`DecodeWorker::spawn`] starts a thread owning an [`H264Decoder`]. Access units go in through
-//! a bounded std channel ([`AuSender::submit`] never blocks: when the queue is full the unit is
-//! dropped and counted). Each decoded picture is converted once to the model input (default
+//! [`DecodeWorker::spawn`] starts a thread owning an [`H264Decoder`] (FFmpeg's contexts are not
+//! `Send`) and a task on the current tokio runtime that feeds it. Access units go in through a
+//! bounded channel ([`AuSender::submit`] never blocks: when the queue is full the unit is dropped
+//! and counted); the task hands whatever has arrived to the thread as one batch and waits for it
+//! on tokio's blocking pool, so decoding never stalls the runtime and, under a paused test clock,
+//! time stands still while a picture is decoded (tokio does not auto-advance while a blocking
+//! task runs): flights under paused time decode the same pictures at the same virtual times on
+//! every run. Each decoded picture is converted once to the model input (default
 //! 101x101 RGB of the centre 720x720 square of a 960x720 frame), optionally to a small preview
 //! and, on request, to a full-size snapshot, and published in a [`FrameSlot`] where the newest
 //! frame replaces any unread one ("latest frame wins"), so a slow consumer never builds up lag.
@@ -12,10 +17,12 @@
 //! the reassembler runs lenient: a lost datagram costs one picture, not a GOP).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+
+use tokio::sync::mpsc::{self, error::TrySendError};
+use tokio::sync::Notify;
+use tokio_util::sync::CancellationToken;
 
 use super::annexb::AccessUnit;
 use super::decode::{DecodeError, H264Decoder, Image, PixelFormat, Rect, ScaleAlgorithm, Target};
@@ -88,7 +95,7 @@ impl Default for PipelineConfig {
 /// One published frame.
 #[derive(Debug, Clone)]
 pub struct DecodedFrame {
-    /// Publication sequence number (1, 2, ...), for [`FrameSlot::wait_newer`].
+    /// Publication sequence number (1, 2, ...), for [`FrameSlot::newer`].
     pub seq: u64,
     /// The access unit's [`index`](AccessUnit::index).
     pub index: u64,
@@ -116,7 +123,7 @@ pub struct DecodedFrame {
 #[derive(Debug, Default)]
 pub struct FrameSlot {
     inner: Mutex<SlotState>,
-    cv: Condvar,
+    changed: Notify,
 }
 
 #[derive(Debug, Default)]
@@ -141,13 +148,13 @@ impl FrameSlot {
         s.frame = Some(Arc::new(frame));
         s.read = false;
         drop(s);
-        self.cv.notify_all();
+        self.changed.notify_waiters();
         overwritten
     }
 
     fn close(&self) {
         self.lock().closed = true;
-        self.cv.notify_all();
+        self.changed.notify_waiters();
     }
 
     /// The newest frame, read or not.
@@ -167,29 +174,28 @@ impl FrameSlot {
         s.frame.clone()
     }
 
-    /// Wait up to `timeout` for a frame with `seq` greater than `after` (0 = any frame);
-    /// `None` on timeout or when the worker has stopped.
-    #[must_use]
-    pub fn wait_newer(&self, after: u64, timeout: Duration) -> Option<Arc<DecodedFrame>> {
-        let deadline = Instant::now() + timeout;
-        let mut s = self.lock();
+    /// The first frame with `seq` greater than `after` (0 = any frame), marked read, waiting
+    /// for it; `None` once the worker has stopped.
+    pub async fn newer(&self, after: u64) -> Option<Arc<DecodedFrame>> {
         loop {
-            if let Some(f) = &s.frame {
-                if f.seq > after {
-                    let f = Arc::clone(f);
-                    s.read = true;
-                    return Some(f);
+            // Registered before the state is looked at, so a publication in between wakes it.
+            let changed = self.changed.notified();
+            tokio::pin!(changed);
+            changed.as_mut().enable();
+            {
+                let mut s = self.lock();
+                if let Some(f) = &s.frame {
+                    if f.seq > after {
+                        let f = Arc::clone(f);
+                        s.read = true;
+                        return Some(f);
+                    }
+                }
+                if s.closed {
+                    return None;
                 }
             }
-            if s.closed {
-                return None;
-            }
-            let left = deadline.checked_duration_since(Instant::now())?;
-            s = self
-                .cv
-                .wait_timeout(s, left)
-                .unwrap_or_else(std::sync::PoisonError::into_inner)
-                .0;
+            changed.await;
         }
     }
 
@@ -322,7 +328,7 @@ fn bump(a: &AtomicU64) {
 pub enum PipelineError {
     /// The thread could not be started.
     #[error("cannot start the decode thread")]
-    Spawn(#[from] std::io::Error),
+    Spawn(#[source] std::io::Error),
     /// The decoder could not be opened, or the configured targets are unusable.
     #[error("decoder")]
     Decoder(#[from] DecodeError),
@@ -345,7 +351,7 @@ pub enum SubmitError {
 /// Cloneable, non-blocking input of a [`DecodeWorker`] (usable from async code).
 #[derive(Debug, Clone)]
 pub struct AuSender {
-    tx: SyncSender<AccessUnit>,
+    tx: mpsc::Sender<AccessUnit>,
     counters: Arc<Counters>,
 }
 
@@ -361,20 +367,21 @@ impl AuSender {
                 bump(&self.counters.dropped_queue_full);
                 Err(SubmitError::Full)
             }
-            Err(TrySendError::Disconnected(_)) => Err(SubmitError::Stopped),
+            Err(TrySendError::Closed(_)) => Err(SubmitError::Stopped),
         }
     }
 }
 
-/// A running decode thread. Dropping it stops the thread (within ~50 ms) and joins it.
+/// A running decode task. Dropping it stops the task.
 #[derive(Debug)]
 pub struct DecodeWorker {
     sender: AuSender,
     slot: Arc<FrameSlot>,
     counters: Arc<Counters>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
     snapshot: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    task: Option<tokio::task::JoinHandle<Result<(), PipelineError>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Reads a [`DecodeWorker`]'s counters; cheap to clone.
@@ -395,28 +402,44 @@ impl StatsHandle {
     }
 }
 
-struct Shared {
+/// The decoding stage on the decoder's thread: the decoder and all it keeps between access
+/// units.
+struct Stage {
+    dec: H264Decoder,
+    cfg: PipelineConfig,
+    gate: IdrGate,
+    seq: u64,
+    recent: std::collections::VecDeque<Instant>,
     slot: Arc<FrameSlot>,
     counters: Arc<Counters>,
-    stop: Arc<AtomicBool>,
     snapshot: Arc<AtomicBool>,
 }
 
+/// Access units for the decoder's thread, and where it says it is done with them.
+struct Batch {
+    units: Vec<AccessUnit>,
+    done: std::sync::mpsc::SyncSender<()>,
+}
+
 impl DecodeWorker {
-    /// Start the thread; returns once the decoder is open (or failed to open).
+    /// Start the decoder's thread and its task (on the current tokio runtime); returns once the
+    /// decoder is open (or failed to open).
+    ///
+    /// # Panics
+    /// Outside a tokio runtime.
     pub fn spawn(cfg: PipelineConfig) -> Result<Self, PipelineError> {
-        let (tx, rx) = mpsc::sync_channel::<AccessUnit>(cfg.queue.max(1));
+        let (tx, rx) = mpsc::channel::<AccessUnit>(cfg.queue.max(1));
         let counters = Arc::new(Counters::default());
         let slot = Arc::new(FrameSlot::default());
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = CancellationToken::new();
         let snapshot = Arc::new(AtomicBool::new(false));
-        let shared = Shared {
-            slot: Arc::clone(&slot),
-            counters: Arc::clone(&counters),
-            stop: Arc::clone(&stop),
-            snapshot: Arc::clone(&snapshot),
-        };
-        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), DecodeError>>();
+        let (jobs, batches) = std::sync::mpsc::channel::<Batch>();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), DecodeError>>();
+        let (sl, co, sn) = (
+            Arc::clone(&slot),
+            Arc::clone(&counters),
+            Arc::clone(&snapshot),
+        );
         let thread = std::thread::Builder::new()
             .name("video-decode".to_owned())
             .spawn(move || {
@@ -427,13 +450,32 @@ impl DecodeWorker {
                     }
                     Err(e) => {
                         let _ = ready_tx.send(Err(e));
-                        shared.slot.close();
                         return;
                     }
                 };
-                run(dec, &cfg, &rx, &shared);
-                shared.slot.close();
-            })?;
+                let gate = if cfg.publish_damaged {
+                    IdrGate::tolerating_gaps()
+                } else {
+                    IdrGate::new()
+                };
+                let mut stage = Stage {
+                    dec,
+                    cfg,
+                    gate,
+                    seq: 0,
+                    recent: std::collections::VecDeque::new(),
+                    slot: sl,
+                    counters: co,
+                    snapshot: sn,
+                };
+                while let Ok(batch) = batches.recv() {
+                    for au in batch.units {
+                        stage.decode(au);
+                    }
+                    let _ = batch.done.send(());
+                }
+            })
+            .map_err(PipelineError::Spawn)?;
         match ready_rx.recv() {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
@@ -445,6 +487,7 @@ impl DecodeWorker {
                 return Err(PipelineError::Panicked);
             }
         }
+        let task = tokio::spawn(run(jobs, rx, stop.clone(), Arc::clone(&slot)));
         Ok(Self {
             sender: AuSender {
                 tx,
@@ -454,6 +497,7 @@ impl DecodeWorker {
             counters,
             stop,
             snapshot,
+            task: Some(task),
             thread: Some(thread),
         })
     }
@@ -492,50 +536,77 @@ impl DecodeWorker {
         self.snapshot.store(true, Ordering::Relaxed);
     }
 
-    /// Stop the thread, join it and return the final counters.
-    pub fn shutdown(mut self) -> Result<PipelineStats, PipelineError> {
-        self.stop_and_join()?;
-        Ok(self.counters.snapshot())
-    }
-
-    fn stop_and_join(&mut self) -> Result<(), PipelineError> {
-        self.stop.store(true, Ordering::Relaxed);
-        match self.thread.take() {
-            Some(t) => t.join().map_err(|_| PipelineError::Panicked),
+    /// Stop the task and the thread, wait for both and return the final counters.
+    pub async fn shutdown(mut self) -> Result<PipelineStats, PipelineError> {
+        self.stop.cancel();
+        let ended = match self.task.take() {
+            Some(t) => t.await.map_err(|_| PipelineError::Panicked).and_then(|r| r),
             None => Ok(()),
+        };
+        // The task has ended and dropped the thread's channel: the thread is done or ending.
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                return Err(PipelineError::Panicked);
+            }
         }
+        ended.map(|()| self.counters.snapshot())
     }
 }
 
 impl Drop for DecodeWorker {
     fn drop(&mut self) {
-        let _ = self.stop_and_join();
+        self.stop.cancel();
     }
 }
 
-fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh: &Shared) {
-    let c = &sh.counters;
-    let mut gate = if cfg.publish_damaged {
-        IdrGate::tolerating_gaps()
-    } else {
-        IdrGate::new()
-    };
-    let mut seq = 0u64;
-    let mut recent: std::collections::VecDeque<Instant> = std::collections::VecDeque::new();
-    while !sh.stop.load(Ordering::Relaxed) {
-        let au = match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(au) => au,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => break,
+/// The task: waits for access units and hands all that have arrived to the decoder's thread,
+/// waiting for it on the blocking pool; closes the slot when it ends.
+async fn run(
+    jobs: std::sync::mpsc::Sender<Batch>,
+    mut rx: mpsc::Receiver<AccessUnit>,
+    stop: CancellationToken,
+    slot: Arc<FrameSlot>,
+) -> Result<(), PipelineError> {
+    let result = loop {
+        let au = tokio::select! {
+            biased;
+            () = stop.cancelled() => break Ok(()),
+            au = rx.recv() => match au {
+                Some(au) => au,
+                None => break Ok(()),
+            },
         };
-        if !gate.admit(au.index, au.is_idr) {
+        let mut units = vec![au];
+        while let Ok(au) = rx.try_recv() {
+            units.push(au);
+        }
+        let (done, finished) = std::sync::mpsc::sync_channel(1);
+        if jobs.send(Batch { units, done }).is_err() {
+            break Err(PipelineError::Panicked);
+        }
+        match tokio::task::spawn_blocking(move || finished.recv()).await {
+            Ok(Ok(())) => {}
+            _ => break Err(PipelineError::Panicked),
+        }
+    };
+    drop(jobs);
+    slot.close();
+    result
+}
+
+impl Stage {
+    /// Decodes one access unit and publishes its picture (or counts why not).
+    fn decode(&mut self, au: AccessUnit) {
+        let counters = Arc::clone(&self.counters);
+        let c = &*counters;
+        if !self.gate.admit(au.index, au.is_idr) {
             bump(&c.skipped_until_idr);
-            continue;
+            return;
         }
         let mut damaged = false;
-        let decode = match dec.decode(&au.data) {
+        let decode = match self.dec.decode(&au.data) {
             Ok(d) => d,
-            Err(DecodeError::Damaged) if cfg.publish_damaged => {
+            Err(DecodeError::Damaged) if self.cfg.publish_damaged => {
                 bump(&c.damaged);
                 damaged = true;
                 Duration::ZERO
@@ -543,34 +614,36 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
             Err(e) => {
                 tracing::debug!(index = au.index, error = %e, "video decode error; waiting for IDR");
                 bump(&c.decode_errors);
-                gate.on_error();
-                continue;
+                self.gate.on_error();
+                return;
             }
         };
-        let (model, convert) = match dec.convert(&cfg.model) {
+        let (model, convert) = match self.dec.convert(&self.cfg.model) {
             Ok(x) => x,
             Err(e) => {
                 tracing::warn!(error = %e, "model conversion failed");
                 bump(&c.decode_errors);
-                continue;
+                return;
             }
         };
         let t_prev = Instant::now();
-        let preview = cfg
+        let preview = self
+            .cfg
             .preview
             .as_ref()
-            .and_then(|t| dec.convert(t).ok().map(|(img, _)| img));
-        let snapshot = if sh.snapshot.swap(false, Ordering::Relaxed) {
-            dec.frame_size()
-                .and_then(|(w, h)| dec.convert(&Target::full_rgb(w, h)).ok())
+            .and_then(|t| self.dec.convert(t).ok().map(|(img, _)| img));
+        let snapshot = if self.snapshot.swap(false, Ordering::Relaxed) {
+            self.dec
+                .frame_size()
+                .and_then(|(w, h)| self.dec.convert(&Target::full_rgb(w, h)).ok())
                 .map(|(img, _)| img)
         } else {
             None
         };
         let now = Instant::now();
-        seq += 1;
+        self.seq += 1;
         let frame = DecodedFrame {
-            seq,
+            seq: self.seq,
             index: au.index,
             is_idr: au.is_idr,
             damaged,
@@ -582,24 +655,31 @@ fn run(mut dec: H264Decoder, cfg: &PipelineConfig, rx: &Receiver<AccessUnit>, sh
             convert,
             preview_convert: now - t_prev,
         };
-        recent.push_back(now);
-        if recent.len() > 30 {
-            recent.pop_front();
-        }
-        if let (Some(first), true) = (recent.front(), recent.len() > 1) {
-            let span = now.duration_since(*first).as_secs_f64();
-            if span > 0.0 {
-                let fps = (recent.len() - 1) as f64 / span;
-                c.fps_milli.store((fps * 1000.0) as u64, Ordering::Relaxed);
-            }
-        }
+        self.count_rate(now);
         c.last_decode_us
             .store(decode.as_micros() as u64, Ordering::Relaxed);
         c.last_convert_us
             .store(convert.as_micros() as u64, Ordering::Relaxed);
         bump(&c.frames);
-        if sh.slot.publish(frame) {
+        if self.slot.publish(frame) {
             bump(&c.overwritten);
+        }
+    }
+
+    /// Frames per second over the last ~30 publications (wall clock: a statistic).
+    fn count_rate(&mut self, now: Instant) {
+        self.recent.push_back(now);
+        if self.recent.len() > 30 {
+            self.recent.pop_front();
+        }
+        if let (Some(first), true) = (self.recent.front(), self.recent.len() > 1) {
+            let span = now.duration_since(*first).as_secs_f64();
+            if span > 0.0 {
+                let fps = (self.recent.len() - 1) as f64 / span;
+                self.counters
+                    .fps_milli
+                    .store((fps * 1000.0) as u64, Ordering::Relaxed);
+            }
         }
     }
 }
@@ -661,8 +741,16 @@ mod tests {
         (enc, p)
     }
 
-    #[test]
-    fn worker_publishes_every_frame_in_order() {
+    /// The next frame after `last`, within 5 s.
+    async fn next_frame(slot: &FrameSlot, last: u64) -> Arc<DecodedFrame> {
+        tokio::time::timeout(Duration::from_secs(5), slot.newer(last))
+            .await
+            .expect("a frame within 5 s")
+            .expect("the worker runs")
+    }
+
+    #[tokio::test]
+    async fn worker_publishes_every_frame_in_order() {
         let (ecfg, pcfg) = small();
         let aus = units(25, &ecfg);
         let w = DecodeWorker::spawn(pcfg.clone()).unwrap();
@@ -674,7 +762,7 @@ mod tests {
                 w.request_snapshot();
             }
             w.submit(au).unwrap();
-            let f = slot.wait_newer(last, Duration::from_secs(5)).unwrap();
+            let f = next_frame(&slot, last).await;
             last = f.seq;
             assert_eq!(f.index, idx);
             assert_eq!((f.model.width, f.model.height), (101, 101));
@@ -699,13 +787,13 @@ mod tests {
         assert_eq!(stats.frames, 25);
         assert_eq!(stats.decode_errors, 0);
         assert!(stats.fps > 0.0);
-        let s = w.shutdown().unwrap();
+        let s = w.shutdown().await.unwrap();
         assert_eq!(s.received, 25);
         assert!(slot.is_closed());
     }
 
-    #[test]
-    fn latest_frame_wins() {
+    #[tokio::test]
+    async fn latest_frame_wins() {
         let (ecfg, pcfg) = small();
         let aus = units(20, &ecfg);
         let w = DecodeWorker::spawn(pcfg).unwrap();
@@ -716,19 +804,19 @@ mod tests {
         // Nobody reads while the worker runs: every frame but the last is overwritten unread.
         let t0 = Instant::now();
         while w.stats().frames < 20 && t0.elapsed() < Duration::from_secs(10) {
-            std::thread::sleep(Duration::from_millis(5));
+            tokio::time::sleep(Duration::from_millis(5)).await;
         }
         let f = slot.take().unwrap();
         assert_eq!(f.index, 19);
         assert!(slot.take().is_none(), "taken once");
         assert_eq!(slot.latest().unwrap().seq, f.seq);
         assert_eq!(w.stats().overwritten, 19);
-        let s = w.shutdown().unwrap();
+        let s = w.shutdown().await.unwrap();
         assert_eq!(s.frames, 20);
     }
 
-    #[test]
-    fn damaged_unit_skips_until_next_idr() {
+    #[tokio::test]
+    async fn damaged_unit_skips_until_next_idr() {
         let (ecfg, pcfg) = small();
         let mut aus = units(30, &ecfg);
         // Damage frame 4: cut out a chunk in the middle.
@@ -745,12 +833,12 @@ mod tests {
             let decodable = !(4..10).contains(&au.index) && !(15..20).contains(&au.index);
             w.submit(au).unwrap();
             if decodable {
-                let f = slot.wait_newer(last, Duration::from_secs(5)).unwrap();
+                let f = next_frame(&slot, last).await;
                 last = f.seq;
                 seen.push(f.index);
             }
         }
-        let s = w.shutdown().unwrap();
+        let s = w.shutdown().await.unwrap();
         let expect: Vec<u64> = (0..4).chain(10..14).chain(20..30).collect();
         assert_eq!(seen, expect);
         assert_eq!(s.decode_errors, 1);
@@ -758,8 +846,8 @@ mod tests {
         assert_eq!(s.frames, expect.len() as u64);
     }
 
-    #[test]
-    fn full_queue_drops_and_counts() {
+    #[tokio::test]
+    async fn full_queue_drops_and_counts() {
         let (ecfg, mut pcfg) = small();
         pcfg.queue = 1;
         let aus = units(10, &ecfg);
@@ -770,7 +858,7 @@ mod tests {
                 full += 1;
             }
         }
-        let s = w.shutdown().unwrap();
+        let s = w.shutdown().await.unwrap();
         assert_eq!(s.dropped_queue_full, full);
         assert_eq!(s.received + s.dropped_queue_full, 10);
     }

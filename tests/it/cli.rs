@@ -665,10 +665,10 @@ fn forced_kernel_fallbacks_predict_the_same() {
 }
 
 /// `sim-eval` flies `fly`'s own flight state machine in process, with the simulator's faults,
-/// and `--stack full` flies the whole UDP + H.264 path in real time; both report the same shape.
+/// and `--stack full` flies the whole UDP + H.264 path in real time (the suite's real-time smoke
+/// test of the full stack: the other flights run under paused time); both report the same shape.
 #[test]
 fn sim_eval_flies_the_flight_core_in_process_with_faults_and_over_the_full_stack() {
-    let _one = crate::flight::ONE_AT_A_TIME.blocking_lock();
     let dir = bare_dir("sim-eval-stack");
     let bin = Path::new(env!("CARGO_BIN_EXE_tello-yaw"));
     let common = [

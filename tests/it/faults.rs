@@ -1,8 +1,9 @@
 //! The fault matrix: headless flights against a simulator that injects faults (`--faults`),
 //! checking what docs/SAFETY.md promises: no panic, hover during outages, no stale non-zero
-//! `rc`, recovery, a valid flight log, and the drone on the ground at the end. The faults that
-//! need no pictures (reply faults, battery, state blackout, reboot) fly under tokio's paused
-//! clock, deterministic and without the lock; the video faults fly in real time.
+//! `rc`, recovery, a valid flight log, and the drone on the ground at the end. Every flight runs
+//! under tokio's paused clock, deterministic: the faults that need no pictures (reply faults,
+//! battery, state blackout, reboot) without video, the video faults with the H.264 test stream
+//! (encoding, decoding and inference are blocking tasks, during which virtual time stands still).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,11 +11,10 @@ use std::time::Duration;
 use serde_json::Value;
 use tello_yaw::app::{fly_report, FlightSummary, FlyConfig, Mission};
 use tello_yaw::control::{ArbiterConfig, ControllerConfig};
-use tello_yaw::link::LinkConfig;
 use tello_yaw::sim::{FaultSpec, Phase, SimConfig, SimServer};
 use tokio_util::sync::CancellationToken;
 
-use crate::flight::{sim_with, sim_without_video, ONE_AT_A_TIME};
+use crate::flight::{sim_with, sim_without_video};
 
 fn sim_config(faults: &str) -> SimConfig {
     SimConfig {
@@ -26,13 +26,12 @@ fn sim_config(faults: &str) -> SimConfig {
     }
 }
 
-/// A simulator with the H.264 test stream, in real time.
+/// A simulator with the H.264 test stream.
 async fn sim(faults: &str) -> SimServer {
     sim_with(sim_config(faults)).await
 }
 
-/// A simulator without video, for flights under tokio's paused clock (Auto holds for the
-/// missing pictures, as in flight).
+/// A simulator without video (Auto holds for the missing pictures, as in flight).
 async fn sim_paused(faults: &str) -> SimServer {
     sim_without_video(sim_config(faults)).await
 }
@@ -47,7 +46,7 @@ struct Flight {
 async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str, video: bool) -> Flight {
     let dir = std::env::temp_dir().join(format!("tello-yaw-faults-{}-{name}", std::process::id()));
     let log_path = dir.join("flight.jsonl");
-    let mut link = LinkConfig::loopback(sim.addr());
+    let mut link = crate::flight::paused_link(sim);
     // A lost takeoff/land reply costs this long (20 s on a real drone); keeps CI bounded.
     link.session.timeouts.takeoff_land = Duration::from_secs(6);
     link.connect_attempts = 6;
@@ -66,7 +65,7 @@ async fn fly_with(sim: &SimServer, auto_for: Duration, name: &str, video: bool) 
         headings: None,
     };
     if !video {
-        // No pictures (paused time): no landing for their lack.
+        // No pictures: no landing for their lack.
         cfg.arbiter.land_after_no_video = None;
     }
     let (summary, r) = tokio::time::timeout(
@@ -129,9 +128,8 @@ fn assert_down(sim: &SimServer, f: &Flight) {
 
 /// The flight the issue names: 20 % datagram loss on every channel (both directions), a 3 s
 /// state blackout and a 2 s video stall while in Auto, plus foreign traffic on every port.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn lossy_flight_hovers_through_outages_resumes_auto_and_lands() {
-    let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim("loss=20%,state-blackout=8s+3s,video-stall=15s+2s,foreign=5hz,seed=3").await;
     let f = fly_with(&sim, Duration::from_secs(20), "lossy", true).await;
     assert_eq!(f.error, None, "{:?}", f.summary);
@@ -220,9 +218,8 @@ async fn reply_faults_and_error_replies_do_not_derail_the_mission() {
 }
 
 /// Video faults: bit flips, truncated access units, lost datagrams.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn corrupt_video_is_counted_and_survived() {
-    let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim("bit-flip=5%,truncate=10%,video-loss=5%").await;
     let f = fly_with(&sim, Duration::from_secs(5), "video", true).await;
     assert_eq!(f.error, None, "{:?}", f.summary);

@@ -1,21 +1,19 @@
-//! Headless flights against the simulator: with its H.264 test stream in real time (the mission
-//! with its prediction coverage and flight log, the sign convention), and without video under
-//! tokio's paused clock (the shutdown order on cancel and on a panic, a whole flight with the rc
-//! rate, an override and a state blackout).
+//! Headless flights against the simulator, all under tokio's paused clock: with its H.264 test
+//! stream (the mission with its prediction coverage and flight log, the sign convention; the
+//! encoder, the decoder and the network run as blocking tasks, during which virtual time stands
+//! still), and without video (the shutdown order on cancel and on a panic, a whole flight with
+//! the rc rate, an override and a state blackout). Deterministic: the same decisions on every
+//! run, however loaded the machine.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use tello_yaw::app::{fly, FlyConfig, Mission};
 use tello_yaw::control::{ArbiterConfig, ControllerConfig};
-use tello_yaw::link::LinkConfig;
+use tello_yaw::link::{LinkConfig, VideoReader};
 use tello_yaw::sim::video::test_pattern_source;
 use tello_yaw::sim::{Phase, SimConfig, SimServer};
 use tokio_util::sync::CancellationToken;
-
-/// The real-time flights (H.264 video) share two cores with everything else; one at a time keeps
-/// their timing meaningful. Flights under paused time do not take it.
-pub(crate) static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 fn model() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/yaw-untrained.onnx")
@@ -35,8 +33,7 @@ pub(crate) async fn sim_with(cfg: SimConfig) -> SimServer {
     spawn_sim(cfg, Some(test_pattern_source())).await
 }
 
-/// A simulator without video, for flights under tokio's paused clock (the encoder and decoder
-/// are threads on the wall clock; everything else keeps virtual time): deterministic and fast.
+/// A simulator without video: flights without pictures.
 pub(crate) async fn sim_without_video(cfg: SimConfig) -> SimServer {
     spawn_sim(cfg, None).await
 }
@@ -53,9 +50,18 @@ async fn spawn_sim(cfg: SimConfig, video: Option<tello_yaw::sim::video::VideoSou
         .unwrap()
 }
 
+/// A link to `sim` whose video is read by a task: under paused time the pictures arrive at the
+/// virtual instant they are sent.
+pub(crate) fn paused_link(sim: &SimServer) -> LinkConfig {
+    LinkConfig {
+        video_reader: VideoReader::Task,
+        ..LinkConfig::loopback(sim.addr())
+    }
+}
+
 fn config(sim: &SimServer, auto_for: Duration, log: Option<PathBuf>) -> FlyConfig {
     FlyConfig {
-        link: LinkConfig::loopback(sim.addr()),
+        link: paused_link(sim),
         model: model(),
         controller: ControllerConfig::default(),
         arbiter: ArbiterConfig::default(),
@@ -80,9 +86,8 @@ fn tail_after_motion(sim: &SimServer) -> Vec<String> {
     h[last_moving + 1..].to_vec()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn headless_mission_flies_auto_and_lands() {
-    let _one = ONE_AT_A_TIME.lock().await;
     let sim = sim().await;
     let dir = std::env::temp_dir().join(format!("tello-yaw-it-{}", std::process::id()));
     let log = dir.join("flight.jsonl");
@@ -120,6 +125,46 @@ async fn headless_mission_flies_auto_and_lands() {
     assert_eq!(rerun.identical, rerun.decisions, "{rerun:?}");
     let _ = std::fs::remove_dir_all(dir);
     sim.shutdown().await;
+}
+
+/// Under paused time a flight with video is a function of its inputs: the same mission flown
+/// twice against fresh simulators sends the same `rc` at the same virtual times, for the same
+/// frames, with the same controller terms.
+#[tokio::test(start_paused = true)]
+async fn a_video_flight_repeats_exactly() {
+    let dir = std::env::temp_dir().join(format!("tello-yaw-repeat-{}", std::process::id()));
+    let mut runs = Vec::new();
+    for run in 0..2 {
+        let sim = sim().await;
+        let log = dir.join(format!("flight-{run}.jsonl"));
+        let summary = fly(
+            config(&sim, Duration::from_secs(3), Some(log.clone())),
+            CancellationToken::new(),
+        )
+        .await
+        .unwrap();
+        assert!(summary.frames_decoded >= 60, "{summary:?}");
+        let controls: Vec<serde_json::Value> = tello_yaw::flightlog::read(&log)
+            .unwrap()
+            .into_iter()
+            .filter(|l| l["type"] == "control")
+            .collect();
+        assert!(
+            controls
+                .iter()
+                .filter(|l| !l["frame_seq"].is_null())
+                .count()
+                > 60,
+            "rc sent for predictions"
+        );
+        runs.push(controls);
+        sim.shutdown().await;
+    }
+    assert_eq!(runs[0].len(), runs[1].len());
+    for (a, b) in runs[0].iter().zip(&runs[1]) {
+        assert_eq!(a, b);
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 async fn sim_paused() -> SimServer {
@@ -199,9 +244,8 @@ fn constant_model(dir: &std::path::Path, t: f32) -> PathBuf {
 
 /// The whole chain's sign convention, in the simulator: a way out on the right (t < 90) must turn
 /// the drone clockwise (yaw grows), on the left counter-clockwise.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn direction_convention_end_to_end() {
-    let _one = ONE_AT_A_TIME.lock().await;
     let dir = std::env::temp_dir().join(format!("tello-yaw-dir-{}", std::process::id()));
     for (t, clockwise) in [(60.0f32, true), (120.0, false)] {
         let sim = sim().await;

@@ -1,10 +1,12 @@
 //! The simulator streams its H.264 test scene over loopback; the client reassembles and decodes
-//! >= 95 % of the frames sent, and the pixels show the right frames in order.
+//! >= 95 % of the frames sent, and the pixels show the right frames in order. Under tokio's
+//! paused clock: encoding and decoding run as blocking tasks, during which virtual time stands
+//! still, so the stream keeps its 30 fps in virtual time however slow the machine is.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tello_yaw::link::{Link, LinkConfig, VideoSink};
+use tello_yaw::link::{Link, VideoSink};
 use tello_yaw::sim::video::test_pattern_source;
 use tello_yaw::sim::{SimConfig, SimServer};
 use tello_yaw::tello::command::Command;
@@ -13,9 +15,8 @@ use tello_yaw::video::decode::Rect;
 use tello_yaw::video::encode::read_test_pattern;
 use tello_yaw::video::pipeline::{DecodeWorker, PipelineConfig};
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn simulator_stream_decodes_with_the_right_pictures() {
-    let _one = super::flight::ONE_AT_A_TIME.lock().await;
     let cfg = SimConfig {
         state_port: 1,
         video_port: 1,
@@ -38,7 +39,7 @@ async fn simulator_stream_decodes_with_the_right_pictures() {
             let _ = sender.submit(au);
         }
     });
-    let link = Link::start(LinkConfig::loopback(sim.addr()), Some(sink))
+    let link = Link::start(crate::flight::paused_link(&sim), Some(sink))
         .await
         .unwrap();
     link.enter_sdk(3).await.unwrap();
@@ -46,35 +47,28 @@ async fn simulator_stream_decodes_with_the_right_pictures() {
     // Read every published frame's index from its pixels (model-size 101x101 of the centre square).
     let slot = worker.slot();
     let seen = Arc::new(Mutex::new(Vec::<u16>::new()));
-    let (s2, stop) = (
-        seen.clone(),
-        Arc::new(std::sync::atomic::AtomicBool::new(false)),
-    );
-    let stop2 = stop.clone();
-    let reader = std::thread::spawn(move || {
+    let s2 = seen.clone();
+    let reader = tokio::spawn(async move {
         let mut last = 0;
-        while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
-            if let Some(f) = slot.wait_newer(last, Duration::from_millis(100)) {
-                last = f.seq;
-                let idx = read_test_pattern(
-                    &f.model.data,
-                    101,
-                    101,
-                    960,
-                    720,
-                    Some(Rect::centre_square(960, 720)),
-                );
-                s2.lock().unwrap().push(idx.unwrap_or(u16::MAX));
-            }
+        while let Some(f) = slot.newer(last).await {
+            last = f.seq;
+            let idx = read_test_pattern(
+                &f.model.data,
+                101,
+                101,
+                960,
+                720,
+                Some(Rect::centre_square(960, 720)),
+            );
+            s2.lock().unwrap().push(idx.unwrap_or(u16::MAX));
         }
     });
     link.send(Command::StreamOn).await.unwrap();
     tokio::time::sleep(Duration::from_secs(4)).await;
     link.send(Command::StreamOff).await.unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    reader.join().unwrap();
-    let stats = worker.shutdown().unwrap();
+    let stats = worker.shutdown().await.unwrap();
+    reader.await.unwrap();
     let seen = seen.lock().unwrap().clone();
     assert!(!seen.is_empty());
     assert!(
