@@ -1,5 +1,5 @@
 //! The simulator streams its H.264 test scene over loopback; the client reassembles and decodes
-//! >= 95 % of the frames sent, and the pixels show the right frames in order. Under tokio's
+//! at least 95 % of the frames sent, and the pixels show the right frames in order. Under tokio's
 //! paused clock: encoding and decoding run as blocking tasks, during which virtual time stands
 //! still, so the stream keeps its 30 fps in virtual time however slow the machine is.
 
