@@ -109,16 +109,8 @@ pub fn spawn(
                         if let Some(d) = drops {
                             counters.video_socket_drops.fetch_max(d, Ordering::Relaxed);
                         }
-                        let dg = VideoDatagram {
-                            data: buf.get(..n).unwrap_or_default().to_vec(),
-                            from,
-                        };
-                        match tx.try_send(dg) {
-                            Ok(()) => {}
-                            Err(mpsc::error::TrySendError::Full(_)) => {
-                                counters.video_queue_drops.fetch_add(1, Ordering::Relaxed);
-                            }
-                            Err(mpsc::error::TrySendError::Closed(_)) => break,
+                        if !forward(&tx, &counters, buf.get(..n).unwrap_or_default(), from) {
+                            break;
                         }
                     }
                     Err(e)
@@ -156,16 +148,8 @@ pub fn spawn_task(
             };
             match got {
                 Ok((n, from)) => {
-                    let dg = VideoDatagram {
-                        data: buf.get(..n).unwrap_or_default().to_vec(),
-                        from,
-                    };
-                    match tx.try_send(dg) {
-                        Ok(()) => {}
-                        Err(mpsc::error::TrySendError::Full(_)) => {
-                            counters.video_queue_drops.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(mpsc::error::TrySendError::Closed(_)) => break,
+                    if !forward(&tx, &counters, buf.get(..n).unwrap_or_default(), from) {
+                        break;
                     }
                 }
                 Err(e) => {
@@ -175,6 +159,28 @@ pub fn spawn_task(
             }
         }
     }))
+}
+
+/// Hands one datagram to the link task without waiting (a full queue drops it, counted);
+/// false once the link task is gone.
+fn forward(
+    tx: &mpsc::Sender<VideoDatagram>,
+    counters: &LinkCounters,
+    data: &[u8],
+    from: SocketAddr,
+) -> bool {
+    let dg = VideoDatagram {
+        data: data.to_vec(),
+        from,
+    };
+    match tx.try_send(dg) {
+        Ok(()) => true,
+        Err(mpsc::error::TrySendError::Full(_)) => {
+            counters.video_queue_drops.fetch_add(1, Ordering::Relaxed);
+            true
+        }
+        Err(mpsc::error::TrySendError::Closed(_)) => false,
+    }
 }
 
 /// `recv_from`, with the kernel's drop count where the platform gives it.
