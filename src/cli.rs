@@ -303,9 +303,18 @@ pub struct SimEvalArgs {
     /// While unsure, steer toward the way last seen (see `fly --heading-memory`).
     #[arg(long)]
     pub heading_memory: bool,
+    /// Turn to the edge where the way was last seen once it lies beyond it (see `fly
+    /// --way-memory`).
+    #[arg(long)]
+    pub way_memory: bool,
     /// Confidence gate (see `fly --gate`).
     #[arg(long, value_name = "P")]
     pub gate: Option<f32>,
+    /// A diagnosis with `--policy model`: what flies while the oracle's target lies beyond
+    /// the picture's edge (`network`: the flight as it is; `straight`: straight on, the network
+    /// only inside the picture; `oracle`: the truth there instead of the network's answer).
+    #[arg(long, value_enum, value_name = "WHO", default_value_t = BeyondEdgeKind::Network)]
+    pub beyond_edge: BeyondEdgeKind,
     /// DAgger's β with `--policy model`: the share of control steps the network flies, the
     /// oracle the others (every picture is labelled by the oracle either way).
     #[arg(long, value_name = "BETA", default_value_t = 1.0)]
@@ -612,6 +621,11 @@ pub struct FlightArgs {
     /// unsure (confidence below 0.6, binned heads; forgotten after 5 s).
     #[arg(long)]
     pub heading_memory: bool,
+    /// Remember the point where the way on was last seen inside the picture (by the drone's
+    /// yaw and the speeds of its state line), and while it lies beyond the picture's edge turn
+    /// to that edge, whatever the network says.
+    #[arg(long)]
+    pub way_memory: bool,
     /// Below this confidence (0..1; binned heads), stop forward motion and turn toward the
     /// likelier side until it returns.
     #[arg(long, value_name = "P")]
@@ -810,6 +824,17 @@ pub enum PolicyKind {
     OracleInView,
     /// The oracle inside the picture, the picture's edge on the target's side beyond it.
     OracleEdge,
+}
+
+/// `sim-eval --beyond-edge`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BeyondEdgeKind {
+    /// The network, as in flight.
+    Network,
+    /// Straight on.
+    Straight,
+    /// The oracle's heading.
+    Oracle,
 }
 
 /// `sim-eval --stack`.

@@ -208,6 +208,8 @@ impl ControlLoop {
             tof: s.state.tof,
             h: s.state.h,
             bat: s.state.bat,
+            vgx: s.state.vgx,
+            vgy: s.state.vgy,
         })
     }
 

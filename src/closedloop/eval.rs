@@ -129,6 +129,49 @@ impl Steer for LimitedOracleSteer {
     }
 }
 
+/// What a model policy flies while the oracle's target lies beyond the picture's edge
+/// (`sim-eval --beyond-edge`, a diagnosis: which of the network's answers cost the flights).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BeyondEdge {
+    /// The network, as everywhere (the flight).
+    #[default]
+    Network,
+    /// Straight on: the network only while the target is inside the picture.
+    Straight,
+    /// The oracle: the network's answers beyond the edge replaced by the truth.
+    Oracle,
+}
+
+/// `inner` while the oracle's target lies inside the picture (or none is visible), `beyond`
+/// while it lies beyond the edge.
+struct BeyondEdgeSteer<'a> {
+    inner: Box<dyn Steer + 'a>,
+    beyond: BeyondEdge,
+    half_fov_deg: f32,
+}
+
+impl Steer for BeyondEdgeSteer<'_> {
+    fn needs_picture(&self) -> bool {
+        self.inner.needs_picture()
+    }
+    fn heading(
+        &mut self,
+        oracle: Option<f32>,
+        picture: Option<&[u8]>,
+    ) -> Result<(f32, Option<f32>), EvalError> {
+        let answer = self.inner.heading(oracle, picture)?;
+        Ok(match oracle {
+            Some(o) if (90.0 - o).abs() > self.half_fov_deg => match self.beyond {
+                BeyondEdge::Network => answer,
+                BeyondEdge::Straight => (90.0, answer.1),
+                BeyondEdge::Oracle => (o, answer.1),
+            },
+            _ => answer,
+        })
+    }
+}
+
 /// Always straight on.
 struct StraightSteer;
 
@@ -188,6 +231,7 @@ fn steer_for<'a>(
     model: &'a mut Option<YawModel>,
     rng: ChaCha8Rng,
     half_fov_deg: f32,
+    beyond: BeyondEdge,
 ) -> Box<dyn Steer + 'a> {
     match (policy, model.as_mut()) {
         (Policy::Oracle, _) => Box::new(OracleSteer),
@@ -199,10 +243,18 @@ fn steer_for<'a>(
         (Policy::Model(_), Some(m)) => {
             let c = m.contract();
             let (norm, geometry) = (c.contract.input.normalisation, c.arch.input);
-            Box::new(ModelSteer {
+            let inner = Box::new(ModelSteer {
                 model: m,
                 norm,
                 geometry,
+            });
+            if beyond == BeyondEdge::Network {
+                return inner;
+            }
+            Box::new(BeyondEdgeSteer {
+                inner,
+                beyond,
+                half_fov_deg,
             })
         }
         (Policy::Straight | Policy::Model(_), _) => Box::new(StraightSteer),
@@ -264,6 +316,8 @@ pub struct EvalConfig {
     pub arbiter: ArbiterConfig,
     /// Faults the simulated drone injects (`--faults`, the simulator's grammar).
     pub faults: FaultSpec,
+    /// What a model policy flies while the target lies beyond the picture's edge.
+    pub beyond_edge: BeyondEdge,
 }
 
 impl Default for EvalConfig {
@@ -296,6 +350,7 @@ impl Default for EvalConfig {
             continue_after_bump: false,
             arbiter: ArbiterConfig::default(),
             faults: FaultSpec::default(),
+            beyond_edge: BeyondEdge::Network,
         }
     }
 }
@@ -419,6 +474,8 @@ pub struct EvalReport {
     pub collected: usize,
     /// Virtual seconds flown.
     pub virtual_seconds: f64,
+    /// What the model policy flew while the target lay beyond the picture's edge.
+    pub beyond_edge: BeyondEdge,
     /// Wall-clock seconds.
     pub wall_seconds: f64,
     /// Virtual / wall-clock time.
@@ -640,7 +697,7 @@ fn fly_one(
     let dt = Duration::from_secs_f64(1.0 / cfg.hz);
     let latency = Duration::from_secs_f64(cfg.latency_ms.max(0.0) / 1000.0);
     let half_fov = (setup.geometry.view_fov_deg / 2.0) as f32;
-    let mut steer = steer_for(&cfg.policy, model, rng, half_fov);
+    let mut steer = steer_for(&cfg.policy, model, rng, half_fov, cfg.beyond_edge);
     let mut stack = Stack::new(setup.flight, t0);
     stack.flush(&mut drone, t0);
     let mut t = t0;
@@ -1060,6 +1117,7 @@ pub fn summarise(
         drift_cm_s: cfg.drift_cm_s,
         collected: n_collected,
         virtual_seconds: virt,
+        beyond_edge: cfg.beyond_edge,
         wall_seconds: wall_s,
         speedup: virt / wall_s.max(1e-9),
         rows,
@@ -1069,6 +1127,46 @@ pub fn summarise(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Answers 70° (20° right of straight on) with confidence 0.9, whatever it is shown.
+    struct Fixed;
+
+    impl Steer for Fixed {
+        fn needs_picture(&self) -> bool {
+            true
+        }
+        fn heading(
+            &mut self,
+            _: Option<f32>,
+            _: Option<&[u8]>,
+        ) -> Result<(f32, Option<f32>), EvalError> {
+            Ok((70.0, Some(0.9)))
+        }
+    }
+
+    #[test]
+    fn beyond_the_edge_the_diagnosis_replaces_only_the_answers_out_of_view() {
+        let s = |beyond| BeyondEdgeSteer {
+            inner: Box::new(Fixed),
+            beyond,
+            half_fov_deg: 35.0,
+        };
+        let h = |beyond, oracle| s(beyond).heading(oracle, None).unwrap();
+        // Inside the picture (the oracle 30° left) or no target: the network's answer.
+        for b in [
+            BeyondEdge::Network,
+            BeyondEdge::Straight,
+            BeyondEdge::Oracle,
+        ] {
+            assert_eq!(h(b, Some(120.0)), (70.0, Some(0.9)));
+            assert_eq!(h(b, None), (70.0, Some(0.9)));
+        }
+        // Beyond the edge (the oracle 50° left): the network, straight on, or the oracle.
+        assert_eq!(h(BeyondEdge::Network, Some(140.0)), (70.0, Some(0.9)));
+        assert_eq!(h(BeyondEdge::Straight, Some(140.0)), (90.0, Some(0.9)));
+        assert_eq!(h(BeyondEdge::Oracle, Some(140.0)), (140.0, Some(0.9)));
+        assert!(s(BeyondEdge::Straight).needs_picture());
+    }
 
     #[test]
     fn oracle_exits_and_straight_does_not() {

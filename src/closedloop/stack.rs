@@ -170,6 +170,8 @@ impl Stack {
                                 tof: s.tof,
                                 h: s.h,
                                 bat: s.bat,
+                                vgx: s.vgx,
+                                vgy: s.vgy,
                             },
                         );
                     }

@@ -247,7 +247,7 @@ pub(crate) fn fly_config(
             ..ArbiterConfig::default()
         },
         rc_hz: f.rc_hz,
-        steering: steering(f.commit_turns, f.gate, f.heading_memory)?,
+        steering: steering(f.commit_turns, f.gate, f.heading_memory, f.way_memory)?,
         log_path,
         mission: f.headless.then(|| crate::app::Mission {
             auto_for: Duration::from_secs_f64(f.auto_for),

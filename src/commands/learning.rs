@@ -170,10 +170,15 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `tello-yaw sim-eval`.
-pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
-    use crate::cli::PolicyKind;
-    use crate::closedloop::eval::{run_with_progress, EvalConfig, Outcome, Policy};
+/// `sim-eval`'s policy and what it flies beyond the picture's edge.
+fn sim_eval_policy(
+    a: &crate::cli::SimEvalArgs,
+) -> anyhow::Result<(
+    crate::closedloop::eval::Policy,
+    crate::closedloop::eval::BeyondEdge,
+)> {
+    use crate::cli::{BeyondEdgeKind, PolicyKind, StackKind};
+    use crate::closedloop::eval::{BeyondEdge, Policy};
     let policy = match a.policy {
         PolicyKind::Model => Policy::Model(resolve_model(&a.model.model)),
         PolicyKind::Straight => Policy::Straight,
@@ -182,6 +187,23 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         PolicyKind::OracleInView => Policy::OracleInView,
         PolicyKind::OracleEdge => Policy::OracleEdge,
     };
+    let beyond_edge = match a.beyond_edge {
+        BeyondEdgeKind::Network => BeyondEdge::Network,
+        BeyondEdgeKind::Straight => BeyondEdge::Straight,
+        BeyondEdgeKind::Oracle => BeyondEdge::Oracle,
+    };
+    if beyond_edge != BeyondEdge::Network
+        && (!matches!(policy, Policy::Model(_)) || a.stack != StackKind::InProcess)
+    {
+        usage!("--beyond-edge needs --policy model in process (it reads the oracle's target)");
+    }
+    Ok((policy, beyond_edge))
+}
+
+/// `tello-yaw sim-eval`.
+pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
+    use crate::closedloop::eval::{run_with_progress, EvalConfig, Outcome, Policy};
+    let (policy, beyond_edge) = sim_eval_policy(&a)?;
     if !(0.0..=1.0).contains(&a.network_share) {
         usage!(
             "--network-share must be within [0, 1], got {}",
@@ -211,9 +233,10 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         collect: a.collect.clone(),
         network_share: a.network_share,
         target_range_cm: a.target_range.unwrap_or(crate::viewset::TARGET_RANGE_CM),
-        steering: steering(a.commit_turns, a.gate, a.heading_memory)?,
+        steering: steering(a.commit_turns, a.gate, a.heading_memory, a.way_memory)?,
         continue_after_bump: a.continue_after_bump,
         faults: faults(&a.faults)?,
+        beyond_edge,
         ..EvalConfig::default()
     };
     cfg.controller.forward = a.speed;
@@ -234,6 +257,11 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
                 .contract
                 .label_target_range_cm
                 .unwrap_or(crate::viewset::LEGACY_TARGET_RANGE_CM);
+        }
+        // The way memory's point lies where the labels' target does, its edge at the model's.
+        if let Some(w) = cfg.steering.way.as_mut() {
+            w.range_cm = cfg.target_range_cm;
+            w.edge_deg = (c.arch.input.view_fov_deg / 2.0) as f32;
         }
     }
     let bar = progress_bar(

@@ -63,6 +63,7 @@ pub fn steering(
     commit: bool,
     gate: Option<f32>,
     memory: bool,
+    way: bool,
 ) -> anyhow::Result<crate::control::flight::Steering> {
     if let Some(g) = gate {
         if !(g.is_finite() && (0.0..1.0).contains(&g)) {
@@ -73,6 +74,7 @@ pub fn steering(
         commit: commit.then(crate::control::commit::CommitConfig::default),
         gate,
         memory: memory.then(crate::control::commit::MemoryConfig::default),
+        way: way.then(crate::control::commit::WayConfig::default),
     })
 }
 

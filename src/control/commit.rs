@@ -12,6 +12,9 @@
 //!   keeps the world direction of the way on from the last confident prediction that saw it
 //!   inside the picture, and while the network is unsure steers toward that direction
 //!   instead of by the unsure prediction.
+//! - **Way memory**: [`WayMemory`] keeps the point where the way on was last seen inside the
+//!   picture on the drone's dead reckoning (yaw and speed), and while that point lies beyond
+//!   the picture's edge turns the drone to that edge.
 //! - **Confidence gating**: below a threshold (chosen on validation data, stored in the
 //!   sidecar), [`gate`] stops forward motion and yaws toward the more likely side until the
 //!   confidence returns.
@@ -224,6 +227,126 @@ impl HeadingMemory {
     }
 }
 
+/// Settings of [`WayMemory`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WayConfig {
+    /// A prediction is remembered at this confidence or above ...
+    pub remember_confidence: f32,
+    /// ... with the way on at most this far from the picture's centre, degrees.
+    pub remember_within_deg: f32,
+    /// How far ahead the remembered point lies, cm (the labels' target range).
+    pub range_cm: f32,
+    /// The picture's half field of view, degrees: beyond it the memory steers, to it.
+    pub edge_deg: f32,
+    /// A point older than this is forgotten, microseconds.
+    pub max_age_us: u64,
+    /// A point closer than this is passed and forgotten, cm.
+    pub min_dist_cm: f32,
+}
+
+impl Default for WayConfig {
+    fn default() -> Self {
+        Self {
+            remember_confidence: 0.6,
+            remember_within_deg: 30.0,
+            range_cm: 75.0,
+            edge_deg: 35.0,
+            max_age_us: 3_000_000,
+            min_dist_cm: 15.0,
+        }
+    }
+}
+
+/// Where the way on was last seen, as a point on the drone's own dead reckoning (its yaw and
+/// its forward and sideways speed from the state line): a drone flying past a door in a side
+/// wall sees the door's bearing grow beyond the picture's edge with no turn at all, which a
+/// remembered direction ([`HeadingMemory`]) cannot follow. While the point lies beyond the
+/// edge the drone turns to the edge on its side, whatever the network says; once the point is
+/// back inside the picture (or passed, or old) the network steers again.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WayMemory {
+    cfg: Option<WayConfig>,
+    /// The dead-reckoned position, cm (x along yaw 90°, y along yaw 0°), and when.
+    at: Option<([f32; 2], u64)>,
+    /// The remembered point and when it was seen.
+    point: Option<([f32; 2], u64)>,
+    recalled: u64,
+}
+
+/// The unit vector of a yaw (degrees, clockwise from the y axis), as the simulator moves.
+fn along(yaw_deg: f32) -> [f32; 2] {
+    let r = yaw_deg.to_radians();
+    [r.sin(), r.cos()]
+}
+
+impl WayMemory {
+    /// Memory with `cfg`; `None` passes every heading through.
+    pub fn new(cfg: Option<WayConfig>) -> Self {
+        Self {
+            cfg,
+            ..Self::default()
+        }
+    }
+
+    /// The heading to steer by for a prediction of `heading_deg` (90 = straight on, above 90 =
+    /// left) with `confidence`, the drone at `yaw_deg` moving at `speed_cm_s` (forward,
+    /// rightward) at `now_us`. Without a yaw or a speed the prediction passes through.
+    pub fn update(
+        &mut self,
+        heading_deg: f32,
+        confidence: Option<f32>,
+        yaw_deg: Option<f32>,
+        speed_cm_s: Option<(f32, f32)>,
+        now_us: u64,
+    ) -> f32 {
+        let (Some(cfg), Some(yaw), Some((fwd, right))) = (self.cfg, yaw_deg, speed_cm_s) else {
+            return heading_deg;
+        };
+        let (f, r) = (along(yaw), along(yaw + 90.0));
+        let pos = match self.at {
+            Some((p, t)) => {
+                let dt = (now_us.saturating_sub(t) as f32 / 1e6).min(0.5);
+                [
+                    p[0] + (f[0] * fwd + r[0] * right) * dt,
+                    p[1] + (f[1] * fwd + r[1] * right) * dt,
+                ]
+            }
+            None => [0.0, 0.0],
+        };
+        self.at = Some((pos, now_us));
+        if let Some((w, seen)) = self.point {
+            let d = [w[0] - pos[0], w[1] - pos[1]];
+            let far = d[0].hypot(d[1]) >= cfg.min_dist_cm;
+            if !far || now_us.saturating_sub(seen) > cfg.max_age_us {
+                self.point = None;
+            } else {
+                // Clockwise from the drone's nose, as the yaw counts: right is positive.
+                let rb = crate::numeric::wrap_deg(d[0].atan2(d[1]).to_degrees() - yaw);
+                if rb.abs() > cfg.edge_deg {
+                    self.recalled += 1;
+                    return 90.0 - cfg.edge_deg.copysign(rb);
+                }
+            }
+        }
+        let bearing = 90.0 - heading_deg;
+        if confidence.is_some_and(|c| c >= cfg.remember_confidence)
+            && bearing.abs() <= cfg.remember_within_deg
+        {
+            let u = along(yaw + bearing);
+            self.point = Some((
+                [pos[0] + u[0] * cfg.range_cm, pos[1] + u[1] * cfg.range_cm],
+                now_us,
+            ));
+        }
+        heading_deg
+    }
+
+    /// Predictions the memory steered instead of.
+    pub fn recalled(&self) -> u64 {
+        self.recalled
+    }
+}
+
 /// What the gate decides for one prediction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Gated {
@@ -260,6 +383,61 @@ pub fn gate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A drone flying straight on (yaw 0) at 30 cm/s, fed a prediction every 100 ms.
+    fn fly_past(m: &mut WayMemory, from_s: f32, to_s: f32, heading: f32, c: f32) -> Vec<f32> {
+        let mut out = Vec::new();
+        let mut t = from_s;
+        while t < to_s - 1e-3 {
+            out.push(m.update(
+                heading,
+                Some(c),
+                Some(0.0),
+                Some((30.0, 0.0)),
+                (t * 1e6) as u64,
+            ));
+            t += 0.1;
+        }
+        out
+    }
+
+    #[test]
+    fn the_way_memory_turns_to_the_edge_once_the_way_seen_lies_beyond_it() {
+        let mut m = WayMemory::new(Some(WayConfig::default()));
+        // Seen 20° to the left (heading 110), confidently: passes through.
+        assert_eq!(fly_past(&mut m, 0.0, 0.1, 110.0, 0.9), vec![110.0]);
+        // Then an unsure "straight on": the point (75 cm at 20° left) drifts to the left
+        // edge as the drone flies on; beyond 35° (after ~1.1 s) the drone turns to the edge.
+        let h = fly_past(&mut m, 0.1, 2.0, 90.0, 0.3);
+        assert!(h[..9].iter().all(|&h| h == 90.0), "{h:?}");
+        assert!(h[12..].iter().all(|&h| h == 125.0), "{h:?}");
+        assert!(m.recalled() >= 7);
+        // Passed (closer than 15 cm) or old, the point is forgotten.
+        let h = fly_past(&mut m, 2.0, 6.0, 90.0, 0.3);
+        assert_eq!(h.last(), Some(&90.0));
+    }
+
+    #[test]
+    fn the_way_memory_follows_the_latest_confident_view_and_needs_a_speed() {
+        let mut m = WayMemory::new(Some(WayConfig::default()));
+        fly_past(&mut m, 0.0, 0.1, 110.0, 0.9);
+        // A confident straight on replaces the point: nothing to recall.
+        let h = fly_past(&mut m, 0.1, 2.0, 90.0, 0.9);
+        assert!(h.iter().all(|&h| h == 90.0), "{h:?}");
+        assert_eq!(m.recalled(), 0);
+        // Without a speed (or a yaw, or settings) every prediction passes through.
+        let mut m = WayMemory::new(Some(WayConfig::default()));
+        assert_eq!(m.update(110.0, Some(0.9), Some(0.0), None, 0), 110.0);
+        assert_eq!(
+            WayMemory::new(None).update(50.0, Some(0.9), Some(0.0), Some((30.0, 0.0)), 0),
+            50.0
+        );
+        // Right of the nose is clockwise: a way seen 20° right turns the drone right.
+        let mut m = WayMemory::new(Some(WayConfig::default()));
+        fly_past(&mut m, 0.0, 0.1, 70.0, 0.9);
+        let h = fly_past(&mut m, 0.1, 2.0, 90.0, 0.3);
+        assert_eq!(h.last(), Some(&55.0));
+    }
 
     #[test]
     fn heading_memory_steers_back_to_the_way_last_seen_while_the_network_is_unsure() {

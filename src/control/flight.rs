@@ -12,7 +12,9 @@ use crate::time::Micros;
 use serde::{Deserialize, Serialize};
 
 use super::arbiter::LandCause;
-use super::commit::{gate, CommitConfig, HeadingMemory, MemoryConfig, TurnCommit};
+use super::commit::{
+    gate, CommitConfig, HeadingMemory, MemoryConfig, TurnCommit, WayConfig, WayMemory,
+};
 use super::vocabulary::{Ending, Note, Operator};
 use super::{
     Action, Arbiter, ArbiterConfig, ControlTerms, Controller, ControllerConfig, HoldReason, Inputs,
@@ -79,6 +81,10 @@ pub struct Steering {
     /// While unsure, steer toward the way last seen (by the drone's yaw); `None`: never.
     #[serde(default)]
     pub memory: Option<MemoryConfig>,
+    /// While the point where the way was last seen lies beyond the picture's edge, turn to
+    /// that edge (by the drone's yaw and speed); `None`: never.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub way: Option<WayConfig>,
 }
 
 /// How far from straight ahead a gated search turns, degrees.
@@ -118,6 +124,8 @@ struct StateLine {
     tof: Option<i32>,
     h: Option<i32>,
     bat: Option<i32>,
+    vgx: Option<i32>,
+    vgy: Option<i32>,
 }
 
 /// What the UI shows of the flight.
@@ -157,6 +165,7 @@ pub struct Flight {
     arbiter: Arbiter,
     commit: TurnCommit,
     memory: HeadingMemory,
+    way: WayMemory,
     gated: u64,
     period_us: u64,
     phase: Phase,
@@ -197,6 +206,7 @@ impl Flight {
             arbiter: Arbiter::new(cfg.arbiter),
             commit: TurnCommit::new(cfg.steering.commit),
             memory: HeadingMemory::new(cfg.steering.memory),
+            way: WayMemory::new(cfg.steering.way),
             gated: 0,
             period_us,
             phase: Phase::Grounded,
@@ -290,7 +300,7 @@ impl Flight {
             emergency_armed: self.armed(now_us),
             gated: self.gated,
             overruled: self.commit.overruled(),
-            recalled: self.memory.recalled(),
+            recalled: self.memory.recalled() + self.way.recalled(),
         }
     }
 
@@ -299,6 +309,10 @@ impl Flight {
     fn steer(&mut self, degrees: f32, confidence: Option<f32>, arrival: u64) -> (Rc, ControlTerms) {
         let yaw = self.state.and_then(|s| s.yaw).map(|y| y as f32);
         let h = self.memory.update(degrees, confidence, yaw, arrival);
+        let speed = self
+            .state
+            .and_then(|s| Some((s.vgx? as f32 * 10.0, s.vgy.unwrap_or(0) as f32 * 10.0)));
+        let h = self.way.update(h, confidence, yaw, speed, arrival);
         let h = self.commit.update(h, confidence);
         let g = gate(h, confidence, self.cfg.steering.gate, GATE_SEARCH_DEG);
         let (mut rc, tm) = self.controller.update(g.heading_deg, Micros(arrival));
@@ -588,6 +602,8 @@ impl Flight {
                 tof,
                 h,
                 bat,
+                vgx,
+                vgy,
             } => {
                 self.state = Some(StateLine {
                     at_us,
@@ -595,6 +611,8 @@ impl Flight {
                     tof,
                     h,
                     bat,
+                    vgx,
+                    vgy,
                 });
             }
             Input::Operator { op } => {

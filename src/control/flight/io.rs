@@ -48,6 +48,13 @@ pub enum Input {
         h: Option<i32>,
         /// Battery, percent.
         bat: Option<i32>,
+        /// Forward and rightward speed, dm/s (the state line's `vgx`, `vgy`; the simulator's
+        /// are in the drone's own frame); logs before them have none.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        vgx: Option<i32>,
+        /// See `vgx`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        vgy: Option<i32>,
     },
     /// A request from the operator (the UI maps keys to these).
     Operator {

@@ -49,6 +49,8 @@ impl Rig {
             tof: self.tof,
             h: self.tof.map(|t| t / 2),
             bat: self.bat,
+            vgx: None,
+            vgy: None,
         })
     }
 
