@@ -2,7 +2,7 @@
 //! and optionally profiles it per node.
 //!
 //! cargo run --release --example model_bench -- [MODEL] [stock|fast|reference] [--profile]
-//!     [--no-act-after-pool] [--no-custom-pool] [--no-flat-conv] [--no-own-kernel] [--no-point-conv] [--direct-k N] [--direct-w N]
+//!     [--no-act-after-pool] [--no-custom-pool] [--no-flat-conv] [--no-own-kernel] [--no-point-conv] [--no-dense-tail] [--direct-k N] [--direct-w N]
 //!     [--band-bytes N]
 //!     [--runs N] [--json]
 
@@ -40,6 +40,7 @@ fn main() -> anyhow::Result<()> {
         flat_conv: !args.iter().any(|a| a == "--no-flat-conv"),
         own_conv_kernel: !args.iter().any(|a| a == "--no-own-kernel"),
         point_conv: !args.iter().any(|a| a == "--no-point-conv"),
+        dense_tail: !args.iter().any(|a| a == "--no-dense-tail"),
         ..Rewrites::default()
     };
     if let Some(k) = value("--direct-k") {

@@ -809,6 +809,7 @@ mod tests {
             band_bytes: 0,
             own_conv_kernel: false,
             point_conv: false,
+            dense_tail: false,
         };
         let sets = [
             Rewrites::default(),
@@ -829,6 +830,10 @@ mod tests {
                 point_conv: true,
                 ..all_off
             },
+            Rewrites {
+                dense_tail: true,
+                ..all_off
+            },
         ];
         for (i, arch) in archs.iter().enumerate() {
             let mut w = seeded_weights(arch, 7 + i as u64).unwrap();
@@ -842,6 +847,14 @@ mod tests {
             let x = random_input(arch, 3);
             let r = run_raw_with(&bytes, &x, RuntimeMode::Fast, Rewrites::default()).unwrap();
             eprintln!("{}: {}", arch.name, r.applied.join("; "));
+            // Every head the project writes runs as one tail op, from the pool or the
+            // flattened map to the output.
+            assert!(
+                r.applied.iter().any(|a| a.starts_with("dense-tail")),
+                "{}: {:?}",
+                arch.name,
+                r.applied
+            );
         }
         // What matches on the small net: only the direct convolution (the flat one needs
         // stride 1 and no padding; there is no pool).

@@ -479,3 +479,161 @@ impl TypedOp for PointConvOp {
         }))
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Custom op: the network's dense tail (global average pool, dense layers, activations, softmax).
+// ---------------------------------------------------------------------------------------------
+
+/// One step of a [`DenseTailOp`], on the flat vector the step before left.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TailStep {
+    /// The mean of each of `channels` planes of `plane` values (global average pooling).
+    MeanPool { channels: usize, plane: usize },
+    /// `y = W x`, `W` row-major `[outputs, inputs]`.
+    Linear {
+        weights: Vec<f32>,
+        inputs: usize,
+        outputs: usize,
+    },
+    /// `x + b`, one value per element (or one for all).
+    Bias(Vec<f32>),
+    /// A monotone activation, with the numerics of the node it replaces.
+    Act(PoolAct),
+    /// Softmax over the whole vector.
+    Softmax,
+}
+
+// The rewrite takes only finite weights, so `==` is reflexive (tract's ops must be `Eq`).
+impl Eq for TailStep {}
+
+/// The part of the graph after its last convolution stage, run as one op: global average
+/// pooling, dense layers with their bias and activation, the head's tanh or softmax. The
+/// project's heads are a few thousand multiply-adds; as tract nodes they were five plan steps
+/// (reduce, pack, matmul, add, softmax) of tract-core's generic code.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DenseTailOp {
+    pub(crate) steps: Vec<TailStep>,
+    /// Number of values the op reads.
+    pub(crate) input_len: usize,
+    /// The shape of the output it replaces.
+    pub(crate) output_shape: Vec<usize>,
+}
+
+/// `a . b` in eight lanes (the sum order is fixed, so every run gives the same bits).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ac, ar) = a.split_at(a.len() / 8 * 8);
+    let (bc, br) = b.split_at(ac.len());
+    for (x, y) in ac.chunks_exact(8).zip(bc.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+impl DenseTailOp {
+    /// Runs the steps on `x` (the input's values in row-major order).
+    pub(crate) fn run(&self, x: &[f32]) -> TractResult<Vec<f32>> {
+        anyhow::ensure!(
+            x.len() == self.input_len,
+            "DenseTailOp: {} input values, want {}",
+            x.len(),
+            self.input_len
+        );
+        let mut v = x.to_vec();
+        for step in &self.steps {
+            v = match step {
+                TailStep::MeanPool { channels, plane } => {
+                    anyhow::ensure!(
+                        v.len() == channels * plane,
+                        "DenseTailOp: pool of {}",
+                        v.len()
+                    );
+                    let n = *plane as f32;
+                    v.chunks_exact(*plane)
+                        .map(|p| p.iter().sum::<f32>() / n)
+                        .collect()
+                }
+                TailStep::Linear {
+                    weights,
+                    inputs,
+                    outputs,
+                } => {
+                    anyhow::ensure!(v.len() == *inputs, "DenseTailOp: dense of {}", v.len());
+                    weights
+                        .chunks_exact(*inputs)
+                        .take(*outputs)
+                        .map(|row| dot(row, &v))
+                        .collect()
+                }
+                TailStep::Bias(b) => {
+                    match b.len() {
+                        1 => v.iter_mut().for_each(|x| *x += b[0]),
+                        n if n == v.len() => v.iter_mut().zip(b).for_each(|(x, b)| *x += b),
+                        n => anyhow::bail!("DenseTailOp: bias of {n} for {}", v.len()),
+                    }
+                    v
+                }
+                TailStep::Act(act) => {
+                    let mut t = Tensor::from_shape(&[v.len()], &v)?;
+                    act.apply(&mut t)?;
+                    let view = t.try_as_plain_ram()?;
+                    view.as_slice::<f32>()?.to_vec()
+                }
+                TailStep::Softmax => {
+                    let m = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    v.iter_mut().for_each(|x| *x = (*x - m).exp());
+                    let s: f32 = v.iter().sum();
+                    v.iter_mut().for_each(|x| *x /= s);
+                    v
+                }
+            };
+        }
+        anyhow::ensure!(
+            v.len() == self.output_shape.iter().product::<usize>(),
+            "DenseTailOp: {} outputs for shape {:?}",
+            v.len(),
+            self.output_shape
+        );
+        Ok(v)
+    }
+}
+
+impl Op for DenseTailOp {
+    fn name(&self) -> StaticName {
+        "DenseTail".into()
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!("{} steps", self.steps.len())])
+    }
+
+    op_methods!(op);
+}
+
+impl EvalOp for DenseTailOp {
+    op_methods!(eval);
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs.first().context("DenseTailOp needs one input")?;
+        let view = input.try_as_plain_ram()?;
+        let y = self.run(view.as_slice::<f32>()?)?;
+        Ok(tvec!(
+            Tensor::from_shape(&self.output_shape, &y)?.into_tvalue()
+        ))
+    }
+}
+
+impl TypedOp for DenseTailOp {
+    op_methods!(typed);
+
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let x = inputs.first().context("DenseTailOp needs one input")?;
+        Ok(tvec!(x.datum_type.fact(self.output_shape.clone())))
+    }
+}

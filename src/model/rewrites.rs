@@ -6,14 +6,16 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::{AxisOp, TypedModelPatch};
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
 use tract_onnx::tract_core::ops::cnn::{Conv, MaxPool, PaddingSpec};
+use tract_onnx::tract_core::ops::einsum::EinSum;
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::nn::DataFormat;
+use tract_onnx::tract_core::ops::nn::{Reduce, Reducer, Softmax, SoftmaxKind};
 
 use super::ModelError;
 use crate::kernels::pconv::{Conv2dGeometry, PointConv};
 use crate::kernels::{conv::FlatConv, Isa};
 
-use super::ops::{FlatConvOp, FlatRows, MaxPool2x2, PointConvOp, PoolAct};
+use super::ops::{DenseTailOp, FlatConvOp, FlatRows, MaxPool2x2, PointConvOp, PoolAct, TailStep};
 use super::runtime::{rt, Rewrites};
 
 // ---------------------------------------------------------------------------------------------
@@ -40,6 +42,9 @@ pub(crate) fn apply_rewrites(
     }
     if rw.direct_conv_max_k > 0 {
         applied.extend(direct_conv(model, rw)?);
+    }
+    if rw.dense_tail {
+        applied.extend(dense_tail(model)?);
     }
     Ok(applied)
 }
@@ -860,4 +865,308 @@ fn point_conv_hwc(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
         applied.push(line);
     }
     Ok(applied)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The dense tail
+// ---------------------------------------------------------------------------------------------
+
+/// The one input of `node` that is not a constant, with its slot.
+fn single_variable_input(model: &TypedModel, node: &TypedNode) -> Option<(usize, OutletId)> {
+    let mut var = None;
+    for (slot, &i) in node.inputs.iter().enumerate() {
+        if model.outlet_fact(i).ok()?.konst.is_none() {
+            if var.is_some() {
+                return None;
+            }
+            var = Some((slot, i));
+        }
+    }
+    var
+}
+
+/// The concrete shape of an outlet.
+fn concrete_shape(model: &TypedModel, outlet: OutletId) -> Option<Vec<usize>> {
+    Some(
+        model
+            .outlet_fact(outlet)
+            .ok()?
+            .shape
+            .as_concrete()?
+            .to_vec(),
+    )
+}
+
+/// The f32 values of the constant at `outlet`, all finite.
+fn finite_const(model: &TypedModel, outlet: OutletId) -> Option<Vec<f32>> {
+    let k = model.outlet_fact(outlet).ok()?.konst.clone()?;
+    let view = k.as_plain_ram()?;
+    let v = view.as_slice::<f32>().ok()?.to_vec();
+    v.iter().all(|x| x.is_finite()).then_some(v)
+}
+
+/// The matrix `[outputs, inputs]` (row-major over the variable input's and the output's
+/// row-major orders) of an einsum of the variable input with the constant `w`: every product
+/// the einsum sums, placed where it lands.
+fn einsum_matrix(
+    op: &EinSum,
+    var_slot: usize,
+    x: &[usize],
+    w_shape: &[usize],
+    w: &[f32],
+    out: &[usize],
+) -> Option<Vec<f32>> {
+    if op.q_params.is_some() || op.operating_dt != f32::datum_type() || var_slot > 1 {
+        return None;
+    }
+    let w_slot = 1 - var_slot;
+    let strides = |s: &[usize]| -> Vec<usize> {
+        let mut st = vec![1; s.len()];
+        for i in (0..s.len().saturating_sub(1)).rev() {
+            st[i] = st[i + 1] * s[i + 1];
+        }
+        st
+    };
+    let (sx, sw, so) = (strides(x), strides(w_shape), strides(out));
+    // Per axis: its size and its stride in x, w and the output (0 where it is absent).
+    let mut axes = Vec::new();
+    for a in op.axes.iter_all_axes() {
+        let at = |positions: Option<&TVec<usize>>| -> Option<Option<usize>> {
+            match positions?.as_slice() {
+                [] => Some(None),
+                [p] => Some(Some(*p)),
+                _ => None,
+            }
+        };
+        let (px, pw, po) = (
+            at(a.inputs.get(var_slot))?,
+            at(a.inputs.get(w_slot))?,
+            at(a.outputs.first())?,
+        );
+        let sizes: Vec<usize> = [(px, x), (pw, w_shape), (po, out)]
+            .iter()
+            .filter_map(|(p, s)| p.map(|p| s.get(p).copied()))
+            .collect::<Option<_>>()?;
+        let size = *sizes.first()?;
+        if sizes.iter().any(|&s| s != size) {
+            return None;
+        }
+        let stride = |p: Option<usize>, st: &[usize]| p.map_or(0, |p| st[p]);
+        axes.push((size, stride(px, &sx), stride(pw, &sw), stride(po, &so)));
+    }
+    let (n_in, n_out) = (x.iter().product::<usize>(), out.iter().product::<usize>());
+    if w.len() != w_shape.iter().product::<usize>() || n_in * n_out > 1 << 24 {
+        return None;
+    }
+    let total: usize = axes.iter().map(|a| a.0).product();
+    let mut m = vec![0.0f32; n_in * n_out];
+    let mut idx = vec![0usize; axes.len()];
+    for _ in 0..total {
+        let (mut xi, mut wi, mut oi) = (0, 0, 0);
+        for (&i, &(_, a, b, c)) in idx.iter().zip(&axes) {
+            xi += i * a;
+            wi += i * b;
+            oi += i * c;
+        }
+        m[oi * n_in + xi] += w[wi];
+        for (i, a) in idx.iter_mut().zip(&axes).rev() {
+            *i += 1;
+            if *i < a.0 {
+                break;
+            }
+            *i = 0;
+        }
+    }
+    Some(m)
+}
+
+/// One node of the tail as a [`TailStep`] (`None` for a reshape, which changes nothing of the
+/// flat vector), or `Err` when the node is not one the tail op covers.
+fn tail_step(model: &TypedModel, node: &TypedNode, first: bool) -> Result<Option<TailStep>, ()> {
+    let (slot, var) = single_variable_input(model, node).ok_or(())?;
+    let x = concrete_shape(model, var).ok_or(())?;
+    let out = concrete_shape(model, OutletId::new(node.id, 0)).ok_or(())?;
+    let konst = |s: usize| finite_const(model, node.inputs[s]);
+    if let Some(op) = node.op_as::<AxisOp>() {
+        return match op {
+            AxisOp::Move(..) => Err(()),
+            _ => Ok(None),
+        };
+    }
+    if let Some(r) = node.op_as::<Reduce>() {
+        return match (first, &r.reducer, x.as_slice(), r.axes.as_slice()) {
+            (true, Reducer::Mean, &[1, c, h, w], &[2, 3]) => Ok(Some(TailStep::MeanPool {
+                channels: c,
+                plane: h * w,
+            })),
+            _ => Err(()),
+        };
+    }
+    if let Some(op) = node.op_as::<EinSum>() {
+        let w_slot = 1 - slot.min(1);
+        if node.inputs.len() != 2 {
+            return Err(());
+        }
+        let w_shape = concrete_shape(model, node.inputs[w_slot]).ok_or(())?;
+        let w = konst(w_slot).ok_or(())?;
+        let weights = einsum_matrix(op, slot, &x, &w_shape, &w, &out).ok_or(())?;
+        return Ok(Some(TailStep::Linear {
+            weights,
+            inputs: x.iter().product(),
+            outputs: out.iter().product(),
+        }));
+    }
+    if let Some(op) = node.op_as::<TypedBinOp>() {
+        if node.inputs.len() != 2 || x != out {
+            return Err(());
+        }
+        let b = konst(1 - slot.min(1)).ok_or(())?;
+        return match op.0.name() {
+            "Add" => Ok(Some(TailStep::Bias(b))),
+            "Max" if b.len() == 1 => Ok(Some(TailStep::Act(PoolAct::MaxConst(b[0].to_bits())))),
+            _ => Err(()),
+        };
+    }
+    if let Some(ew) = node.op_as::<ElementWiseOp>() {
+        return if is_monotone_activation(model, node) && x == out {
+            Ok(Some(TailStep::Act(PoolAct::ElementWise(ew.clone()))))
+        } else {
+            Err(())
+        };
+    }
+    if let Some(sm) = node.op_as::<Softmax>() {
+        let rest: usize = (0..x.len())
+            .filter(|a| !sm.axes.contains(a))
+            .map(|a| x[a])
+            .product();
+        return if rest == 1 && sm.kind == SoftmaxKind::Softmax && sm.quant_output_dt.is_none() {
+            Ok(Some(TailStep::Softmax))
+        } else {
+            Err(())
+        };
+    }
+    Err(())
+}
+
+/// Replaces the longest run of dense-tail nodes ending at the graph's output (global average
+/// pool, reshapes, dense layers with bias and activation, a final tanh or softmax) by one
+/// [`DenseTailOp`], when it holds at least one dense layer and gives the same outputs as the
+/// nodes it replaces on a test input.
+pub(crate) fn dense_tail(model: &mut TypedModel) -> Result<Vec<String>, ModelError> {
+    let outputs = model.output_outlets().map_err(rt)?.to_vec();
+    let [out] = outputs.as_slice() else {
+        return Ok(vec![]);
+    };
+    // Walk back from the output while the nodes are of the tail's kinds and feed only the tail.
+    let mut chain = Vec::new();
+    let mut id = out.node;
+    let input = loop {
+        let node = &model.nodes[id];
+        let Some((_, var)) = single_variable_input(model, node) else {
+            return Ok(vec![]);
+        };
+        let sole_use = id == out.node || node.outputs[0].successors.len() == 1;
+        let is_pool = node.op_is::<Reduce>();
+        if !sole_use || tail_step(model, node, is_pool).is_err() {
+            break OutletId::new(id, 0);
+        }
+        chain.push(id);
+        if is_pool {
+            break var;
+        }
+        id = var.node;
+    };
+    chain.reverse();
+    let mut steps = Vec::new();
+    for (i, &id) in chain.iter().enumerate() {
+        match tail_step(model, &model.nodes[id], i == 0) {
+            Ok(Some(s)) => steps.push(s),
+            Ok(None) => {}
+            Err(()) => return Ok(vec![]),
+        }
+    }
+    let softmax_last = steps
+        .iter()
+        .position(|s| *s == TailStep::Softmax)
+        .is_none_or(|p| p + 1 == steps.len());
+    if !steps.iter().any(|s| matches!(s, TailStep::Linear { .. })) || !softmax_last {
+        return Ok(vec![]);
+    }
+    let (Some(x_shape), Some(output_shape)) =
+        (concrete_shape(model, input), concrete_shape(model, *out))
+    else {
+        return Ok(vec![]);
+    };
+    let op = DenseTailOp {
+        steps,
+        input_len: x_shape.iter().product(),
+        output_shape,
+    };
+    if !tail_matches(model, &chain, &x_shape, &op) {
+        return Ok(vec![]);
+    }
+    let line = format!(
+        "dense-tail: {} .. {} ({} nodes)",
+        model.nodes[chain[0]].name,
+        model.nodes[out.node].name,
+        chain.len()
+    );
+    let name = model.nodes[out.node].name.clone();
+    let mut patch = TypedModelPatch::new("dense-tail");
+    let x = patch.tap_model(model, input).map_err(rt)?;
+    let new = patch.wire_node(name, op, &[x]).map_err(rt)?[0];
+    patch.shunt_outside(model, *out, new).map_err(rt)?;
+    patch.apply(model).map_err(rt)?;
+    Ok(vec![line])
+}
+
+/// Do the nodes of `chain`, evaluated one by one by tract, and `op` agree on a test input?
+fn tail_matches(model: &TypedModel, chain: &[usize], x_shape: &[usize], op: &DenseTailOp) -> bool {
+    let n: usize = x_shape.iter().product();
+    // A fixed pseudo-random input in [-1, 1].
+    let mut s = 0x9e37_79b9_u32;
+    let x: Vec<f32> = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+        })
+        .collect();
+    let Ok(mut v) = Tensor::from_shape(x_shape, &x).map(IntoTValue::into_tvalue) else {
+        return false;
+    };
+    for &id in chain {
+        let node = &model.nodes[id];
+        let Some((slot, _)) = single_variable_input(model, node) else {
+            return false;
+        };
+        let mut inputs = TVec::new();
+        for (i, &o) in node.inputs.iter().enumerate() {
+            if i == slot {
+                inputs.push(v.clone());
+            } else {
+                match model.outlet_fact(o).ok().and_then(|f| f.konst.clone()) {
+                    Some(k) => inputs.push(k.into_tvalue()),
+                    None => return false,
+                }
+            }
+        }
+        match node.op.eval_out_of_plan(inputs) {
+            Ok(Some(mut out)) if !out.is_empty() => v = out.remove(0),
+            _ => return false,
+        }
+    }
+    let (Ok(want), Ok(got)) = (
+        v.try_as_plain_ram()
+            .and_then(|r| r.as_slice::<f32>().map(<[f32]>::to_vec)),
+        op.run(&x),
+    ) else {
+        return false;
+    };
+    want.len() == got.len()
+        && want
+            .iter()
+            .zip(&got)
+            .all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + a.abs()))
 }

@@ -56,6 +56,10 @@ pub struct Rewrites {
     /// Run strided or zero-padded convolutions (with the relu after them) on the project's
     /// point kernel ([`crate::kernels::pconv`]) where the CPU has a vector path for them.
     pub point_conv: bool,
+    /// Run the graph's tail after its last convolution stage (global average pool, dense
+    /// layers, activations, the head's softmax or tanh) as one op of the project's
+    /// ([`DenseTailOp`](super::ops::DenseTailOp)).
+    pub dense_tail: bool,
 }
 
 impl Default for Rewrites {
@@ -69,6 +73,7 @@ impl Default for Rewrites {
             band_bytes: 0,
             own_conv_kernel: true,
             point_conv: true,
+            dense_tail: true,
         }
     }
 }
@@ -573,6 +578,7 @@ pub(crate) mod tests {
             band_bytes: 0,
             own_conv_kernel: false,
             point_conv: false,
+            dense_tail: false,
         };
         let x = random_input(9);
         let want = w.forward_reference(&x).unwrap();
