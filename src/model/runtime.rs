@@ -523,6 +523,8 @@ pub(crate) mod tests {
             );
             assert_eq!(applied.matches("maxpool-2x2").count(), 4, "{applied}");
             assert_eq!(applied.matches("flat-conv: ").count(), 4, "{applied}");
+            // Dense 200 with its activation, dense 1 and the tanh: one op.
+            assert_eq!(applied.matches("dense-tail: ").count(), 1, "{applied}");
             // The own kernel, fused with its pool, wherever the CPU has a vector path for it.
             let own = if crate::kernels::Isa::selected() == crate::kernels::Isa::Scalar {
                 0
@@ -620,6 +622,10 @@ pub(crate) mod tests {
                 custom_pool: true,
                 act_after_pool: true,
                 band_bytes: 64 * 1024,
+                ..off
+            },
+            Rewrites {
+                dense_tail: true,
                 ..off
             },
         ] {
