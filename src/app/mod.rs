@@ -523,6 +523,16 @@ fn load_for_flight(cfg: &mut FlyConfig) -> anyhow::Result<(YawModel, Vec<String>
     }
     let (lo, hi) = model.heading_map().heading_range();
     cfg.controller.heading_range_deg = ((hi - lo) / 2.0) as f32;
+    // The way memory's point lies where the model's labels put the target, its edge at the
+    // model's (as in `sim-eval`).
+    if let Some(w) = cfg.steering.way.as_mut() {
+        let c = model.contract();
+        let range = c
+            .contract
+            .label_target_range_cm
+            .unwrap_or(crate::viewset::LEGACY_TARGET_RANGE_CM);
+        *w = w.for_view(range, c.arch.input.view_fov_deg);
+    }
     Ok((model, model_warnings))
 }
 
@@ -701,4 +711,43 @@ pub async fn fly_report_with_keys(
         }
     }
     Ok((summary, result))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::commit::WayConfig;
+
+    #[test]
+    fn a_flight_sets_its_way_memory_from_the_model() {
+        let mut cfg = FlyConfig {
+            // Nothing is sent: only the settings are checked and the model loaded.
+            link: crate::link::LinkConfig::loopback(([127, 0, 0, 1], 9).into()),
+            model: PathBuf::from("models/yaw.onnx"),
+            controller: ControllerConfig::default(),
+            arbiter: ArbiterConfig::default(),
+            rc_hz: 30.0,
+            steering: crate::control::flight::Steering {
+                way: Some(WayConfig {
+                    range_cm: 1.0,
+                    edge_deg: 1.0,
+                    ..WayConfig::default()
+                }),
+                ..Default::default()
+            },
+            log_path: None,
+            mission: None,
+            tui: false,
+            fast_decode: false,
+            panic_after: None,
+            headings: None,
+        };
+        let (model, _) = load_for_flight(&mut cfg).unwrap();
+        let c = model.contract();
+        let w = cfg.steering.way.unwrap();
+        assert_eq!(Some(w.range_cm), c.contract.label_target_range_cm);
+        assert_eq!(f64::from(w.edge_deg), c.arch.input.view_fov_deg / 2.0);
+        // The rest of the memory's settings are the flag's.
+        assert_eq!(w.max_age_us, WayConfig::default().max_age_us);
+    }
 }

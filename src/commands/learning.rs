@@ -260,8 +260,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         }
         // The way memory's point lies where the labels' target does, its edge at the model's.
         if let Some(w) = cfg.steering.way.as_mut() {
-            w.range_cm = cfg.target_range_cm;
-            w.edge_deg = (c.arch.input.view_fov_deg / 2.0) as f32;
+            *w = w.for_view(cfg.target_range_cm, c.arch.input.view_fov_deg);
         }
     }
     let bar = progress_bar(

@@ -244,6 +244,19 @@ pub struct WayConfig {
     pub min_dist_cm: f32,
 }
 
+impl WayConfig {
+    /// The memory for a model whose labels aim `range_cm` ahead and whose picture spans
+    /// `view_fov_deg` across: the point where the labels' target lies, the edge at the
+    /// picture's.
+    pub fn for_view(self, range_cm: f32, view_fov_deg: f64) -> Self {
+        Self {
+            range_cm,
+            edge_deg: (view_fov_deg / 2.0) as f32,
+            ..self
+        }
+    }
+}
+
 impl Default for WayConfig {
     fn default() -> Self {
         Self {
