@@ -1057,8 +1057,9 @@ pub(crate) fn dense_tail(model: &mut TypedModel) -> Result<Vec<String>, ModelErr
     let [out] = outputs.as_slice() else {
         return Ok(vec![]);
     };
-    // Walk back from the output while the nodes are of the tail's kinds and feed only the tail.
-    let mut chain = Vec::new();
+    // Walk back from the output while the nodes are of the tail's kinds and feed only the tail
+    // (a pool only as the tail's first step).
+    let (mut chain, mut steps) = (Vec::new(), Vec::new());
     let mut id = out.node;
     let input = loop {
         let node = &model.nodes[id];
@@ -1067,24 +1068,19 @@ pub(crate) fn dense_tail(model: &mut TypedModel) -> Result<Vec<String>, ModelErr
         };
         let sole_use = id == out.node || node.outputs[0].successors.len() == 1;
         let is_pool = node.op_is::<Reduce>();
-        if !sole_use || tail_step(model, node, is_pool).is_err() {
-            break OutletId::new(id, 0);
-        }
+        let step = match tail_step(model, node, is_pool) {
+            Ok(step) if sole_use => step,
+            _ => break OutletId::new(id, 0),
+        };
         chain.push(id);
+        steps.extend(step);
         if is_pool {
             break var;
         }
         id = var.node;
     };
     chain.reverse();
-    let mut steps = Vec::new();
-    for (i, &id) in chain.iter().enumerate() {
-        match tail_step(model, &model.nodes[id], i == 0) {
-            Ok(Some(s)) => steps.push(s),
-            Ok(None) => {}
-            Err(()) => return Ok(vec![]),
-        }
-    }
+    steps.reverse();
     let softmax_last = steps
         .iter()
         .position(|s| *s == TailStep::Softmax)
