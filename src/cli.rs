@@ -267,6 +267,9 @@ pub struct SimEvalArgs {
     /// Controller gain, rc units per degree of heading error (as `fly --gain`).
     #[arg(long, default_value_t = 1.0)]
     pub gain: f32,
+    /// Slow down in turns (as `fly --slow-turns`).
+    #[arg(long, value_name = "DEG")]
+    pub slow_turns: Option<f32>,
     /// Print JSON (with per-flight rows).
     #[arg(long)]
     pub json: bool,
@@ -633,6 +636,10 @@ pub struct FlightArgs {
     /// Constant forward stick in Auto (0..=100).
     #[arg(long, env = "TELLO_YAW_SPEED", default_value_t = 20)]
     pub speed: i8,
+    /// Slow down in turns: the forward speed falls linearly with the heading error, to 0 (a
+    /// turn in place) at DEG degrees (default: constant forward speed).
+    #[arg(long, value_name = "DEG")]
+    pub slow_turns: Option<f32>,
     /// Proportional gain, rc units per degree of heading error.
     #[arg(long, env = "TELLO_YAW_GAIN", default_value_t = 1.0)]
     pub gain: f32,
@@ -835,6 +842,9 @@ pub enum BeyondEdgeKind {
     Straight,
     /// The oracle's heading.
     Oracle,
+    /// The oracle's heading where the picture taken a second before showed the target (what
+    /// a network given that picture too could know), the network's otherwise.
+    PastView,
 }
 
 /// `sim-eval --stack`.

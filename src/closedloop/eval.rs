@@ -141,7 +141,14 @@ pub enum BeyondEdge {
     Straight,
     /// The oracle: the network's answers beyond the edge replaced by the truth.
     Oracle,
+    /// The oracle where the target (the one beyond the edge now) lay inside the picture taken
+    /// [`PAST_VIEW_S`] before, in line of sight; the network elsewhere: the ceiling of what a
+    /// network given that earlier picture as well could learn.
+    PastView,
 }
+
+/// How long before the current picture the earlier one of [`BeyondEdge::PastView`] was taken.
+pub const PAST_VIEW_S: f64 = 1.0;
 
 /// `inner` while the oracle's target lies inside the picture (or none is visible), `beyond`
 /// while it lies beyond the edge.
@@ -163,7 +170,7 @@ impl Steer for BeyondEdgeSteer<'_> {
         let answer = self.inner.heading(oracle, picture)?;
         Ok(match oracle {
             Some(o) if (90.0 - o).abs() > self.half_fov_deg => match self.beyond {
-                BeyondEdge::Network => answer,
+                BeyondEdge::Network | BeyondEdge::PastView => answer,
                 BeyondEdge::Straight => (90.0, answer.1),
                 BeyondEdge::Oracle => (o, answer.1),
             },
@@ -248,7 +255,7 @@ fn steer_for<'a>(
                 norm,
                 geometry,
             });
-            if beyond == BeyondEdge::Network {
+            if matches!(beyond, BeyondEdge::Network | BeyondEdge::PastView) {
                 return inner;
             }
             Box::new(BeyondEdgeSteer {
@@ -711,6 +718,8 @@ fn fly_one(
     let mut seq = 0u64;
     let mut video_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0x51DE0);
     let mut mix_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0xDA66E5);
+    // Poses of the last PAST_VIEW_S (with --beyond-edge past-view).
+    let mut poses: VecDeque<(Instant, Pose)> = VecDeque::new();
     let outcome = loop {
         t += dt;
         step += 1;
@@ -718,6 +727,9 @@ fn fly_one(
         stack.receive(&mut drone, t);
         let snap = drone.snapshot();
         let pose = snap.pose;
+        if cfg.beyond_edge == BeyondEdge::PastView {
+            poses.push_back((t, pose));
+        }
         tally.dist += f64::from(((pose.x - last[0]).powi(2) + (pose.y - last[1]).powi(2)).sqrt());
         last = [pose.x, pose.y];
         if cfg.keep_trajectories && step.is_multiple_of(5) {
@@ -775,11 +787,18 @@ fn fly_one(
         if !cfg.faults.video_stalled(ft) && !lost {
             seq += 1;
             let (heading, confidence) = if auto && flying {
+                let before = t.checked_sub(Duration::from_secs_f64(PAST_VIEW_S));
+                let due = |at: Instant| before.is_some_and(|b| at <= b);
+                while poses.len() > 1 && due(poses[1].0) {
+                    poses.pop_front();
+                }
+                let past = poses.front().filter(|(at, _)| due(*at)).map(|p| p.1);
                 let mut frame = Frame {
                     world,
                     cfg,
                     setup: &setup,
                     tally: &mut tally,
+                    past,
                 };
                 frame.steer(pose, steer.as_mut(), collect, &mut mix_rng)?
             } else {
@@ -809,6 +828,8 @@ struct Frame<'a> {
     cfg: &'a EvalConfig,
     setup: &'a Setup,
     tally: &'a mut Tally,
+    /// The pose [`PAST_VIEW_S`] before this frame's (for [`BeyondEdge::PastView`]).
+    past: Option<Pose>,
 }
 
 impl Frame<'_> {
@@ -834,6 +855,15 @@ impl Frame<'_> {
         let rgb = needs_picture
             .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2));
         let (mut heading, mut confidence) = steer.heading(oracle, rgb.as_deref())?;
+        if cfg.beyond_edge == BeyondEdge::PastView {
+            if let (Some(o), Some(past)) = (oracle, self.past) {
+                let half = (self.setup.geometry.view_fov_deg / 2.0) as f32;
+                if (90.0 - o).abs() > half && seen_before(world, cfg, pose, past, half) {
+                    heading = o;
+                    tally.recalled += 1;
+                }
+            }
+        }
         if let Some(c) = confidence {
             tally.conf_sum += f64::from(c);
             tally.conf_n += 1;
@@ -872,6 +902,17 @@ impl Frame<'_> {
         }
         Ok((heading, confidence))
     }
+}
+
+/// Whether the visible target of a drone at `now` lay inside the picture (`half_fov` to each
+/// side) of the camera at `past`, in its line of sight.
+fn seen_before(world: &World, cfg: &EvalConfig, now: Pose, past: Pose, half_fov: f32) -> bool {
+    let Some(t) = world.visible_target(now.x, now.y, cfg.target_range_cm, TARGET_RADIUS_CM)
+    else {
+        return false;
+    };
+    let b = wrap_deg(crate::world::bearing([past.x, past.y], t) - past.yaw);
+    b.abs() <= half_fov && !world.sweep_collides([past.x, past.y], t, 1.0)
 }
 
 /// Feeds the flight every frame and prediction whose arrival time (`t0`-based) has come by `t`.

@@ -229,6 +229,7 @@ pub(crate) fn fly_config(
         deadband_deg: f.deadband,
         max_yaw: f.max_yaw,
         forward: f.speed,
+        slow_turn_deg: f.slow_turns,
         ..ControllerConfig::default()
     };
     controller.validate().map_err(anyhow::Error::msg)?;

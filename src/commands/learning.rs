@@ -191,6 +191,7 @@ fn sim_eval_policy(
         BeyondEdgeKind::Network => BeyondEdge::Network,
         BeyondEdgeKind::Straight => BeyondEdge::Straight,
         BeyondEdgeKind::Oracle => BeyondEdge::Oracle,
+        BeyondEdgeKind::PastView => BeyondEdge::PastView,
     };
     if beyond_edge != BeyondEdge::Network
         && (!matches!(policy, Policy::Model(_)) || a.stack != StackKind::InProcess)
@@ -241,6 +242,10 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
     };
     cfg.controller.forward = a.speed;
     cfg.controller.gain = a.gain;
+    cfg.controller.slow_turn_deg = a.slow_turns;
+    if let Err(e) = cfg.controller.validate() {
+        usage!("{e}");
+    }
     if !matches!(cfg.policy, Policy::Model(_)) {
         // Collected views (--collect) are made for the default model's input.
         cfg.geometry = default_geometry()?;

@@ -9,7 +9,9 @@
 //! 4. rate limit on the command, `rc` units per second (no jerks from one bad frame);
 //! 5. clamp to ±`max_yaw`.
 //!
-//! Forward speed is constant (`forward`), lateral and vertical are 0, as in the paper's test.
+//! Forward speed is constant (`forward`), lateral and vertical are 0, as in the paper's test;
+//! with `slow_turn_deg` set it falls with the deadbanded error instead, to 0 at that error (the
+//! drone turns in place where the way on lies far to a side).
 
 use crate::time::Micros;
 
@@ -42,6 +44,10 @@ pub struct ControllerConfig {
     /// are clamped to 90 ± this (the model contract's heading range; 60 for the paper).
     #[serde(default = "default_heading_range")]
     pub heading_range_deg: f32,
+    /// Slow down in turns: the forward stick scales by `1 - |e| / slow_turn_deg` (at least 0)
+    /// for the deadbanded error e; `None`: constant forward speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slow_turn_deg: Option<f32>,
 }
 
 fn default_heading_range() -> f32 {
@@ -58,6 +64,7 @@ impl Default for ControllerConfig {
             max_yaw: 60,
             forward: 20,
             heading_range_deg: default_heading_range(),
+            slow_turn_deg: None,
         }
     }
 }
@@ -85,6 +92,11 @@ impl ControllerConfig {
         }
         if self.max_rate <= 0.0 {
             return Err("max rate must be positive".into());
+        }
+        if let Some(d) = self.slow_turn_deg {
+            if !(d.is_finite() && d > 0.0 && d <= 180.0) {
+                return Err(format!("slow-turn error {d} outside (0, 180] degrees"));
+            }
         }
         if !(0..=100).contains(&self.max_yaw) || !(-100..=100).contains(&self.forward) {
             return Err("max yaw must be 0..=100 and forward -100..=100".into());
@@ -178,7 +190,8 @@ impl Controller {
         let limited = self.out + (p - self.out).clamp(-step, step);
         let max = f32::from(self.cfg.max_yaw);
         self.out = limited.clamp(-max, max);
-        let rc = Rc::saturating(0, i32::from(self.cfg.forward), 0, self.out.round() as i32);
+        let forward = forward_in_turn(self.cfg.forward, deadbanded, self.cfg.slow_turn_deg);
+        let rc = Rc::saturating(0, forward, 0, self.out.round() as i32);
         let terms = ControlTerms {
             heading_deg: t,
             error_deg: error,
@@ -188,6 +201,19 @@ impl Controller {
             yaw: self.out,
         };
         (rc, terms)
+    }
+}
+
+/// The forward stick for a (deadbanded) error: `forward` itself, or with `slow_turn_deg` scaled
+/// down linearly to 0 at that error.
+fn forward_in_turn(forward: i8, error_deg: f32, slow_turn_deg: Option<f32>) -> i32 {
+    let f = i32::from(forward);
+    match slow_turn_deg {
+        Some(d) if d > 0.0 && error_deg.is_finite() => {
+            let k = (1.0 - error_deg.abs() / d).clamp(0.0, 1.0);
+            (f as f32 * k).round() as i32
+        }
+        _ => f,
     }
 }
 
@@ -254,6 +280,32 @@ mod tests {
         });
         // 80° to the right: with the paper's ±60° clamp this would read as 60°.
         assert_eq!(run(&mut c, 10.0, 60).d.get(), 80);
+    }
+
+    #[test]
+    fn slow_turns_scale_the_forward_speed_by_the_error() {
+        let cfg = ControllerConfig {
+            forward: 30,
+            slow_turn_deg: Some(60.0),
+            ..ControllerConfig::default()
+        };
+        // Straight on: full speed; 30° off: half; 60° off (the way far to a side): in place.
+        assert_eq!(run(&mut Controller::new(cfg), 90.0, 30).b.get(), 30);
+        assert_eq!(run(&mut Controller::new(cfg), 60.0, 30).b.get(), 15);
+        assert_eq!(run(&mut Controller::new(cfg), 150.0, 30).b.get(), 0);
+        // Within the deadband the speed stays whole; without the setting it never changes.
+        assert_eq!(run(&mut Controller::new(cfg), 88.0, 30).b.get(), 30);
+        let plain = ControllerConfig {
+            slow_turn_deg: None,
+            ..cfg
+        };
+        assert_eq!(run(&mut Controller::new(plain), 150.0, 30).b.get(), 30);
+        assert!(ControllerConfig {
+            slow_turn_deg: Some(0.0),
+            ..cfg
+        }
+        .validate()
+        .is_err());
     }
 
     #[test]
