@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::model::preprocess::rgb_to_tensor;
+use crate::model::preprocess::stack_to_values;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
 use crate::video::decode::{H264Decoder, PixelFormat, Rect, ScaleAlgorithm, Target};
@@ -386,6 +386,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let (mut dec_us, mut conv_us, mut inf_us) = (Vec::new(), Vec::new(), Vec::new());
     let mut input_us = Vec::new();
     let mut heading_sum = 0.0;
+    let mut history = crate::model::history::PictureHistory::new(geometry);
     // Every unit from the first IDR on arrives once (decoded or not), possibly out of order.
     let mut waiting = std::collections::BTreeMap::new();
     let mut next = first as u64;
@@ -411,8 +412,15 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             serde_json::json!({"i": d.index, "decode_us": d.decode_us, "convert_us": convert_us});
         if let (Some(m), Some(norm)) = (model.as_mut(), norm) {
             let t = Instant::now();
-            if let Ok(p) = rgb_to_tensor(&rgb, geometry.width, geometry.height, norm)
-                .and_then(|x| m.predict(x.as_slice()))
+            // A model that stacks pictures gets the earlier ones by their recorded arrival.
+            let at = units
+                .get(d.index as usize)
+                .map_or(0, |u| u.last_arrival.as_micros() as u64);
+            let stack = history.push(at, &rgb);
+            if let Ok(p) = stack
+                .ok_or_else(|| crate::model::ModelError::BadInput("picture size".into()))
+                .and_then(|s| stack_to_values(&s, &geometry, norm))
+                .and_then(|x| m.predict(&x))
             {
                 inf_us.push(t.elapsed().as_micros() as u64);
                 report.predictions += 1;

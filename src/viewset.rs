@@ -96,10 +96,9 @@ impl ViewsMeta {
         })
     }
 
-    /// Bytes of one picture.
+    /// Bytes of one picture (of a stack of pictures per input: all of them).
     pub fn picture_len(&self) -> usize {
-        let g = self.geometry();
-        g.width * g.height * 3
+        self.geometry().rgb_len()
     }
 }
 
@@ -344,6 +343,9 @@ pub fn record_views_with_progress(
     let mut set = ViewSet::new(cfg.geometry, &split, "record", world.family.name(), &cond);
     set.meta.target_range_cm = cfg.target_range_cm;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0F1E_57A7);
+    // The earlier pictures of a stack draw from their own stream, so the stations and poses
+    // are those of a one-picture set of the same world.
+    let mut motion_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0EA7_11E5);
     let len = world.path.length();
     let mut s = 0.0;
     let total = (len - 50.0).max(0.0) as u64;
@@ -377,7 +379,15 @@ pub fn record_views_with_progress(
                 continue;
             };
             let z = rng.gen_range(70.0..95.0f32);
-            let rgb = flight_picture(&cfg.geometry, &world, x, y, z, yaw);
+            let mut rgb = flight_picture(&cfg.geometry, &world, x, y, z, yaw);
+            if cfg.geometry.frames() > 1 {
+                let motion = EarlierMotion::draw(&mut motion_rng);
+                for k in 1..cfg.geometry.frames() {
+                    let ago = cfg.geometry.frame_gap_s * k as f64;
+                    let (px, py, pyaw) = motion.pose_before(&world, [x, y], yaw, ago as f32);
+                    rgb.extend(flight_picture(&cfg.geometry, &world, px, py, z, pyaw));
+                }
+            }
             set.push(
                 ViewRecord {
                     world: cfg.seed,
@@ -393,6 +403,59 @@ pub fn record_views_with_progress(
     }
     progress(total, total);
     Ok(set)
+}
+
+/// How a recorded pose is taken to have been reached, for the earlier pictures of a stack:
+/// flying forward at `speed_cm_s` while turning at `turn_deg_s` (clockwise +).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EarlierMotion {
+    /// Forward speed, cm/s (the flights' 20-30 and around).
+    pub speed_cm_s: f32,
+    /// Turn rate, degrees per second.
+    pub turn_deg_s: f32,
+}
+
+impl EarlierMotion {
+    /// A motion as flights make them: 15-35 cm/s, half of them nearly straight (±10 °/s), the
+    /// others turning at up to 45 °/s.
+    pub fn draw<R: Rng>(r: &mut R) -> Self {
+        let speed_cm_s = r.gen_range(15.0..35.0f32);
+        let turn_deg_s = if r.gen_bool(0.5) {
+            r.gen_range(-10.0..10.0f32)
+        } else {
+            r.gen_range(-45.0..45.0f32)
+        };
+        Self {
+            speed_cm_s,
+            turn_deg_s,
+        }
+    }
+
+    /// The pose `ago_s` seconds before the drone stood at `at` facing `yaw`: back along the
+    /// chord of the arc flown, shortened (down to turning on the spot) where that would put
+    /// the drone in or through a wall.
+    pub fn pose_before(
+        &self,
+        world: &World,
+        at: [f32; 2],
+        yaw: f32,
+        ago_s: f32,
+    ) -> (f32, f32, f32) {
+        let turned = self.turn_deg_s * ago_s;
+        let then = wrap_deg(yaw - turned);
+        let chord = (yaw - turned / 2.0).to_radians();
+        let mut d = self.speed_cm_s * ago_s;
+        while d >= 5.0 {
+            // Back along the chord: heading h points (sin h, cos h) in (east, north).
+            let p = [at[0] - d * chord.sin(), at[1] - d * chord.cos()];
+            if world.grid.clearance_at(p[0], p[1], 4) >= 10.0 && !world.sweep_collides(at, p, 10.0)
+            {
+                return (p[0], p[1], then);
+            }
+            d /= 2.0;
+        }
+        (at[0], at[1], then)
+    }
 }
 
 /// The directory name of a recorded set.
@@ -625,6 +688,57 @@ mod tests {
         let e = ViewSet::load(&d).unwrap_err().to_string();
         assert!(e.contains("views.rgb holds 10 bytes"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_stacked_set_holds_each_pose_and_the_picture_a_second_before() {
+        let one = InputGeometry::full_frame(32, 24);
+        let two = InputGeometry {
+            frames: 2,
+            frame_gap_s: 1.0,
+            ..one
+        };
+        let cfg = |g| ViewRecordConfig {
+            seed: 4,
+            family: Family::Rooms,
+            spacing_cm: 150.0,
+            geometry: g,
+            ..ViewRecordConfig::default()
+        };
+        let (a, b) = (
+            record_views(&cfg(one)).unwrap(),
+            record_views(&cfg(two)).unwrap(),
+        );
+        // The same stations and poses as the one-picture set, each with two pictures.
+        assert_eq!(a.meta.records, b.meta.records);
+        assert_eq!(b.picture_len(), 2 * a.picture_len());
+        let n = a.picture_len();
+        let (mut same_top, mut differ) = (0, 0);
+        for k in 0..a.len() {
+            let (pa, pb) = (a.picture(k).unwrap(), b.picture(k).unwrap());
+            same_top += usize::from(pa == &pb[..n]);
+            differ += usize::from(pb[..n] != pb[n..]);
+        }
+        assert_eq!(
+            same_top,
+            a.len(),
+            "the current picture on top, as rendered alone"
+        );
+        assert!(
+            differ * 10 >= a.len() * 8,
+            "the earlier picture is another view: {differ}/{}",
+            a.len()
+        );
+        // Every earlier pose lies in free space, at most 35 cm back.
+        let w = World::generate_in(Family::Rooms, None, 4).unwrap();
+        let mut r = ChaCha8Rng::seed_from_u64(1);
+        for rec in &a.meta.records {
+            let m = EarlierMotion::draw(&mut r);
+            let (x, y, yaw) = m.pose_before(&w, [rec.x, rec.y], rec.yaw, 1.0);
+            assert!(((x - rec.x).powi(2) + (y - rec.y).powi(2)).sqrt() <= 35.0 + 1e-3);
+            assert!(w.grid.clearance_at(x, y, 4) >= 10.0 || (x, y) == (rec.x, rec.y));
+            assert!(wrap_deg(rec.yaw - yaw).abs() <= 45.0 + 1e-3);
+        }
     }
 
     #[test]

@@ -39,7 +39,7 @@ pub use crate::control::flight::{Mission, Phase};
 use crate::control::{Action, ArbiterConfig, ControllerConfig, Ending};
 use crate::flightlog::{FlightLog, LogWriter, Record};
 use crate::link::{Link, LinkConfig, LinkError, VideoSink};
-use crate::model::preprocess::rgb_to_tensor;
+use crate::model::preprocess::{rgb_to_tensor, stack_to_values};
 use crate::model::runtime::YawModel;
 use crate::tello::command::Command;
 use crate::tello::Rc;
@@ -268,6 +268,9 @@ struct Predictor {
     heading_map: crate::model::arch::HeadingMap,
     geometry: crate::model::arch::InputGeometry,
     norm: crate::model::contract::Normalisation,
+    /// The pictures of the last seconds, by arrival since `epoch` (models that stack several).
+    history: crate::model::history::PictureHistory,
+    epoch: std::time::Instant,
 }
 
 /// A prediction: the network's output, the heading in degrees and the confidence (bins heads).
@@ -281,6 +284,16 @@ impl Predictor {
                 let degrees = (h.0)();
                 let y = self.heading_map.regression_target(f64::from(degrees));
                 Ok((y, degrees, None))
+            }
+            None if g.frames() > 1 => {
+                let at = f.last_arrival.saturating_duration_since(self.epoch);
+                let stack = self
+                    .history
+                    .push(at.as_micros() as u64, &f.model.data)
+                    .ok_or_else(|| anyhow::anyhow!("a model picture of another size"))?;
+                let x = stack_to_values(&stack, &g, self.norm)?;
+                let p = self.model.predict(&x)?;
+                Ok((p.y, p.degrees as f32, p.confidence.map(|c| c as f32)))
             }
             None => {
                 let t = rgb_to_tensor(&f.model.data, g.width, g.height, self.norm)?;
@@ -601,6 +614,8 @@ pub async fn fly_report_with_keys(
             heading_map,
             geometry,
             norm,
+            history: crate::model::history::PictureHistory::new(geometry),
+            epoch: std::time::Instant::now(),
         },
         out: pred_tx,
     }

@@ -27,7 +27,8 @@ use super::stack::Stack;
 use crate::control::flight::{FlightConfig, Input, Mission};
 use crate::control::{ArbiterConfig, ControllerConfig};
 use crate::model::arch::InputGeometry;
-use crate::model::preprocess::rgb_to_tensor;
+use crate::model::history::PictureHistory;
+use crate::model::preprocess::stack_to_values;
 use crate::model::{ModelError, YawModel};
 use crate::sim::{FaultSpec, Phase, Pose, SimConfig, SimDrone};
 use crate::viewset::{ViewRecord, ViewSet, TARGET_RADIUS_CM, TARGET_RANGE_CM};
@@ -224,9 +225,8 @@ impl Steer for ModelSteer<'_> {
         let Some(rgb) = picture else {
             return Ok((90.0, None));
         };
-        let g = self.geometry;
-        let x = rgb_to_tensor(rgb, g.width, g.height, self.norm)?;
-        let p = self.model.predict(x.as_slice())?;
+        let x = stack_to_values(rgb, &self.geometry, self.norm)?;
+        let p = self.model.predict(&x)?;
         Ok((p.degrees as f32, p.confidence.map(|c| c as f32)))
     }
 }
@@ -720,6 +720,7 @@ fn fly_one(
     let mut mix_rng = ChaCha8Rng::seed_from_u64(st.seed ^ 0xDA66E5);
     // Poses of the last PAST_VIEW_S (with --beyond-edge past-view).
     let mut poses: VecDeque<(Instant, Pose)> = VecDeque::new();
+    let mut history = PictureHistory::new(setup.geometry);
     let outcome = loop {
         t += dt;
         step += 1;
@@ -760,6 +761,7 @@ fn fly_one(
             stack = Stack::new(setup.flight, t);
             stack.flush(&mut drone, t);
             pipe.clear();
+            history.clear();
             airborne_since = None;
             last = q;
             continue;
@@ -799,6 +801,8 @@ fn fly_one(
                     setup: &setup,
                     tally: &mut tally,
                     past,
+                    history: &mut history,
+                    now_us: t.saturating_duration_since(t0).as_micros() as u64,
                 };
                 frame.steer(pose, steer.as_mut(), collect, &mut mix_rng)?
             } else {
@@ -830,6 +834,9 @@ struct Frame<'a> {
     tally: &'a mut Tally,
     /// The pose [`PAST_VIEW_S`] before this frame's (for [`BeyondEdge::PastView`]).
     past: Option<Pose>,
+    /// The pictures of the last seconds (a model that stacks several) and this one's time.
+    history: &'a mut PictureHistory,
+    now_us: u64,
 }
 
 impl Frame<'_> {
@@ -853,7 +860,8 @@ impl Frame<'_> {
         );
         let needs_picture = steer.needs_picture() || collect.is_some();
         let rgb = needs_picture
-            .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2));
+            .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2))
+            .and_then(|one| self.history.push(self.now_us, &one));
         let (mut heading, mut confidence) = steer.heading(oracle, rgb.as_deref())?;
         if cfg.beyond_edge == BeyondEdge::PastView {
             if let (Some(o), Some(past)) = (oracle, self.past) {
@@ -907,8 +915,7 @@ impl Frame<'_> {
 /// Whether the visible target of a drone at `now` lay inside the picture (`half_fov` to each
 /// side) of the camera at `past`, in its line of sight.
 fn seen_before(world: &World, cfg: &EvalConfig, now: Pose, past: Pose, half_fov: f32) -> bool {
-    let Some(t) = world.visible_target(now.x, now.y, cfg.target_range_cm, TARGET_RADIUS_CM)
-    else {
+    let Some(t) = world.visible_target(now.x, now.y, cfg.target_range_cm, TARGET_RADIUS_CM) else {
         return false;
     };
     let b = wrap_deg(crate::world::bearing([past.x, past.y], t) - past.yaw);

@@ -443,13 +443,8 @@ fn evaluate_views(
         );
         for (k, rec) in s.meta.records.iter().enumerate() {
             let Some(px) = s.picture(k) else { continue };
-            let x = crate::model::preprocess::rgb_to_tensor(
-                px,
-                g.width,
-                g.height,
-                c.input.normalisation,
-            )?;
-            let p = m.predict(x.as_slice())?.y;
+            let x = crate::model::preprocess::stack_to_values(px, &g, c.input.normalisation)?;
+            let p = m.predict(&x)?.y;
             let t = map.regression_target(90.0 - f64::from(rec.bearing_deg));
             inside.push(f64::from(rec.bearing_deg.abs()) <= g.view_fov_deg / 2.0);
             pred.push(p);

@@ -48,7 +48,31 @@ pub struct InputGeometry {
     pub height: usize,
     /// Horizontal field of view of the picture, degrees.
     pub view_fov_deg: f64,
+    /// Pictures per input: 1 (the current one) or more, the k-th taken `k * frame_gap_s`
+    /// before the current one; stacked as channels (`3 * frames` of them, the current
+    /// picture's first) and, in view sets and rendered inputs, as `frames * height` rows (the
+    /// current picture on top).
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub frames: usize,
+    /// Seconds between two pictures of one input (with `frames` > 1).
+    #[serde(default, skip_serializing_if = "is_zero_gap")]
+    pub frame_gap_s: f64,
 }
+
+fn one_frame() -> usize {
+    1
+}
+
+fn is_one_frame(n: &usize) -> bool {
+    *n == 1
+}
+
+fn is_zero_gap(s: &f64) -> bool {
+    *s == 0.0
+}
+
+/// The most pictures one input may stack.
+pub const MAX_FRAMES: usize = 4;
 
 /// Vertical FOV of the whole camera frame (pinhole, 4:3): the same as the centre square's.
 pub fn camera_vfov_deg() -> f64 {
@@ -65,6 +89,8 @@ impl InputGeometry {
             width: side,
             height: side,
             view_fov_deg: camera_vfov_deg(),
+            frames: 1,
+            frame_gap_s: 0.0,
         }
     }
 
@@ -75,6 +101,8 @@ impl InputGeometry {
             width,
             height,
             view_fov_deg: CAMERA_HFOV_DEG,
+            frames: 1,
+            frame_gap_s: 0.0,
         }
     }
 
@@ -85,6 +113,8 @@ impl InputGeometry {
             width: side,
             height: side,
             view_fov_deg,
+            frames: 1,
+            frame_gap_s: 0.0,
         }
     }
 
@@ -122,24 +152,67 @@ impl InputGeometry {
         (self.height as f64 / 2.0) / (self.view_vfov_deg().to_radians() / 2.0).tan()
     }
 
-    /// Whether two geometries make the same picture (FOVs within 0.01°).
+    /// Whether two geometries make the same picture (FOVs within 0.01°, the same pictures per
+    /// input 1 ms apart or closer).
     pub fn same_picture(&self, other: &InputGeometry) -> bool {
         self.crop == other.crop
             && self.width == other.width
             && self.height == other.height
             && (self.view_fov_deg - other.view_fov_deg).abs() < 0.01
+            && self.frames == other.frames
+            && (self.frames <= 1 || (self.frame_gap_s - other.frame_gap_s).abs() < 1e-3)
     }
 
-    /// A one-line description, e.g. `full-frame 101x101, 70.0°`.
+    /// A one-line description, e.g. `full-frame 101x101, 70.0°` (with `, 2 pictures 1.00 s
+    /// apart` for a stack).
     pub fn describe(&self) -> String {
+        let stack = if self.frames > 1 {
+            format!(", {} pictures {:.2} s apart", self.frames, self.frame_gap_s)
+        } else {
+            String::new()
+        };
         format!(
-            "{} {}x{}, {:.1}° x {:.1}°",
+            "{} {}x{}, {:.1}° x {:.1}°{stack}",
             self.crop.name(),
             self.width,
             self.height,
             self.view_fov_deg,
             self.view_vfov_deg()
         )
+    }
+
+    /// Pictures per input (at least 1).
+    pub fn frames(&self) -> usize {
+        self.frames.max(1)
+    }
+
+    /// Channels of the input tensor: 3 per picture.
+    pub fn channels(&self) -> usize {
+        3 * self.frames()
+    }
+
+    /// Bytes of one RGB24 input: `frames` pictures of `width` x `height`, stacked as rows.
+    pub fn rgb_len(&self) -> usize {
+        self.width * self.height * 3 * self.frames()
+    }
+
+    /// Checks the stack: 1..=[`MAX_FRAMES`] pictures, a gap of (0, 5] s with more than one.
+    pub fn check_frames(&self) -> Result<(), String> {
+        if !(1..=MAX_FRAMES).contains(&self.frames) {
+            return Err(format!(
+                "{} pictures per input (1..={MAX_FRAMES})",
+                self.frames
+            ));
+        }
+        if self.frames > 1
+            && !(self.frame_gap_s.is_finite() && self.frame_gap_s > 0.0 && self.frame_gap_s <= 5.0)
+        {
+            return Err(format!(
+                "{} s between pictures (with {} per input: (0, 5])",
+                self.frame_gap_s, self.frames
+            ));
+        }
+        Ok(())
     }
 
     /// The region of a `frame_w` x `frame_h` camera frame this geometry takes, `(x, y, w, h)`
@@ -157,7 +230,7 @@ impl InputGeometry {
 
     /// Number of f32 values of one NCHW input tensor.
     pub fn input_len(&self) -> usize {
-        3 * self.width * self.height
+        self.channels() * self.width * self.height
     }
 }
 
@@ -313,10 +386,11 @@ pub const PAPER_VARIANTS: [&str; 9] = [
 pub const PAPER_RANGE_DEG: f64 = 60.0;
 
 /// The presets that are not paper variants.
-pub const NEW_PRESETS: [&str; 3] = [
+pub const NEW_PRESETS: [&str; 4] = [
     "trailnet-bins-full-frame",
     "small-bins-full-frame",
     "small-bins-centre-square",
+    "small-bins-full-frame-2x1s",
 ];
 
 /// The bins head of the new presets: 25 bins over ±60°, σ 6°.
@@ -465,6 +539,15 @@ impl Arch {
             )),
             "small-bins-full-frame" => Ok(Self::small(name, full)),
             "small-bins-centre-square" => Ok(Self::small(name, square)),
+            // The current picture and the one of a second before (docs/EXPERIMENTS.md, E24).
+            "small-bins-full-frame-2x1s" => Ok(Self::small(
+                name,
+                InputGeometry {
+                    frames: 2,
+                    frame_gap_s: 1.0,
+                    ..full
+                },
+            )),
             _ => {
                 let v = name.strip_prefix("trailnet-").unwrap_or(name);
                 Self::paper(v, square).map_err(|_| {
@@ -502,7 +585,9 @@ impl Arch {
                 g.width, g.height
             )));
         }
-        let mut s = Shape::Maps(3, g.height, g.width);
+        g.check_frames()
+            .map_err(|e| ModelError::BadArch(format!("input: {e}")))?;
+        let mut s = Shape::Maps(g.channels(), g.height, g.width);
         let mut out = Vec::with_capacity(self.layers.len() + 1);
         for (i, l) in self.layers.iter().enumerate() {
             s = match (*l, s) {
@@ -597,9 +682,14 @@ impl Arch {
         }
     }
 
-    /// The input tensor's shape, `[1, 3, height, width]`.
+    /// The input tensor's shape, `[1, 3 * frames, height, width]`.
     pub fn input_shape(&self) -> [usize; 4] {
-        [1, 3, self.input.height, self.input.width]
+        [
+            1,
+            self.input.channels(),
+            self.input.height,
+            self.input.width,
+        ]
     }
 
     /// The output tensor's shape, `[1, outputs]`.
@@ -626,7 +716,7 @@ impl Arch {
     /// Number of trainable parameters (batch norm's scale and shift included).
     pub fn param_count(&self) -> Result<usize, ModelError> {
         let shapes = self.shapes()?;
-        let mut prev = Shape::Maps(3, self.input.height, self.input.width);
+        let mut prev = Shape::Maps(self.input.channels(), self.input.height, self.input.width);
         let mut n = 0;
         for (l, s) in self.layers.iter().zip(&shapes) {
             match *l {

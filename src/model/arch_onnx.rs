@@ -96,7 +96,7 @@ pub struct ArchParamShapes {
 /// or when an activation's alpha is not finite).
 pub fn param_shapes(arch: &Arch) -> Result<ArchParamShapes, ModelError> {
     let after = arch.shapes()?;
-    let mut prev = Shape::Maps(3, arch.input.height, arch.input.width);
+    let mut prev = Shape::Maps(arch.input.channels(), arch.input.height, arch.input.width);
     let mut layers = Vec::with_capacity(arch.layers.len());
     let mut inputs = Vec::with_capacity(arch.layers.len());
     for (i, (l, s)) in arch.layers.iter().zip(&after).enumerate() {
@@ -323,12 +323,12 @@ pub fn arch_model(arch: &Arch, w: &ArchWeights) -> Result<pb::ModelProto, ModelE
             vec![attr_int("axis", 1)],
         ),
     });
-    let [_, _, h, wd] = arch.input_shape();
+    let [_, c, h, wd] = arch.input_shape();
     Ok(model_proto(
         arch.name.clone(),
         nodes,
         inits,
-        &[1, 3, h as i64, wd as i64],
+        &[1, c as i64, h as i64, wd as i64],
         &[1, o as i64],
     ))
 }
@@ -487,8 +487,9 @@ pub fn forward_reference(
     let want = arch.input.input_len();
     if input.len() != want {
         return Err(ModelError::BadInput(format!(
-            "{} needs {want} input values (1x3x{}x{}), got {}",
+            "{} needs {want} input values (1x{}x{}x{}), got {}",
             arch.name,
+            arch.input.channels(),
             arch.input.height,
             arch.input.width,
             input.len()
@@ -500,7 +501,7 @@ pub fn forward_reference(
         )));
     }
     let mut x = input.to_vec();
-    let mut s = Shape::Maps(3, arch.input.height, arch.input.width);
+    let mut s = Shape::Maps(arch.input.channels(), arch.input.height, arch.input.width);
     for (layer, params) in arch.layers.iter().zip(&w.layers) {
         match (*layer, params, s) {
             (
@@ -590,7 +591,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let (h, w) = (arch.input.height, arch.input.width);
         let mut v = Vec::with_capacity(arch.input.input_len());
-        for _ in 0..3 {
+        for _ in 0..arch.input.channels() {
             let fx: f32 = rng.gen_range(-0.2..0.2);
             let fy: f32 = rng.gen_range(-0.2..0.2);
             let phase: f32 = rng.gen_range(0.0..6.3);
@@ -716,10 +717,10 @@ mod tests {
     fn check_against_reference(arch: &Arch, w: &ArchWeights, run: Runner<'_>) {
         let bytes = arch_onnx_bytes(arch, w).unwrap();
         let g = onnx::inspect(&bytes).unwrap();
-        let [_, _, h, wd] = arch.input_shape();
+        let [_, c, h, wd] = arch.input_shape();
         assert_eq!(
             g.input_shape,
-            vec![1, 3, h as i64, wd as i64],
+            vec![1, c as i64, h as i64, wd as i64],
             "{}",
             arch.name
         );

@@ -261,7 +261,12 @@ pub fn predict(args: &PredictArgs) -> Result<PredictReport, ModelError> {
     let mut predictions = Vec::with_capacity(args.images.len());
     for path in &args.images {
         let (rgb, w, h) = read_rgb(path)?;
-        let g = model.contract().arch.input;
+        let stacked = model.contract().arch.input;
+        // A model that stacks pictures gets each image as a fresh flight does: repeated.
+        let g = crate::model::arch::InputGeometry {
+            frames: 1,
+            ..stacked
+        };
         let t = match args.crop {
             // The flight's own picture: the model's crop of the frame (a picture of exactly the
             // model's input size is used as it is).
@@ -276,7 +281,11 @@ pub fn predict(args: &PredictArgs) -> Result<PredictReport, ModelError> {
                 )))
             }
         };
-        let prediction = model.predict_tensor(&t)?;
+        let prediction = if stacked.frames() > 1 {
+            model.predict(&t.as_slice().repeat(stacked.frames()))?
+        } else {
+            model.predict_tensor(&t)?
+        };
         predictions.push(ImagePrediction {
             image: path.clone(),
             width: w,

@@ -9,6 +9,7 @@
 //! - [`runtime`]: loads the ONNX file in tract and runs it (the model API); [`rewrites`]: the
 //!   load-time graph rewrites that make it fast; [`ops`]: the custom tract ops they insert. These
 //!   three are the only files that use tract's engine.
+//! - [`history`]: the pictures of the last seconds, for a model that stacks several (pure).
 //! - [`commands`]: what the CLI calls (`model check`, `predict`, `bench`); serialisable reports.
 //!
 //! Nothing here panics on any input: every failure is a [`ModelError`].
@@ -18,6 +19,7 @@ pub mod arch_onnx;
 pub mod commands;
 pub mod contract;
 mod error;
+pub mod history;
 pub mod onnx;
 pub mod ops;
 pub mod preprocess;

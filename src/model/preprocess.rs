@@ -192,6 +192,33 @@ pub fn rgb_to_tensor(
     InputTensor::from_vec_sized(data, width, height)
 }
 
+/// A picture of geometry `g` as the network's input values: `g.frames()` RGB24 pictures of
+/// `width` x `height` stacked as rows (the current one on top, as view sets and rendered
+/// inputs hold them) -> NCHW with 3 channels per picture, the current picture's first.
+pub fn stack_to_values(
+    rgb: &[u8],
+    g: &super::arch::InputGeometry,
+    norm: Normalisation,
+) -> Result<Vec<f32>, ModelError> {
+    let plane = g.width * g.height;
+    if plane == 0 || rgb.len() != g.rgb_len() {
+        return Err(ModelError::BadInput(format!(
+            "an input of {} needs {} RGB bytes, got {}",
+            g.describe(),
+            g.rgb_len(),
+            rgb.len()
+        )));
+    }
+    let mut data = vec![0.0f32; g.input_len()];
+    for (i, px) in rgb.chunks_exact(3).enumerate() {
+        let (f, j) = (i / plane, i % plane);
+        for (c, &v) in px.iter().enumerate() {
+            data[(f * 3 + c) * plane + j] = norm.apply(f32::from(v));
+        }
+    }
+    Ok(data)
+}
+
 /// For each output index along one axis: the source indices it covers and their weights
 /// (fractions of the output pixel's box, summing to 1). An index of `None` lies outside the
 /// frame and samples the padding.
@@ -363,6 +390,33 @@ mod tests {
         let plane = 101 * 101;
         assert!(s[..plane].iter().all(|&v| (v - 1.0).abs() < 1e-5));
         assert!(s[plane..].iter().all(|&v| (v + 1.0).abs() < 1e-5));
+    }
+
+    #[test]
+    fn a_stack_gives_three_channels_per_picture_the_current_first() {
+        let g = crate::model::arch::InputGeometry {
+            frames: 2,
+            frame_gap_s: 1.0,
+            ..crate::model::arch::InputGeometry::full_frame(4, 3)
+        };
+        // The current picture pure red on top, the earlier one pure blue below.
+        let rgb = [solid(4, 3, [255, 0, 0]), solid(4, 3, [0, 0, 255])].concat();
+        let v = stack_to_values(&rgb, &g, N).unwrap();
+        let plane = 12;
+        let want = [1.0, -1.0, -1.0, -1.0, -1.0, 1.0];
+        for (c, w) in want.iter().enumerate() {
+            assert!(
+                v[c * plane..(c + 1) * plane]
+                    .iter()
+                    .all(|x| (x - w).abs() < 1e-5),
+                "{c}"
+            );
+        }
+        // One picture alone is the same as the one-picture conversion; a short buffer an error.
+        let one = crate::model::arch::InputGeometry { frames: 1, ..g };
+        let t = rgb_to_tensor(&rgb[..36], 4, 3, N).unwrap();
+        assert_eq!(stack_to_values(&rgb[..36], &one, N).unwrap(), t.as_slice());
+        assert!(stack_to_values(&rgb[..36], &g, N).is_err());
     }
 
     #[test]

@@ -176,28 +176,33 @@ pub fn run_raw_with(
     Ok(RawRun { output, applied })
 }
 
-/// The input shape of an ONNX graph as `[1, 3, H, W]`: a symbolic batch or channel dimension
-/// reads as 1 or 3, a graph that leaves H or W symbolic gets the paper's 101x101; anything
-/// else that is not `[1, 3, H, W]` is an error.
+/// The input shape of an ONNX graph as `[1, C, H, W]` with C = 3 per picture (3, 6, 9 or 12):
+/// a symbolic batch or channel dimension reads as 1 or 3, a graph that leaves H or W symbolic
+/// gets the paper's 101x101; anything else is an error.
 pub fn graph_input_shape(bytes: &[u8]) -> Result<[usize; 4], ModelError> {
     let g = super::onnx::inspect(bytes).map_err(rt)?;
     let bad = || {
         ModelError::BadInput(format!(
-            "the graph's input {} has shape {:?}, not [1, 3, H, W]",
-            g.input_name, g.input_shape
+            "the graph's input {} has shape {:?}, not [1, 3, H, W] (or 3 channels per picture \
+             of a stack, up to {})",
+            g.input_name,
+            g.input_shape,
+            super::arch::MAX_FRAMES
         ))
     };
     let [n, c, h, w] = g.input_shape.as_slice() else {
         return Err(bad());
     };
-    if !matches!(n, 1 | -1) || !matches!(c, 3 | -1) || *h == 0 || *w == 0 {
+    let stack = *c > 0 && c % 3 == 0 && *c <= 3 * super::arch::MAX_FRAMES as i64;
+    if !matches!(n, 1 | -1) || !(stack || *c == -1) || *h == 0 || *w == 0 {
         return Err(bad());
     }
+    let c = if *c < 0 { 3 } else { *c as usize };
     if *h < 0 || *w < 0 {
-        return Ok(INPUT_SHAPE);
+        return Ok([1, c, INPUT_SHAPE[2], INPUT_SHAPE[3]]);
     }
     let dim = |d: i64| usize::try_from(d).map_err(|_| bad());
-    Ok([1, 3, dim(*h)?, dim(*w)?])
+    Ok([1, c, dim(*h)?, dim(*w)?])
 }
 
 /// What [`build_plan`] makes.

@@ -178,7 +178,7 @@ impl ArchNet {
             };
             (0..n).map(|_| rng.gen_range(-bound..=bound)).collect()
         };
-        let mut prev = Shape::Maps(3, arch.input.height, arch.input.width);
+        let mut prev = Shape::Maps(arch.input.channels(), arch.input.height, arch.input.width);
         let mut layers = Vec::with_capacity(arch.layers.len());
         for (l, s) in arch.layers.iter().zip(&shapes) {
             layers.push(match *l {
@@ -223,7 +223,7 @@ impl ArchNet {
                 "layer {i}: weights do not fit ({what})"
             )))
         };
-        let mut prev = Shape::Maps(3, arch.input.height, arch.input.width);
+        let mut prev = Shape::Maps(arch.input.channels(), arch.input.height, arch.input.width);
         let mut layers = Vec::with_capacity(arch.layers.len());
         for (i, ((l, s), p)) in arch.layers.iter().zip(&shapes).zip(&w.layers).enumerate() {
             layers.push(match (*l, p) {
@@ -411,16 +411,17 @@ impl ArchNet {
         mut trace: Option<&mut Vec<Vec<usize>>>,
     ) -> Result<(Vec<f32>, BnStats, Option<Tape>), TrainError> {
         let g = &self.arch.input;
-        if n == 0 || x.len() != n * g.height * g.width * 3 {
+        let ch = g.channels();
+        if n == 0 || x.len() != n * g.height * g.width * ch {
             return Err(TrainError::Config(format!(
-                "{} input values for {n} pictures, the network takes {}x{}x3 (NHWC)",
+                "{} input values for {n} pictures, the network takes {}x{}x{ch} (NHWC)",
                 x.len(),
                 g.height,
                 g.width
             )));
         }
         let mut h = x.to_vec();
-        let mut dims = Dims::Maps([n, g.height, g.width, 3]);
+        let mut dims = Dims::Maps([n, g.height, g.width, ch]);
         let mut stats = Vec::new();
         let mut saved = Vec::with_capacity(self.layers.len());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(dropout_seed);
@@ -613,14 +614,14 @@ impl ArchNet {
     /// the tanh output; class3 and bins: softmax probabilities).
     pub fn predict_nchw(&self, data: &[f32], n: usize) -> Result<Vec<f32>, TrainError> {
         let g = &self.arch.input;
-        let (h, w) = (g.height, g.width);
-        if data.len() != n * 3 * h * w {
+        let (h, w, ch) = (g.height, g.width, g.channels());
+        if data.len() != n * ch * h * w {
             return Err(TrainError::Config(format!(
-                "{} input values for {n} pictures of 3x{h}x{w}",
+                "{} input values for {n} pictures of {ch}x{h}x{w}",
                 data.len()
             )));
         }
-        let (out, _) = self.forward(&nchw_to_nhwc(data, n, 3, h, w), n, false, 0)?;
+        let (out, _) = self.forward(&nchw_to_nhwc(data, n, ch, h, w), n, false, 0)?;
         Ok(match self.arch.head {
             Head::Regression { .. } => out,
             Head::Class3 { .. } | Head::Bins { .. } => ops::softmax_rows(&out, self.outputs()),
@@ -719,7 +720,11 @@ impl ArchNet {
     /// into the convolution before it with the running statistics, conv weights OIHW, dense
     /// weights `[out, in]` with a map stack's inputs in CHW order; dropout has no parameters.
     pub fn to_weights(&self) -> Result<ArchWeights, TrainError> {
-        let mut prev = Shape::Maps(3, self.arch.input.height, self.arch.input.width);
+        let mut prev = Shape::Maps(
+            self.arch.input.channels(),
+            self.arch.input.height,
+            self.arch.input.width,
+        );
         let mut layers = Vec::with_capacity(self.layers.len());
         for (l, s) in self.layers.iter().zip(&self.shapes) {
             layers.push(match l {
@@ -936,13 +941,13 @@ mod tests {
 
     fn nhwc(arch: &Arch, data: &[f32], n: usize) -> Vec<f32> {
         let (h, w) = (arch.input.height, arch.input.width);
-        nchw_to_nhwc(data, n, 3, h, w)
+        nchw_to_nhwc(data, n, arch.input.channels(), h, w)
     }
 
     /// A plain NCHW forward of one picture from the inference weights (the definition: conv
     /// with zero padding, activation, then the 2x2 max-pool; CHW flatten; softmax heads).
     fn reference(arch: &Arch, w: &ArchWeights, x: &[f32]) -> Vec<f32> {
-        let (mut c, mut h, mut wd) = (3, arch.input.height, arch.input.width);
+        let (mut c, mut h, mut wd) = (arch.input.channels(), arch.input.height, arch.input.width);
         let mut v = x.to_vec();
         for (l, p) in arch.layers.iter().zip(&w.layers) {
             match (*l, p) {

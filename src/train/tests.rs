@@ -521,8 +521,8 @@ fn view_sets_of_another_geometry_are_refused_by_train_and_eval() {
 }
 
 /// Each head (regression, class3, bins) at each crop (centre square, whole frame; one of them
-/// not square): view sets recorded at the network's geometry, a few training steps, the export
-/// loaded by the flight runtime, and one `sim-eval` flight with it.
+/// not square) and a stack of two pictures: view sets recorded at the network's geometry, a few
+/// training steps, the export loaded by the flight runtime, and one `sim-eval` flight with it.
 #[test]
 fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
     use crate::closedloop::eval::{run, EvalConfig, Policy};
@@ -537,6 +537,14 @@ fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
         ("leaky0.05-class3", InputGeometry::full_frame(101, 101)),
         ("small-bins-centre-square", square),
         ("small-bins-full-frame", InputGeometry::full_frame(128, 96)),
+        (
+            "small-bins-full-frame-2x1s",
+            InputGeometry {
+                frames: 2,
+                frame_gap_s: 1.0,
+                ..InputGeometry::full_frame(64, 48)
+            },
+        ),
     ];
     for (preset, geometry) in cases {
         let dir = tmpdir("head-geometry");
@@ -553,7 +561,10 @@ fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
                 ..ViewRecordConfig::default()
             })
             .unwrap();
-            assert_eq!(set.picture_len(), geometry.width * geometry.height * 3);
+            assert_eq!(
+                set.picture_len(),
+                geometry.width * geometry.height * 3 * geometry.frames()
+            );
             set.save(&dir.join("views").join(set_dir_name(Family::Hall, seed)))
                 .unwrap();
         }
@@ -567,7 +578,10 @@ fn every_head_and_geometry_trains_exports_and_flies_one_sim_eval_flight() {
         let model = s.model.unwrap();
         let m = YawModel::load(&model).unwrap();
         assert_eq!(m.contract().arch, arch, "{preset}");
-        assert_eq!(m.input_shape(), [1, 3, geometry.height, geometry.width]);
+        assert_eq!(
+            m.input_shape(),
+            [1, geometry.channels(), geometry.height, geometry.width]
+        );
         let r = run(&EvalConfig {
             worlds: 1,
             seed: 7,

@@ -192,15 +192,15 @@ pub fn grad_step(
 ) -> Result<StepOutput, TrainError> {
     let n = batch.n;
     let g = net.arch().input;
-    let (h, w) = (g.height, g.width);
-    if batch.c != 3 || batch.h != h || batch.w != w {
+    let (h, w, ch) = (g.height, g.width, g.channels());
+    if batch.c != ch || batch.h != h || batch.w != w {
         return Err(TrainError::Config(format!(
-            "samples are {}x{}x{}, the network needs 3x{h}x{w}",
+            "samples are {}x{}x{}, the network needs {ch}x{h}x{w}",
             batch.c, batch.h, batch.w
         )));
     }
-    let x = nchw_to_nhwc(&batch.data, n, 3, h, w);
-    let per = h * w * 3;
+    let x = nchw_to_nhwc(&batch.data, n, ch, h, w);
+    let per = h * w * ch;
     let map = net.arch().heading_map();
     let outs = map.outputs();
     let targets = batch_targets(&map, &batch.labels);

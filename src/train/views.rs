@@ -161,15 +161,20 @@ impl ViewData {
             let (Some(px), Some(rec)) = (set.picture(k), set.meta.records.get(k)) else {
                 continue;
             };
+            // A stack of pictures is one tall picture here: the mirror and the photometric
+            // changes apply to all of them alike.
             let mut img = px.to_vec();
             let b = aug.apply(&mut img, w, rec.bearing_deg, rng);
-            for c in 0..3 {
-                data.extend(
-                    img.iter()
-                        .skip(c)
-                        .step_by(3)
-                        .map(|&v| self.norm.apply(f32::from(v))),
-                );
+            for frame in img.chunks_exact(w * h * 3) {
+                for c in 0..3 {
+                    data.extend(
+                        frame
+                            .iter()
+                            .skip(c)
+                            .step_by(3)
+                            .map(|&v| self.norm.apply(f32::from(v))),
+                    );
+                }
             }
             let y = self.label(b);
             labels.push(y);
@@ -181,7 +186,7 @@ impl ViewData {
         }
         Some(Batch {
             n: labels.len(),
-            c: 3,
+            c: self.geometry.channels(),
             h,
             w,
             data,
