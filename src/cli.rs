@@ -175,6 +175,12 @@ pub enum WorldCmd {
         /// (25-1000 cm). A near target stays inside the picture through turns.
         #[arg(long, value_name = "CM", default_value_t = crate::viewset::TARGET_RANGE_CM)]
         target_range: f32,
+        /// `--geometry flight` with an architecture that stacks pictures: how the drone is taken
+        /// to have reached each pose (`free`: forward at 15-35 cm/s, turning at a random rate;
+        /// `route`: half of them as `free`, half following the route, facing along it, at the
+        /// pose's offset across it).
+        #[arg(long, value_enum, default_value_t = crate::viewset::Earlier::Free)]
+        earlier: crate::viewset::Earlier,
         /// Dataset directory (manifest.json is created or updated).
         #[arg(long)]
         out: PathBuf,

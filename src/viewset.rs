@@ -274,6 +274,18 @@ pub struct ViewRecordConfig {
     pub target_range_cm: f32,
     /// The pictures' geometry (the model's input).
     pub geometry: InputGeometry,
+    /// How the earlier pictures of a stack are posed.
+    pub earlier: Earlier,
+}
+
+/// How `world record` poses the earlier pictures of a stack ([`EarlierMotion`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Earlier {
+    /// Flown forward at a random speed and turn rate.
+    #[default]
+    Free,
+    /// Half free, half along the route (at the pose's offset across it, facing along it ±10°).
+    Route,
 }
 
 impl Default for ViewRecordConfig {
@@ -290,6 +302,7 @@ impl Default for ViewRecordConfig {
             wall_margin_cm: 25.0,
             target_range_cm: TARGET_RANGE_CM,
             geometry: InputGeometry::centre_square(101),
+            earlier: Earlier::Free,
         }
     }
 }
@@ -382,9 +395,15 @@ pub fn record_views_with_progress(
             let mut rgb = flight_picture(&cfg.geometry, &world, x, y, z, yaw);
             if cfg.geometry.frames() > 1 {
                 let motion = EarlierMotion::draw(&mut motion_rng);
+                let along = cfg.earlier == Earlier::Route && motion_rng.gen_bool(0.5);
+                let noise = motion_rng.gen_range(-10.0..10.0f32);
                 for k in 1..cfg.geometry.frames() {
-                    let ago = cfg.geometry.frame_gap_s * k as f64;
-                    let (px, py, pyaw) = motion.pose_before(&world, [x, y], yaw, ago as f32);
+                    let ago = (cfg.geometry.frame_gap_s * k as f64) as f32;
+                    let back = along
+                        .then(|| route_pose_before(&world, s, off, motion.speed_cm_s * ago, noise))
+                        .flatten();
+                    let (px, py, pyaw) =
+                        back.unwrap_or_else(|| motion.pose_before(&world, [x, y], yaw, ago));
                     rgb.extend(flight_picture(&cfg.geometry, &world, px, py, z, pyaw));
                 }
             }
@@ -456,6 +475,25 @@ impl EarlierMotion {
         }
         (at[0], at[1], then)
     }
+}
+
+/// The pose `back_cm` before route position `s` along the route, `off` across it (as the
+/// station's offset) and facing along it (+ `noise_deg`); `None` where that lies in or behind
+/// a wall.
+fn route_pose_before(
+    world: &World,
+    s: f32,
+    off: f32,
+    back_cm: f32,
+    noise_deg: f32,
+) -> Option<(f32, f32, f32)> {
+    let s0 = (s - back_cm).max(0.0);
+    let p = world.path.point_at(s0);
+    let h = world.path.heading_at(s0);
+    let (rx, ry) = (h.to_radians().cos(), -h.to_radians().sin());
+    let q = [p[0] + rx * off, p[1] + ry * off];
+    (world.grid.clearance_at(q[0], q[1], 4) >= 10.0 && !world.sweep_collides(p, q, 10.0))
+        .then_some((q[0], q[1], wrap_deg(h + noise_deg)))
 }
 
 /// The directory name of a recorded set.

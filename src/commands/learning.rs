@@ -52,6 +52,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
             per_station,
             max_yaw_off,
             target_range,
+            earlier,
             out,
             frames,
             width,
@@ -82,6 +83,7 @@ pub fn world(c: crate::cli::WorldCmd) -> anyhow::Result<()> {
                     max_yaw_off_deg: max_yaw_off,
                     target_range_cm: target_range,
                     geometry: input,
+                    earlier,
                     ..crate::viewset::ViewRecordConfig::default()
                 });
             }

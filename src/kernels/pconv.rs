@@ -12,7 +12,7 @@
 //! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators). Each input
 //! value is broadcast once per block for all its channels. Every path sums an output's terms in
 //! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
-//! applies the activation: the paths agree bit for bit. The AVX2 path leaves out the terms that
+//! applies the activation: the paths agree bit for bit. The vector paths leave out the terms that
 //! multiply the zero padding (see `group_points`), which add nothing to a sum that starts at +0.
 
 use super::Isa;
@@ -25,7 +25,6 @@ const PB2: usize = 6;
 /// Channels per block of the AVX-512 kernel.
 const CB5: usize = 32;
 /// Points per block of the AVX-512 kernel.
-#[cfg(target_arch = "x86_64")]
 const PB5: usize = 8;
 
 /// Why a geometry cannot be built or run.
@@ -96,6 +95,9 @@ pub struct PointConv {
     /// The AVX2 path's blocks, `(first, count, class)` over `order2`: [`avx2_blocks`] within
     /// each class of points.
     blocks2: Vec<(usize, usize, usize)>,
+    /// The AVX-512 path's blocks, `(first, count, class)` over `order2`: [`avx512_blocks`]
+    /// within each class of points.
+    blocks5: Vec<(usize, usize, usize)>,
     /// For each class of points, the `(read, weight offset)` of the taps that read inside the
     /// image for some point of the class, in `reads` order; `None` for the class whose points
     /// read every tap. A skipped tap multiplies a padding zero, which adds nothing to the sum
@@ -106,6 +108,17 @@ pub struct PointConv {
     packed2: Vec<f32>,
     /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
     packed5: Vec<f32>,
+}
+
+/// How the AVX-512 path splits the `n` points of a class into blocks of at most `PB5` (8): as
+/// few blocks as that allows, as even as possible, so that no block computes points it throws
+/// away and a class of 4 or more points keeps at least 8 accumulators in flight per block.
+fn avx512_blocks(n: usize) -> Vec<usize> {
+    if n == 0 {
+        return Vec::new();
+    }
+    let k = n.div_ceil(PB5);
+    (0..k).map(|i| n / k + usize::from(i < n % k)).collect()
 }
 
 /// The kernel rows and columns (`ky0..ky1`, `kx0..kx1`) a class of points reads.
@@ -191,6 +204,7 @@ impl PointConv {
             out_points: Vec::new(),
             order2: Vec::new(),
             blocks2: Vec::new(),
+            blocks5: Vec::new(),
             taps2: Vec::new(),
             packed2: pack(weights, o, k, CB2),
             packed5: pack(weights, o, k, CB5),
@@ -228,7 +242,7 @@ impl PointConv {
         Ok(self)
     }
 
-    /// With `skip` false, the AVX2 path reads every tap, the padding's zeros too (as it did
+    /// With `skip` false, the vector paths read every tap, the padding's zeros too (as it did
     /// before it skipped them; for measuring what the skipping saves). Same bits either way.
     pub fn skipping_padding(mut self, skip: bool) -> Self {
         if !skip {
@@ -363,6 +377,7 @@ impl PointConv {
         let taps = kh * kw;
         self.order2.clear();
         self.blocks2.clear();
+        self.blocks5.clear();
         self.taps2.clear();
         for (ci, (((ky0, ky1), (kx0, kx1)), pts)) in classes.into_iter().enumerate() {
             self.taps2.push((((ky0, ky1), (kx0, kx1)) != full).then(|| {
@@ -377,6 +392,11 @@ impl PointConv {
             let mut first = self.order2.len();
             for count in avx2_blocks(pts.len()) {
                 self.blocks2.push((first, count, ci));
+                first += count;
+            }
+            let mut first = self.order2.len();
+            for count in avx512_blocks(pts.len()) {
+                self.blocks5.push((first, count, ci));
                 first += count;
             }
             self.order2.extend(pts);
@@ -642,68 +662,116 @@ impl PointConv {
         }
     }
 
-    /// AVX-512F: 32 channels x 8 points per block, 16 accumulators.
+    /// AVX-512F: 32 channels x up to 8 points per block (16 accumulators), the points of each
+    /// class of [`Self::group_points`] split by [`avx512_blocks`], over that class's taps (the
+    /// padding's are left out, as in the AVX2 path).
     ///
     /// # Safety
     /// As [`Self::avx2`], with AVX-512F and `packed5` (`o/CB5` blocks of `k*CB5`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn avx512(&self, x: &[f32], y: &mut [f32]) {
-        use std::arch::x86_64::*;
         let k = self.reads.len();
-        let n = self.points.len();
-        let xp = x.as_ptr();
-        let mut saved = [0.0f32; CB5 * PB5];
         for b in 0..self.o / CB5 {
             let wb = self.packed5.as_ptr().wrapping_add(b * k * CB5);
-            let mut first = 0;
-            while first < n {
-                let count = PB5.min(n - first);
-                let pts: [*const f32; PB5] =
-                    std::array::from_fn(|i| xp.wrapping_add(self.points[first + i.min(count - 1)]));
-                let mut a = [_mm512_setzero_ps(); 2 * PB5];
+            for &(first, count, class) in &self.blocks5 {
+                let blk = (b, first, class);
+                // SAFETY: the function's contract; `first + count <= n` (`group_points`).
+                unsafe {
+                    match count {
+                        8 => self.avx512_block::<8>(x, y, wb, blk),
+                        7 => self.avx512_block::<7>(x, y, wb, blk),
+                        6 => self.avx512_block::<6>(x, y, wb, blk),
+                        5 => self.avx512_block::<5>(x, y, wb, blk),
+                        4 => self.avx512_block::<4>(x, y, wb, blk),
+                        3 => self.avx512_block::<3>(x, y, wb, blk),
+                        2 => self.avx512_block::<2>(x, y, wb, blk),
+                        _ => self.avx512_block::<1>(x, y, wb, blk),
+                    }
+                }
+            }
+        }
+    }
+
+    /// One AVX-512 block `(b, first, class)`: channels `b*32..b*32+32` at the points
+    /// `order2[first..first+P]` (`P <= PB5`), over the taps of their class.
+    ///
+    /// # Safety
+    /// As [`Self::avx512`]; `first + P <= points.len()`, `class < taps2.len()` and `wb` is
+    /// block `b` of `packed5`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn avx512_block<const P: usize>(
+        &self,
+        x: &[f32],
+        y: &mut [f32],
+        wb: *const f32,
+        (b, first, class): (usize, usize, usize),
+    ) {
+        use std::arch::x86_64::*;
+        let xp = x.as_ptr();
+        let idx: [usize; P] = std::array::from_fn(|i| self.order2[first + i]);
+        let pts: [*const f32; P] = std::array::from_fn(|i| xp.wrapping_add(self.points[idx[i]]));
+        let mut lo = [_mm512_setzero_ps(); P];
+        let mut hi = [_mm512_setzero_ps(); P];
+        macro_rules! tap {
+            ($wp:expr, $read:expr) => {
+                // SAFETY: see the function's contract.
+                unsafe {
+                    let (wp, read) = ($wp, $read);
+                    let w0 = _mm512_loadu_ps(wp);
+                    let w1 = _mm512_loadu_ps(wp.add(16));
+                    for (i, p) in pts.iter().enumerate() {
+                        let v = _mm512_set1_ps(*p.wrapping_add(read));
+                        lo[i] = _mm512_fmadd_ps(w0, v, lo[i]);
+                        hi[i] = _mm512_fmadd_ps(w1, v, hi[i]);
+                    }
+                }
+            };
+        }
+        match self.taps2.get(class).and_then(Option::as_ref) {
+            None => {
                 let mut wp = wb;
                 for &read in &self.reads {
-                    // SAFETY: see the function's contract.
-                    unsafe {
-                        let w0 = _mm512_loadu_ps(wp);
-                        let w1 = _mm512_loadu_ps(wp.add(16));
-                        for (i, p) in pts.iter().enumerate() {
-                            let v = _mm512_set1_ps(*p.wrapping_add(read));
-                            a[2 * i] = _mm512_fmadd_ps(w0, v, a[2 * i]);
-                            a[2 * i + 1] = _mm512_fmadd_ps(w1, v, a[2 * i + 1]);
-                        }
-                    }
+                    tap!(wp, read);
                     wp = wp.wrapping_add(CB5);
                 }
-                if self.out_hwc {
-                    let zero = _mm512_setzero_ps();
-                    let bp = self.bias.as_ptr().wrapping_add(b * CB5);
-                    for i in 0..count {
-                        // SAFETY: as in `avx2`, with blocks of CB5.
-                        unsafe {
-                            let d = y.as_mut_ptr().add(self.out_points[first + i] + b * CB5);
-                            for h in 0..2 {
-                                let mut v =
-                                    _mm512_add_ps(a[2 * i + h], _mm512_loadu_ps(bp.add(16 * h)));
-                                if self.relu {
-                                    v = _mm512_max_ps(v, zero);
-                                }
-                                _mm512_storeu_ps(d.add(16 * h), v);
-                            }
-                        }
-                    }
-                } else {
-                    let sp = saved.as_mut_ptr();
-                    for (i, v) in a.iter().enumerate() {
-                        // SAFETY: `saved` holds 2*PB5 vectors of 16.
-                        unsafe { _mm512_storeu_ps(sp.add(16 * i), *v) };
-                    }
-                    let idx: [usize; PB5] = std::array::from_fn(|i| first + i);
-                    self.store(y, &saved, CB5, b, &idx[..count]);
-                }
-                first += count;
             }
+            Some(list) => {
+                // `taps2` holds the AVX2 path's weight offsets, tap r at r*CB2.
+                for &(read, w) in list {
+                    tap!(wb.wrapping_add(w / CB2 * CB5), read);
+                }
+            }
+        }
+        if self.out_hwc {
+            let zero = _mm512_setzero_ps();
+            let bp = self.bias.as_ptr().wrapping_add(b * CB5);
+            for i in 0..P {
+                // SAFETY: as in `avx2_block`, with blocks of CB5.
+                unsafe {
+                    let d = y.as_mut_ptr().add(self.out_points[idx[i]] + b * CB5);
+                    for (h, acc) in [lo[i], hi[i]].into_iter().enumerate() {
+                        let mut v = _mm512_add_ps(acc, _mm512_loadu_ps(bp.add(16 * h)));
+                        if self.relu {
+                            v = _mm512_max_ps(v, zero);
+                        }
+                        _mm512_storeu_ps(d.add(16 * h), v);
+                    }
+                }
+            }
+        } else {
+            let mut saved = [0.0f32; CB5 * PB5];
+            let sp = saved.as_mut_ptr();
+            for i in 0..P {
+                // SAFETY: `saved` holds PB5 >= P points of 32.
+                unsafe {
+                    _mm512_storeu_ps(sp.add(32 * i), lo[i]);
+                    _mm512_storeu_ps(sp.add(32 * i + 16), hi[i]);
+                }
+            }
+            self.store(y, &saved, CB5, b, &idx);
         }
     }
 }
@@ -777,6 +845,25 @@ mod tests {
     }
 
     #[test]
+    fn avx512_blocks_cover_every_point_once_evenly() {
+        for n in 0..3000 {
+            let b = avx512_blocks(n);
+            assert_eq!(b.iter().sum::<usize>(), n, "{n}: {b:?}");
+            assert_eq!(b.len(), n.div_ceil(PB5), "{n}: {b:?}");
+            let (lo, hi) = (b.iter().min(), b.iter().max());
+            assert!(
+                hi.is_none_or(|h| *h <= PB5 && h - lo.unwrap() <= 1),
+                "{n}: {b:?}"
+            );
+            if n >= 4 {
+                assert!(b.iter().all(|&c| c >= 4), "{n}: {b:?}");
+            }
+        }
+        assert_eq!(avx512_blocks(49), [7, 7, 7, 7, 7, 7, 7]);
+        assert_eq!(avx512_blocks(17), [6, 6, 5]);
+    }
+
+    #[test]
     fn the_vector_path_skips_the_taps_that_read_only_padding() {
         let g = |input, stride| Conv2dGeometry {
             input,
@@ -818,6 +905,17 @@ mod tests {
                 conv.blocks2.iter().all(|&(_, count, _)| count >= 3),
                 "{geo:?}"
             );
+            // The AVX-512 blocks: the same points and taps, in blocks of at most 8.
+            let taps5: usize = conv
+                .blocks5
+                .iter()
+                .map(|&(_, count, class)| {
+                    count * conv.taps2[class].as_ref().map_or(c * 9, Vec::len)
+                })
+                .sum();
+            assert_eq!(taps5, want * c, "{geo:?}");
+            let points5: usize = conv.blocks5.iter().map(|b| b.1).sum();
+            assert_eq!(points5, n, "{geo:?}");
         }
     }
 
