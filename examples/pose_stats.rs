@@ -13,7 +13,6 @@
 use std::collections::HashMap;
 use std::io::Write;
 
-use tello_yaw::model::arch::{CropKind, InputGeometry};
 use tello_yaw::viewset::{flight_picture, ViewsMeta, TARGET_RADIUS_CM};
 use tello_yaw::world::{wrap_deg, Cell, Family, World};
 
@@ -50,12 +49,7 @@ fn main() -> anyhow::Result<()> {
     }
     let meta: ViewsMeta = serde_json::from_slice(&std::fs::read(format!("{}/views.json", a[1]))?)?;
     let family: Family = a[2].parse().map_err(anyhow::Error::msg)?;
-    let g = meta.geometry.unwrap_or(InputGeometry {
-        crop: CropKind::CentreSquare,
-        width: meta.side,
-        height: meta.side,
-        view_fov_deg: f64::from(meta.view_fov_deg),
-    });
+    let g = meta.geometry();
     let check = a.iter().any(|s| s == "check");
     let heights: Vec<f32> = match a.iter().position(|s| s.starts_with("heights=")) {
         Some(k) => a[k]["heights=".len()..]
@@ -81,7 +75,8 @@ fn main() -> anyhow::Result<()> {
     } else {
         Vec::new()
     };
-    let n = g.width * g.height * 3;
+    // A record's bytes (a stack: all its pictures); the current picture comes first.
+    let n = g.rgb_len();
     let mut worlds: HashMap<u64, World> = HashMap::new();
     println!("i,world,clearance,route_dist,yaw_off,bend200,bearing,rebearing,best_z,best_mae");
     for (i, r) in meta.records.iter().enumerate() {
@@ -110,7 +105,7 @@ fn main() -> anyhow::Result<()> {
             .unwrap_or(f32::NAN);
         let (mut best_z, mut best_mae) = (0.0f32, f64::INFINITY);
         if check && i % 50 == 0 && rgb.len() >= (i + 1) * n {
-            let stored = &rgb[i * n..(i + 1) * n];
+            let stored = &rgb[i * n..i * n + g.width * g.height * 3];
             for z in [70.0f32, 75.0, 80.0, 85.0, 90.0, 95.0] {
                 let pic = flight_picture(&g, w, r.x, r.y, z, r.yaw);
                 let sum: f64 = pic

@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::model::contract::Normalisation;
+use crate::model::history::PictureHistory;
 use crate::model::preprocess::stack_to_values;
 use crate::model::runtime::YawModel;
 use crate::video::annexb::AccessUnit;
@@ -151,6 +153,22 @@ struct Decoded {
     rgb: Option<Vec<u8>>,
     decode_us: u64,
     convert_us: u64,
+}
+
+/// The model's prediction for one decoded picture that arrived at `at` (since the recording's
+/// start), through `history` (a model that stacks pictures gets the earlier ones); `None` if
+/// the picture or the model fails.
+fn predict_stacked(
+    m: &mut YawModel,
+    history: &mut PictureHistory,
+    at: Option<Duration>,
+    rgb: &[u8],
+    norm: Normalisation,
+) -> Option<crate::model::Prediction> {
+    let at = at.map_or(0, |a| a.as_micros() as u64);
+    let stack = history.push(at, rgb)?;
+    let x = stack_to_values(&stack, &m.contract().arch.input, norm).ok()?;
+    m.predict(&x).ok()
 }
 
 /// The GOPs of `units` as index ranges: each starts at an IDR (which carries SPS+PPS and resets
@@ -386,7 +404,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
     let (mut dec_us, mut conv_us, mut inf_us) = (Vec::new(), Vec::new(), Vec::new());
     let mut input_us = Vec::new();
     let mut heading_sum = 0.0;
-    let mut history = crate::model::history::PictureHistory::new(geometry);
+    let mut history = PictureHistory::new(geometry);
     // Every unit from the first IDR on arrives once (decoded or not), possibly out of order.
     let mut waiting = std::collections::BTreeMap::new();
     let mut next = first as u64;
@@ -413,15 +431,8 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
         if let (Some(m), Some(norm)) = (model.as_mut(), norm) {
             let t = Instant::now();
             // A model that stacks pictures gets the earlier ones by their recorded arrival.
-            let at = units
-                .get(d.index as usize)
-                .map_or(0, |u| u.last_arrival.as_micros() as u64);
-            let stack = history.push(at, &rgb);
-            if let Ok(p) = stack
-                .ok_or_else(|| crate::model::ModelError::BadInput("picture size".into()))
-                .and_then(|s| stack_to_values(&s, &geometry, norm))
-                .and_then(|x| m.predict(&x))
-            {
+            let at = units.get(d.index as usize).map(|u| u.last_arrival);
+            if let Some(p) = predict_stacked(m, &mut history, at, &rgb, norm) {
                 inf_us.push(t.elapsed().as_micros() as u64);
                 report.predictions += 1;
                 heading_sum += p.degrees;
