@@ -232,7 +232,9 @@ pub(crate) fn fly_config(
         slow_turn_deg: f.slow_turns,
         ..ControllerConfig::default()
     };
-    controller.validate().map_err(anyhow::Error::msg)?;
+    if let Err(e) = controller.validate() {
+        usage!("{e}");
+    }
     let log_path = f.record.as_ref().map(|d| {
         let stamp = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

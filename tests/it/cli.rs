@@ -480,6 +480,18 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         ),
         (
             "fly",
+            &[
+                "fly",
+                "--slow-turns",
+                "0",
+                "--drone",
+                no_drone,
+                "--headless",
+            ],
+            2,
+        ),
+        (
+            "fly",
             &["fly", "--model", bogus, "--drone", no_drone, "--headless"],
             4,
         ),
@@ -496,6 +508,11 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         (
             "sim-eval",
             &["sim-eval", "--worlds", "1", "--target-range", "10"],
+            2,
+        ),
+        (
+            "sim-eval",
+            &["sim-eval", "--worlds", "1", "--slow-turns", "500"],
             2,
         ),
         (
