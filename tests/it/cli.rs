@@ -452,6 +452,37 @@ fn exit_fixtures(dir: &Path) -> [String; 5] {
 /// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
 /// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
 /// `train` writes its model, it reads none.)
+/// A controller setting out of range is a bad argument (exit 2) for `fly` as for `sim-eval`,
+/// before any packet is sent.
+#[test]
+fn bad_controller_settings_are_usage_errors() {
+    let bin = env!("CARGO_BIN_EXE_tello-yaw");
+    for args in [
+        &[
+            "fly",
+            "--slow-turns",
+            "0",
+            "--drone",
+            "127.0.0.1:9",
+            "--headless",
+        ][..],
+        &["sim-eval", "--worlds", "1", "--slow-turns", "500"][..],
+    ] {
+        let out = Process::new(bin)
+            .args(args)
+            .env(
+                "XDG_CONFIG_HOME",
+                std::env::temp_dir().join("tello-yaw-no-config"),
+            )
+            .env_remove("TELLO_YAW_MODEL")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("slow-turn"), "{args:?}: {err}");
+    }
+}
+
 #[test]
 fn each_command_family_exits_with_the_code_of_its_failure() {
     let dir = bare_dir("exit-families");
@@ -480,18 +511,6 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         ),
         (
             "fly",
-            &[
-                "fly",
-                "--slow-turns",
-                "0",
-                "--drone",
-                no_drone,
-                "--headless",
-            ],
-            2,
-        ),
-        (
-            "fly",
             &["fly", "--model", bogus, "--drone", no_drone, "--headless"],
             4,
         ),
@@ -508,11 +527,6 @@ fn each_command_family_exits_with_the_code_of_its_failure() {
         (
             "sim-eval",
             &["sim-eval", "--worlds", "1", "--target-range", "10"],
-            2,
-        ),
-        (
-            "sim-eval",
-            &["sim-eval", "--worlds", "1", "--slow-turns", "500"],
             2,
         ),
         (
