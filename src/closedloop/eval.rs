@@ -1176,6 +1176,25 @@ pub fn summarise(
 mod tests {
     use super::*;
 
+    #[test]
+    fn past_view_asks_whether_the_earlier_camera_saw_the_target() {
+        // A 1.5 m corridor running north: the target lies ahead, along the centre line.
+        let mut rows = vec!["###E###"; 1];
+        rows.extend(std::iter::repeat_n("#.....#", 40));
+        rows.push("#######");
+        let w = World::from_grid(crate::world::Grid::from_ascii(&rows), vec![], false).unwrap();
+        let cfg = EvalConfig::default();
+        let x = 3.5 * 25.0;
+        let pose = |y: f32, yaw: f32| Pose { x, y, z: 80.0, yaw };
+        // Now facing east (the target 90° to the left, beyond the edge).
+        let now = pose(300.0, 90.0);
+        // A second before, 30 cm back and facing north: the target was in that picture.
+        assert!(seen_before(&w, &cfg, now, pose(270.0, 0.0), 35.0));
+        // Facing east then too, or facing back: it was not.
+        assert!(!seen_before(&w, &cfg, now, pose(270.0, 90.0), 35.0));
+        assert!(!seen_before(&w, &cfg, now, pose(270.0, 180.0), 35.0));
+    }
+
     /// Answers 70° (20° right of straight on) with confidence 0.9, whatever it is shown.
     struct Fixed;
 
