@@ -162,7 +162,7 @@ fn predict_stacked(
     m: &mut YawModel,
     history: &mut PictureHistory,
     at: Option<Duration>,
-    rgb: &[u8],
+    rgb: Vec<u8>,
     norm: Normalisation,
 ) -> Option<crate::model::Prediction> {
     let at = at.map_or(0, |a| a.as_micros() as u64);
@@ -432,7 +432,7 @@ pub fn replay(cfg: &ReplayConfig) -> Result<ReplayReport, ReplayError> {
             let t = Instant::now();
             // A model that stacks pictures gets the earlier ones by their recorded arrival.
             let at = units.get(d.index as usize).map(|u| u.last_arrival);
-            if let Some(p) = predict_stacked(m, &mut history, at, &rgb, norm) {
+            if let Some(p) = predict_stacked(m, &mut history, at, rgb, norm) {
                 inf_us.push(t.elapsed().as_micros() as u64);
                 report.predictions += 1;
                 heading_sum += p.degrees;

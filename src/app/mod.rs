@@ -289,7 +289,7 @@ impl Predictor {
                 let at = f.last_arrival.saturating_duration_since(self.epoch);
                 let stack = self
                     .history
-                    .push(at.as_micros() as u64, &f.model.data)
+                    .push(at.as_micros() as u64, f.model.data.clone())
                     .ok_or_else(|| anyhow::anyhow!("a model picture of another size"))?;
                 let x = stack_to_values(&stack, &g, self.norm)?;
                 let p = self.model.predict(&x)?;

@@ -861,7 +861,7 @@ impl Frame<'_> {
         let needs_picture = steer.needs_picture() || collect.is_some();
         let rgb = needs_picture
             .then(|| render::input_view(world, &super::camera(pose), &self.setup.geometry, 2))
-            .and_then(|one| self.history.push(self.now_us, &one));
+            .and_then(|one| self.history.push(self.now_us, one));
         let (mut heading, mut confidence) = steer.heading(oracle, rgb.as_deref())?;
         if cfg.beyond_edge == BeyondEdge::PastView {
             if let (Some(o), Some(past)) = (oracle, self.past) {

@@ -42,36 +42,39 @@ impl PictureHistory {
 
     /// Adds the picture taken at `t_us` (times must not go back: an older one than the newest
     /// held starts the history again) and returns the input for it: `frames` pictures stacked
-    /// as rows, this one first. `None` if `rgb` is not one picture of the geometry.
-    pub fn push(&mut self, t_us: u64, rgb: &[u8]) -> Option<Vec<u8>> {
+    /// as rows, this one first (a one-picture geometry: the picture itself, not copied).
+    /// `None` if `rgb` is not one picture of the geometry.
+    pub fn push(&mut self, t_us: u64, rgb: Vec<u8>) -> Option<Vec<u8>> {
         if rgb.len() != self.picture_len() {
             return None;
+        }
+        if self.geometry.frames() == 1 {
+            return Some(rgb);
         }
         if self.held.back().is_some_and(|(t, _)| *t > t_us) {
             self.held.clear();
         }
-        if self.geometry.frames() == 1 {
-            return Some(rgb.to_vec());
-        }
-        self.held.push_back((t_us, rgb.to_vec()));
+        let mut out = Vec::with_capacity(self.geometry.rgb_len());
+        out.extend_from_slice(&rgb);
+        self.held.push_back((t_us, rgb));
         // Keep the newest picture at or before the stack's reach, and everything after it.
         let reach = t_us.saturating_sub(self.span_us());
         while self.held.len() > 1 && self.held[1].0 <= reach {
             self.held.pop_front();
         }
-        let mut out = Vec::with_capacity(self.geometry.rgb_len());
-        out.extend_from_slice(rgb);
         let gap = (self.geometry.frame_gap_s.max(0.0) * 1e6) as u64;
         for k in 1..self.geometry.frames() {
             let at = t_us.saturating_sub(gap.saturating_mul(k as u64));
+            // Newest at or before `at`, else the oldest held (never empty: this one is in it).
             let pick = self
                 .held
                 .iter()
                 .rev()
                 .find(|(t, _)| *t <= at)
-                .or_else(|| self.held.front())
-                .map_or(rgb, |(_, p)| p.as_slice());
-            out.extend_from_slice(pick);
+                .or_else(|| self.held.front());
+            if let Some((_, p)) = pick {
+                out.extend_from_slice(p);
+            }
         }
         Some(out)
     }
@@ -105,7 +108,7 @@ mod tests {
         // 10 pictures a second, valued by their time in tenths.
         let mut last = Vec::new();
         for k in 0..30u8 {
-            last = h.push(u64::from(k) * 100_000, &pic(k)).unwrap();
+            last = h.push(u64::from(k) * 100_000, pic(k)).unwrap();
         }
         // At 2.9 s: the current picture, then the one of 1.9 s.
         assert_eq!(last, [pic(29), pic(19)].concat());
@@ -117,16 +120,16 @@ mod tests {
     fn a_fresh_history_repeats_the_oldest_picture() {
         let mut h = PictureHistory::new(geometry(3, 0.5));
         assert_eq!(
-            h.push(0, &pic(1)).unwrap(),
+            h.push(0, pic(1)).unwrap(),
             [pic(1), pic(1), pic(1)].concat()
         );
         assert_eq!(
-            h.push(600_000, &pic(2)).unwrap(),
+            h.push(600_000, pic(2)).unwrap(),
             [pic(2), pic(1), pic(1)].concat()
         );
         // Time going back (a new flight, a replay from the start) starts again.
         assert_eq!(
-            h.push(0, &pic(3)).unwrap(),
+            h.push(0, pic(3)).unwrap(),
             [pic(3), pic(3), pic(3)].concat()
         );
     }
@@ -134,7 +137,7 @@ mod tests {
     #[test]
     fn one_frame_passes_through_and_bad_pictures_are_refused() {
         let mut h = PictureHistory::new(geometry(1, 0.0));
-        assert_eq!(h.push(5, &pic(7)).unwrap(), pic(7));
-        assert!(h.push(6, &[0u8; 5]).is_none());
+        assert_eq!(h.push(5, pic(7)).unwrap(), pic(7));
+        assert!(h.push(6, vec![0u8; 5]).is_none());
     }
 }
