@@ -11,8 +11,8 @@
 #   scripts/train-default.sh [OUT_DIR] [TUNNELS] [EPOCHS] [DAGGER_ROUNDS] [DAGGER_WORLDS] [STOP_AFTER]
 #
 # Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, ROOMS rooms (env,
-# default 180: E5 in docs/EXPERIMENTS.md), 60 halls), labels whose visible target lies at most
-# RANGE cm along the route (env, default 75: E12), the learning rate's SCHEDULE (env,
+# default 180: E5 in docs/EXPERIMENTS.md), HALLS halls (env, default 60; seeds from 1000)),
+# labels whose visible target lies at most RANGE cm along the route (env, default 75: E12), the learning rate's SCHEDULE (env,
 # exponential or cosine; see `tello-yaw train --help`), the network's ARCH (env, a preset name or an
 # Arch JSON file; default small-bins-full-frame),
 # 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
@@ -29,6 +29,7 @@ rounds=${4:-0}
 dworlds=${5:-40}
 stop_after=${6:-$rounds}
 rooms=${ROOMS:-180}
+halls=${HALLS:-60}
 range=${RANGE:-75}
 schedule=${SCHEDULE:-exponential}
 arch=${ARCH:-small-bins-full-frame}
@@ -59,7 +60,7 @@ record() { # family first count conditions(nominal|cycle) dir
 record tunnel 1000 "$tunnels" nominal "$views/tunnel"
 record tunnel 1200 60 cycle "$views/tunnel-mixed"
 record rooms 1000 "$rooms" nominal "$views/rooms"
-record hall 1000 60 nominal "$views/hall"
+record hall 1000 "$halls" nominal "$views/hall"
 data=(--data "$views/tunnel" --data "$views/tunnel-mixed" --data "$views/rooms" --data "$views/hall")
 
 train() { # dir epochs
