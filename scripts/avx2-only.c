@@ -14,6 +14,8 @@
  * of leaf 7 (and the AVX-512 state bits of leaf 0xD's XCR0 mask), so feature detection
  * (Rust's `is_x86_feature_detected!`, onnxruntime's MLAS and cpuinfo) picks the AVX2 kernels.
  * Nothing else changes: the hot loops run at full speed, CPUID is only called at start.
+ * A program that later installs its own SIGSEGV handler (Python's faulthandler, for one) would
+ * die at its next CPUID: the two benchmark commands do not.
  * Says so on stderr when CPUID faulting is not available (then nothing changes). Glibc chooses its string functions
  * before this library loads, so those keep their AVX-512 variants (both processes alike).
  */
