@@ -11,6 +11,9 @@ use tello_yaw::world::{wrap_deg, Family, World};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
+    if a.len() < 4 {
+        anyhow::bail!("usage: label_noise FAMILY SEED0 WORLDS [RANGE_CM]");
+    }
     let family: Family = a[1].parse().map_err(|e| anyhow::anyhow!("{e}"))?;
     let seed0: u64 = a[2].parse()?;
     let n: u64 = a[3].parse()?;

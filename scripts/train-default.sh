@@ -14,7 +14,8 @@
 # default 180: E5 in docs/EXPERIMENTS.md), HALLS halls (env, default 60; seeds from 1000)),
 # labels whose visible target lies at most RANGE cm along the route (env, default 75: E12),
 # the learning rate's SCHEDULE (env, exponential or cosine; see `tello-yaw train --help`), the
-# network's ARCH (env, a preset name or an Arch JSON file; default small-bins-full-frame), 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
+# network's ARCH (env, a preset name or an Arch JSON file; default small-bins-full-frame),
+# 2 epochs, 0 DAgger rounds, 40 collection worlds per family and round; STOP_AFTER (default
 # DAGGER_ROUNDS) ends after that round of the schedule. The shipped model is
 # `scripts/train-default.sh runs/default 150 2 4 40 1`: round 1 of a 4-round schedule (beta 0.3).
 # About 15 minutes on 2 idle cores without DAgger; each round adds ~15 minutes. Interrupted steps

@@ -449,9 +449,6 @@ fn exit_fixtures(dir: &Path) -> [String; 5] {
     .map(|p| p.to_str().unwrap().to_owned())
 }
 
-/// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
-/// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
-/// `train` writes its model, it reads none.)
 /// A controller setting out of range is a bad argument (exit 2) for `fly` as for `sim-eval`,
 /// before any packet is sent.
 #[test]
@@ -483,6 +480,9 @@ fn bad_controller_settings_are_usage_errors() {
     }
 }
 
+/// Every command family exits with the class of what went wrong (README's table: 2 a bad value,
+/// 4 a bad model, 5 bad or missing data), and says each cause once. (`world` takes no model;
+/// `train` writes its model, it reads none.)
 #[test]
 fn each_command_family_exits_with_the_code_of_its_failure() {
     let dir = bare_dir("exit-families");
