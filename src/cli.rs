@@ -384,6 +384,11 @@ pub struct TrainArgs {
     /// call's epochs, step by step.
     #[arg(long, value_enum, default_value_t = LrSchedule::Exponential)]
     pub schedule: LrSchedule,
+    /// Weigh the loss of each picture whose target lies beyond the picture's edge (|bearing|
+    /// above half the view's FOV) this many times (class3 and bins heads; docs/EXPERIMENTS.md
+    /// E33).
+    #[arg(long, value_name = "W", default_value_t = 1.0)]
+    pub beyond_edge_weight: f32,
     /// Output directory.
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,

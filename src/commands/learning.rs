@@ -385,6 +385,7 @@ pub fn train(a: crate::cli::TrainArgs) -> anyhow::Result<()> {
         if let Some(lr) = a.lr {
             recipe.lr = lr;
         }
+        recipe.beyond_edge_weight = a.beyond_edge_weight;
         recipe.schedule = match a.schedule {
             crate::cli::LrSchedule::Exponential => crate::train::Schedule::Exponential,
             crate::cli::LrSchedule::Cosine => crate::train::Schedule::Cosine,

@@ -106,7 +106,7 @@ pub fn bench_train(cfg: &TrainBenchConfig) -> Result<TrainBenchReport, TrainErro
         v: Vec::new(),
     };
     let mut step = || -> Result<(), TrainError> {
-        let s = grad_step(&net, &batch, cfg.threads, 0)?;
+        let s = grad_step(&net, &batch, cfg.threads, 0, 1.0)?;
         opt.step(net.vars_mut(), &s.grads, 1e-4)
     };
     step()?;

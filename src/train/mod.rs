@@ -157,6 +157,14 @@ pub struct Recipe {
     pub patience: Option<usize>,
     /// The paper's augmentations (translation ±10 %, rotation ±15°, scale ±10 %).
     pub augment: bool,
+    /// The loss of a picture whose target lies beyond the picture's edge (|bearing| above half
+    /// the view's FOV) counts this many times (1: as every other; class and bins heads only).
+    #[serde(default = "one")]
+    pub beyond_edge_weight: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl Recipe {
@@ -173,6 +181,7 @@ impl Recipe {
             val_fraction: 0.1,
             patience: None,
             augment: true,
+            beyond_edge_weight: 1.0,
         }
     }
 
@@ -190,6 +199,7 @@ impl Recipe {
             val_fraction: 0.1,
             patience: Some(5),
             augment: true,
+            beyond_edge_weight: 1.0,
         }
     }
 
@@ -225,9 +235,17 @@ impl Recipe {
             Schedule::Exponential => format!("lr {} x{}/epoch", self.lr, self.lr_decay),
             Schedule::Cosine => format!("lr {} cosine to 0 per cycle of epochs", self.lr),
         };
+        let weight = if self.beyond_edge_weight == 1.0 {
+            String::new()
+        } else {
+            format!(
+                ", beyond-edge pictures weighted x{}",
+                self.beyond_edge_weight
+            )
+        };
         format!(
             "{}: {:?} {lr}, batch {}, {} epochs, val {:.0}% of train sources, {}, \
-             augmentation {}",
+             augmentation {}{weight}",
             self.name,
             self.optimiser,
             self.batch,

@@ -124,9 +124,9 @@ fn micro_batches_sum_to_the_full_batch_gradient() {
         source_ids: Vec::new(),
         scenarios: Vec::new(),
     };
-    let s1 = grad_step(&net, &batch, 1, 0).unwrap();
+    let s1 = grad_step(&net, &batch, 1, 0, 1.0).unwrap();
     let (l1, g1) = (s1.loss, s1.grads);
-    let s2 = grad_step(&net, &batch, 2, 0).unwrap();
+    let s2 = grad_step(&net, &batch, 2, 0, 1.0).unwrap();
     let (l2, g2) = (s2.loss, s2.grads);
     assert!((l1 - l2).abs() < 1e-6 * l1.abs().max(1.0));
     for (a, b) in g1.iter().zip(&g2) {
@@ -134,6 +134,80 @@ fn micro_batches_sum_to_the_full_batch_gradient() {
         let d = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
         assert!(d / scale < 1e-4, "{d} / {scale}");
     }
+}
+
+/// The beyond-edge weight scales exactly the loss and gradient of the pictures whose target lies
+/// beyond the picture's edge: the loss and every gradient are linear in the weight, a batch with
+/// every target inside does not move, and a regression head refuses the weight.
+#[test]
+fn the_beyond_edge_weight_weighs_only_the_pictures_beyond_the_edge() {
+    let arch = Arch::preset("small-bins-full-frame").unwrap();
+    let half = arch.input.view_fov_deg / 2.0;
+    assert!(half > 20.0 && half < 50.0, "{half}");
+    let net = ArchNet::init(&arch, 5).unwrap();
+    let map = arch.heading_map();
+    let (lo, hi) = map.heading_range();
+    // Labels of a bearing: heading 90 - bearing on the head's range.
+    let y = |bearing: f64| (-bearing / ((hi - lo) / 2.0)) as f32;
+    let batch = |labels: Vec<f32>| Batch {
+        n: labels.len(),
+        c: 3,
+        h: arch.input.height,
+        w: arch.input.width,
+        data: random_inputs(labels.len(), 6),
+        labels,
+        theta_deg: vec![0.0; 2],
+        source_ids: Vec::new(),
+        scenarios: Vec::new(),
+    };
+    let mixed = batch(vec![y(10.0), y(half + 15.0)]);
+    let step = |b: &Batch, w: f32| grad_step(&net, b, 1, 0, w).unwrap();
+    let (s1, s2, s3) = (step(&mixed, 1.0), step(&mixed, 2.0), step(&mixed, 3.0));
+    assert!(
+        s3.loss > s2.loss && s2.loss > s1.loss,
+        "{} {} {}",
+        s1.loss,
+        s2.loss,
+        s3.loss
+    );
+    let lin = (s3.loss - s1.loss) - 2.0 * (s2.loss - s1.loss);
+    assert!(
+        lin.abs() < 1e-5 * s3.loss,
+        "loss not linear in the weight: {lin}"
+    );
+    // Only one of the two pictures is weighed: weighing both would triple the loss.
+    assert!(s3.loss < 2.9 * s1.loss, "{} {}", s1.loss, s3.loss);
+    // Against the largest gradient (a conv bias before batch norm has a gradient of ~0 whose
+    // rounding is all there is to it).
+    let scale = s3
+        .grads
+        .iter()
+        .flatten()
+        .fold(1e-12f32, |m, v| m.max(v.abs()));
+    for ((g1, g2), g3) in s1.grads.iter().zip(&s2.grads).zip(&s3.grads) {
+        for ((a, b), c) in g1.iter().zip(g2).zip(g3) {
+            assert!(
+                ((c - a) - 2.0 * (b - a)).abs() <= 1e-3 * scale,
+                "{a} {b} {c}"
+            );
+        }
+    }
+    let inside = batch(vec![y(10.0), y(-(half - 5.0))]);
+    assert_eq!(step(&inside, 1.0).loss, step(&inside, 3.0).loss);
+
+    let mut cfg = TrainConfig::new(
+        tmpdir("beyond-edge-regression"),
+        Arch::preset("leaky0.05").unwrap(),
+        Recipe::fast(),
+        1,
+        tmpdir("beyond-edge-regression-out"),
+    );
+    cfg.recipe.beyond_edge_weight = 2.0;
+    let err = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("beyond-edge weight"), "{err}");
+    cfg.recipe.beyond_edge_weight = 0.0;
+    let err = train(&cfg, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("must be positive"), "{err}");
 }
 
 /// A few Adam steps on one small batch of generated room views: the loss must go down; then one
@@ -189,7 +263,7 @@ fn smoke_training_reduces_loss_and_exports() {
     };
     let mut losses = Vec::new();
     for _ in 0..8 {
-        let s = grad_step(&net, &batch, 2, 0).unwrap();
+        let s = grad_step(&net, &batch, 2, 0, 1.0).unwrap();
         losses.push(s.loss);
         opt.step(net.vars_mut(), &s.grads, 1e-3).unwrap();
     }

@@ -180,15 +180,40 @@ pub fn batch_targets(map: &HeadingMap, labels: &[f32]) -> Vec<f32> {
     }
 }
 
+/// Scales the targets of the pictures whose label lies beyond the picture's edge (|bearing| above
+/// `half_fov_deg`) by `weight`, `targets` holding `map.outputs()` values per label. The class and
+/// bins heads' cross-entropy is linear in the target (its gradient is `softmax * mass - target`),
+/// so this weighs those pictures' loss and gradient by `weight`; a regression target is a value,
+/// not a mass, and is left alone (`train` refuses the weight for that head).
+pub fn weigh_beyond_edge(
+    map: &HeadingMap,
+    half_fov_deg: f64,
+    labels: &[f32],
+    targets: &mut [f32],
+    weight: f32,
+) {
+    let outs = map.outputs();
+    if weight == 1.0 || matches!(map.head(), Head::Regression { .. }) || outs == 0 {
+        return;
+    }
+    for (&y, t) in labels.iter().zip(targets.chunks_exact_mut(outs)) {
+        if (map.heading_of_target(y) - 90.0).abs() > half_fov_deg {
+            t.iter_mut().for_each(|v| *v *= weight);
+        }
+    }
+}
+
 /// Forward + backward of one batch, split into `threads` micro-batches run in parallel; returns the
 /// batch's mean loss, the summed gradients (in [`ArchNet::vars`] order) and the BN batch statistics.
 /// The loss follows the head: MSE on the tanh output (regression), cross-entropy against the
-/// one-hot class (class3) or the Gaussian soft labels (bins).
+/// one-hot class (class3) or the Gaussian soft labels (bins); with `beyond_edge_weight` other
+/// than 1, the pictures whose target lies beyond the edge weigh that much ([`weigh_beyond_edge`]).
 pub fn grad_step(
     net: &ArchNet,
     batch: &Batch,
     threads: usize,
     dropout_seed: u64,
+    beyond_edge_weight: f32,
 ) -> Result<StepOutput, TrainError> {
     let n = batch.n;
     let g = net.arch().input;
@@ -203,7 +228,14 @@ pub fn grad_step(
     let per = h * w * ch;
     let map = net.arch().heading_map();
     let outs = map.outputs();
-    let targets = batch_targets(&map, &batch.labels);
+    let mut targets = batch_targets(&map, &batch.labels);
+    weigh_beyond_edge(
+        &map,
+        g.view_fov_deg / 2.0,
+        &batch.labels,
+        &mut targets,
+        beyond_edge_weight,
+    );
     let chunks = threads.clamp(1, n.max(1));
     let size = n.div_ceil(chunks);
     let run = |k: usize| -> Result<Part, TrainError> {
@@ -413,6 +445,19 @@ pub fn train(
     if r.batch == 0 || r.epochs == 0 || !(r.lr.is_finite() && r.lr > 0.0) {
         return Err(TrainError::Config(
             "batch, epochs and lr must be positive".into(),
+        ));
+    }
+    if !(r.beyond_edge_weight.is_finite() && r.beyond_edge_weight > 0.0) {
+        return Err(TrainError::Config(format!(
+            "the beyond-edge weight must be positive, got {}",
+            r.beyond_edge_weight
+        )));
+    }
+    if r.beyond_edge_weight != 1.0 && matches!(cfg.arch.head, Head::Regression { .. }) {
+        return Err(TrainError::Config(
+            "a beyond-edge weight needs a class3 or bins head (the regression head's target \
+             is a value, not a mass to weigh)"
+                .into(),
         ));
     }
     let contract0 = ModelContract::paper_defaults(String::new());
@@ -723,7 +768,7 @@ fn train_epoch(
             loss,
             grads,
             bn: stats,
-        } = grad_step(net, &batch, cfg.threads, *step_seed)?;
+        } = grad_step(net, &batch, cfg.threads, *step_seed, r.beyond_edge_weight)?;
         if !loss.is_finite() {
             return Err(TrainError::Config(format!(
                 "the loss diverged (epoch {epoch}, step {steps}); lower the learning rate"
