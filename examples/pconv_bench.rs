@@ -1,5 +1,6 @@
 //! Times the point-convolution kernel on the small network's six layers, the AVX2 path with
-//! and without skipping the taps that read only padding, interleaved in one process.
+//! and without skipping the taps that read only padding, and with the other loop order
+//! (`PointConv::point_major` flipped), interleaved in one process.
 //!
 //! cargo run --release --example pconv_bench -- [ROUNDS] [PASSES]
 
@@ -38,15 +39,16 @@ fn main() -> anyhow::Result<()> {
         let b = vec![0.01f32; o];
         let skip = PointConv::conv2d(&w, &b, o, geo, true)?.with_layout(true, true)?;
         let full = skip.clone().skipping_padding(false);
+        let flipped = skip.clone().point_major(!skip.is_point_major());
         let x: Vec<f32> = (0..input.0 * input.1 * input.2)
             .map(|i| ((i * 13 % 17) as f32) / 17.0)
             .collect();
         let mut padded = Vec::new();
         skip.pad_into(&x, &mut padded)?;
         let mut y = vec![0.0f32; skip.output_len()];
-        let (mut ts, mut tf) = (Vec::new(), Vec::new());
+        let (mut ts, mut tf, mut to) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..rounds {
-            for (conv, t) in [(&full, &mut tf), (&skip, &mut ts)] {
+            for (conv, t) in [(&full, &mut tf), (&skip, &mut ts), (&flipped, &mut to)] {
                 let t0 = Instant::now();
                 for _ in 0..passes {
                     conv.run_with(Isa::Avx2, &padded, &mut y)?;
@@ -58,22 +60,32 @@ fn main() -> anyhow::Result<()> {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
-        let (f, s) = (med(&mut tf), med(&mut ts));
-        rows.push((format!("{input:?} -> {o}, stride {stride}"), f, s));
+        let (f, s, r) = (med(&mut tf), med(&mut ts), med(&mut to));
+        let order = if skip.is_point_major() {
+            "point-major"
+        } else {
+            "channel-major"
+        };
+        rows.push((format!("{input:?} -> {o}, stride {stride}"), f, s, r, order));
     }
-    let (mut sf, mut ss) = (0.0, 0.0);
-    for (name, f, s) in &rows {
+    let (mut sf, mut ss, mut sr) = (0.0, 0.0, 0.0);
+    for (name, f, s, r, order) in &rows {
         println!(
-            "{name:32} every tap {f:8.1} us  skipping {s:8.1} us  {:.3}x",
-            s / f
+            "{name:32} every tap {f:8.1} us  skipping {s:8.1} us ({order}) {:.3}x  \
+             other loop order {r:8.1} us {:.3}x",
+            s / f,
+            r / s
         );
         sf += f;
         ss += s;
+        sr += r;
     }
     println!(
-        "{:32} every tap {sf:8.1} us  skipping {ss:8.1} us  {:.3}x",
+        "{:32} every tap {sf:8.1} us  skipping {ss:8.1} us  {:.3}x  other loop order {sr:8.1} us \
+         {:.3}x",
         "sum",
-        ss / sf
+        ss / sf,
+        sr / ss
     );
     Ok(())
 }

@@ -9,7 +9,9 @@
 //! `offsets[t] = ky*Wp + kx` this is a stride-`s` convolution whose output is NCHW directly.
 //!
 //! Paths: the scalar reference; AVX2 + FMA with blocks of 16 channels (2 vectors) x 6 points (12 accumulators);
-//! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators). Each input
+//! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators); a layer with
+//! few weights (the first) loops over its channel blocks inside each block of points, the
+//! others the other way round. Each input
 //! value is broadcast once per block for all its channels. Every path sums an output's terms in
 //! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
 //! applies the activation: the paths agree bit for bit. The vector paths leave out the terms that
@@ -108,7 +110,18 @@ pub struct PointConv {
     packed2: Vec<f32>,
     /// `[o / CB5][k][CB5]` (empty unless `o` is a multiple of `CB5`).
     packed5: Vec<f32>,
+    /// The vector paths run every channel block of a block of points before the next block of
+    /// points (instead of every block of points of a channel block before the next channel
+    /// block), so that the points' scattered input reads hit L1 again for each channel block
+    /// while the weights stream in order: for layers with few weights ([`POINT_MAJOR_BYTES`]).
+    /// Same bits either way.
+    point_major: bool,
 }
+
+/// Packed weights up to this size run point-major (see `PointConv::point_major`). Measured on
+/// the small network's layers (docs/PERFORMANCE.md): conv0 (3.4 KB) gains 2-4 %, conv1-conv5
+/// (74 KB and more) gain nothing either way.
+const POINT_MAJOR_BYTES: usize = 16 * 1024;
 
 /// How the AVX-512 path splits the `n` points of a class into blocks of at most `PB5` (8): as
 /// few blocks as that allows, as even as possible, so that no block computes points it throws
@@ -208,6 +221,7 @@ impl PointConv {
             taps2: Vec::new(),
             packed2: pack(weights, o, k, CB2),
             packed5: pack(weights, o, k, CB5),
+            point_major: o * k * std::mem::size_of::<f32>() <= POINT_MAJOR_BYTES,
         };
         conv.tables()?;
         Ok(conv)
@@ -249,6 +263,19 @@ impl PointConv {
             self.taps2.iter_mut().for_each(|t| *t = None);
         }
         self
+    }
+
+    /// With `on`, the vector paths loop over the channel blocks inside each block of points
+    /// (the default for layers with few weights); off, over the blocks of points inside each
+    /// channel block. Same bits either way (for measuring the loop order).
+    pub fn point_major(mut self, on: bool) -> Self {
+        self.point_major = on;
+        self
+    }
+
+    /// Whether the vector paths run point-major ([`Self::point_major`]).
+    pub fn is_point_major(&self) -> bool {
+        self.point_major
     }
 
     /// The output's `(height, width)` including the output padding.
@@ -558,9 +585,16 @@ impl PointConv {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn avx2(&self, x: &[f32], y: &mut [f32]) {
         let k = self.reads.len();
-        for b in 0..self.o / CB2 {
+        let (nb, np) = (self.o / CB2, self.blocks2.len());
+        for j in 0..nb * np {
+            let (b, p) = if self.point_major {
+                (j % nb, j / nb)
+            } else {
+                (j / np, j % np)
+            };
+            let (first, count, class) = self.blocks2[p];
             let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
-            for &(first, count, class) in &self.blocks2 {
+            {
                 let blk = (b, first, class);
                 // SAFETY: the function's contract; `first + count <= n` (`group_points`).
                 unsafe {
@@ -672,9 +706,16 @@ impl PointConv {
     #[target_feature(enable = "avx512f")]
     unsafe fn avx512(&self, x: &[f32], y: &mut [f32]) {
         let k = self.reads.len();
-        for b in 0..self.o / CB5 {
+        let (nb, np) = (self.o / CB5, self.blocks5.len());
+        for j in 0..nb * np {
+            let (b, p) = if self.point_major {
+                (j % nb, j / nb)
+            } else {
+                (j / np, j % np)
+            };
+            let (first, count, class) = self.blocks5[p];
             let wb = self.packed5.as_ptr().wrapping_add(b * k * CB5);
-            for &(first, count, class) in &self.blocks5 {
+            {
                 let blk = (b, first, class);
                 // SAFETY: the function's contract; `first + count <= n` (`group_points`).
                 unsafe {
@@ -989,7 +1030,10 @@ mod tests {
                 .flat_map(|p| (0..o).map(move |oc| r[oc * n + p]))
                 .collect();
             for (in_hwc, out_hwc) in [(false, false), (false, true), (true, true), (true, false)] {
+                // Both loop orders of the vector paths, alternately by layout.
+                let flip = in_hwc != out_hwc;
                 let conv = conv.clone().with_layout(in_hwc, out_hwc).unwrap();
+                let conv = conv.clone().point_major(conv.is_point_major() != flip);
                 assert_eq!(conv.layout(), (in_hwc, out_hwc));
                 let input = if in_hwc { &x_hwc } else { &x };
                 conv.pad_into(input, &mut padded).unwrap();
