@@ -273,6 +273,19 @@ impl PointConv {
         self
     }
 
+    /// The `(channel block, block of points)` pairs of `nb` channel blocks and `np` blocks of
+    /// points, in the order the vector paths run them ([`Self::point_major`]).
+    fn block_order(&self, nb: usize, np: usize) -> impl Iterator<Item = (usize, usize)> {
+        let point_major = self.point_major;
+        (0..nb * np).map(move |j| {
+            if point_major {
+                (j % nb, j / nb)
+            } else {
+                (j / np, j % np)
+            }
+        })
+    }
+
     /// Whether the vector paths run point-major ([`Self::point_major`]).
     pub fn is_point_major(&self) -> bool {
         self.point_major
@@ -585,13 +598,7 @@ impl PointConv {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn avx2(&self, x: &[f32], y: &mut [f32]) {
         let k = self.reads.len();
-        let (nb, np) = (self.o / CB2, self.blocks2.len());
-        for j in 0..nb * np {
-            let (b, p) = if self.point_major {
-                (j % nb, j / nb)
-            } else {
-                (j / np, j % np)
-            };
+        for (b, p) in self.block_order(self.o / CB2, self.blocks2.len()) {
             let (first, count, class) = self.blocks2[p];
             let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
             {
@@ -706,13 +713,7 @@ impl PointConv {
     #[target_feature(enable = "avx512f")]
     unsafe fn avx512(&self, x: &[f32], y: &mut [f32]) {
         let k = self.reads.len();
-        let (nb, np) = (self.o / CB5, self.blocks5.len());
-        for j in 0..nb * np {
-            let (b, p) = if self.point_major {
-                (j % nb, j / nb)
-            } else {
-                (j / np, j % np)
-            };
+        for (b, p) in self.block_order(self.o / CB5, self.blocks5.len()) {
             let (first, count, class) = self.blocks5[p];
             let wb = self.packed5.as_ptr().wrapping_add(b * k * CB5);
             {
