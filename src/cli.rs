@@ -324,6 +324,10 @@ pub struct SimEvalArgs {
     /// only inside the picture; `oracle`: the truth there instead of the network's answer).
     #[arg(long, value_enum, value_name = "WHO", default_value_t = BeyondEdgeKind::Network)]
     pub beyond_edge: BeyondEdgeKind,
+    /// With `--policy model`: run the network on each picture and on it mirrored left to right,
+    /// and steer by the average of the two (twice the inference; docs/EXPERIMENTS.md E34).
+    #[arg(long)]
+    pub mirror_average: bool,
     /// DAgger's β with `--policy model`: the share of control steps the network flies, the
     /// oracle the others (every picture is labelled by the oracle either way).
     #[arg(long, value_name = "BETA", default_value_t = 1.0)]
@@ -440,6 +444,10 @@ pub struct EvalArgs {
     /// Also evaluate manual test sources (the paper's test set is drone-only).
     #[arg(long)]
     pub include_manual: bool,
+    /// Run the network on each picture and on it mirrored left to right, and score the average
+    /// of the two (as `sim-eval --mirror-average`).
+    #[arg(long)]
+    pub mirror_average: bool,
 }
 
 /// `tello-yaw model ...`.

@@ -325,6 +325,9 @@ pub struct EvalConfig {
     pub faults: FaultSpec,
     /// What a model policy flies while the target lies beyond the picture's edge.
     pub beyond_edge: BeyondEdge,
+    /// A model policy averages each prediction with the mirrored picture's
+    /// ([`YawModel::set_mirror_average`]).
+    pub mirror_average: bool,
 }
 
 impl Default for EvalConfig {
@@ -358,6 +361,7 @@ impl Default for EvalConfig {
             arbiter: ArbiterConfig::default(),
             faults: FaultSpec::default(),
             beyond_edge: BeyondEdge::Network,
+            mirror_average: false,
         }
     }
 }
@@ -1046,7 +1050,11 @@ pub fn run_with_progress(
     let done = std::sync::atomic::AtomicUsize::new(0);
     let work = || -> Result<WorkerOut, EvalError> {
         let mut model = match &cfg.policy {
-            Policy::Model(p) => Some(YawModel::load(p)?),
+            Policy::Model(p) => {
+                let mut m = YawModel::load(p)?;
+                m.set_mirror_average(cfg.mirror_average);
+                Some(m)
+            }
             _ => None,
         };
         let geometry = model

@@ -240,6 +240,7 @@ pub fn sim_eval(a: crate::cli::SimEvalArgs) -> anyhow::Result<()> {
         continue_after_bump: a.continue_after_bump,
         faults: faults(&a.faults)?,
         beyond_edge,
+        mirror_average: a.mirror_average,
         ..EvalConfig::default()
     };
     cfg.controller.forward = a.speed;
@@ -499,6 +500,7 @@ pub fn eval(a: crate::cli::EvalArgs) -> anyhow::Result<()> {
     let mut cfg = crate::eval::EvalConfig {
         beta_deg: a.beta,
         include_manual: a.include_manual,
+        mirror_average: a.mirror_average,
         plots: a.plots.clone(),
         ..Default::default()
     };

@@ -223,6 +223,8 @@ pub struct EvalConfig {
     /// Write `<plots>/<model's directory>-<model stem>-scatter.png` (the directory keeps the
     /// plots of several `yaw.onnx` apart).
     pub plots: Option<PathBuf>,
+    /// Average each prediction with the mirrored picture's ([`YawModel::set_mirror_average`]).
+    pub mirror_average: bool,
 }
 
 impl Default for EvalConfig {
@@ -236,6 +238,7 @@ impl Default for EvalConfig {
             },
             include_manual: false,
             plots: None,
+            mirror_average: false,
         }
     }
 }
@@ -410,6 +413,7 @@ fn evaluate_views(
 ) -> Result<EvalReport, EvalError> {
     use crate::viewset::{find_view_sets, ViewSet};
     let mut m = YawModel::load(model)?;
+    m.set_mirror_average(cfg.mirror_average);
     let c = m.contract().contract.clone();
     let arch = m.contract().arch.clone();
     let map = arch.heading_map();
@@ -493,6 +497,7 @@ pub fn evaluate_model_with_progress(
     }
     let ds = Dataset::open(data)?;
     let mut m = YawModel::load(model)?;
+    m.set_mirror_average(cfg.mirror_average);
     // Test views at the FOV the model was trained on (its sidecar's `view_fov_deg`).
     let mut gen = cfg.generator.clone();
     gen.fov_deg = m.contract().contract.view_fov_deg;

@@ -904,6 +904,17 @@ impl HeadingMap {
         }
     }
 
+    /// Maps the raw outputs for a mirrored picture (left and right swapped) to the outputs of
+    /// the picture itself: the bins and the three classes in reverse order (the bins' headings
+    /// are symmetric about 90°, [`Self::bin_heading`]; class 0 is the way on to the right, 2 to
+    /// the left), the regression value negated.
+    pub fn unmirror(&self, y: &mut [f32]) {
+        match self.head {
+            Head::Regression { .. } => y.iter_mut().for_each(|v| *v = -*v),
+            Head::Class3 { .. } | Head::Bins { .. } => y.reverse(),
+        }
+    }
+
     /// The regression target of a label heading: `(t - 90) / range`, clipped to [-1, 1].
     pub fn regression_target(&self, heading_deg: f64) -> f32 {
         let (lo, hi) = self.heading_range();
@@ -1037,6 +1048,27 @@ mod tests {
         assert_eq!(m.heading_range(), (30.0, 150.0));
         assert!(m.decode(&[0.5; 3]).is_none());
         assert!(m.decode(&[f32::NAN; 25]).is_none());
+    }
+
+    /// The outputs for a mirrored picture map back to those of the mirrored heading, 180 - t,
+    /// for every head.
+    #[test]
+    fn unmirror_maps_a_heading_to_its_mirror_for_every_head() {
+        for head in [
+            Head::Regression { range_deg: 60.0 },
+            Head::Class3 { beta_deg: 15.0 },
+            BINS25,
+        ] {
+            let m = HeadingMap::new(head);
+            for t in [35.0, 70.0, 90.0, 101.0, 148.0] {
+                let mut y = m.target(t);
+                m.unmirror(&mut y);
+                let want = m.target(180.0 - t);
+                for (a, b) in y.iter().zip(&want) {
+                    assert!((a - b).abs() < 1e-6, "{head:?} {t}: {y:?} vs {want:?}");
+                }
+            }
+        }
     }
 
     #[test]

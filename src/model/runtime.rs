@@ -105,6 +105,11 @@ pub struct YawModel {
     heading: HeadingMap,
     input_shape: [usize; 4],
     outputs: Vec<f32>,
+    /// Each prediction also runs on the mirrored picture and averages the two
+    /// ([`Self::set_mirror_average`]).
+    mirror_average: bool,
+    /// The mirrored input, reused.
+    mirrored: Vec<f32>,
 }
 
 impl std::fmt::Debug for YawModel {
@@ -269,6 +274,8 @@ impl YawModel {
             heading,
             input_shape,
             outputs: Vec::new(),
+            mirror_average: false,
+            mirrored: Vec::new(),
         })
     }
 
@@ -297,12 +304,45 @@ impl YawModel {
             .collect()
     }
 
-    /// One forward pass on a 1x3xHxW NCHW tensor (the contract's and the graph's input shape).
+    /// One forward pass on a 1x3xHxW NCHW tensor (the contract's and the graph's input shape);
+    /// with [`Self::set_mirror_average`], two.
     pub fn predict(&mut self, input: &[f32]) -> Result<Prediction, ModelError> {
+        self.outputs = self.run_once(input)?;
+        if self.mirror_average {
+            let w = self.input_shape[3].max(1);
+            let mut mirrored = std::mem::take(&mut self.mirrored);
+            mirrored.clear();
+            for row in input.chunks(w) {
+                mirrored.extend(row.iter().rev());
+            }
+            let other = self.run_once(&mirrored);
+            self.mirrored = mirrored;
+            let mut other = other?;
+            self.heading.unmirror(&mut other);
+            for (a, b) in self.outputs.iter_mut().zip(&other) {
+                *a = 0.5 * (*a + b);
+            }
+        }
+        self.interpret(&self.outputs)
+    }
+
+    fn run_once(&mut self, input: &[f32]) -> Result<Vec<f32>, ModelError> {
         let t = input_tensor(input, self.input_shape)?;
         let out = self.state.run(tvec!(t.into_tvalue())).map_err(rt)?;
-        self.outputs = all_f32(&out)?;
-        self.interpret(&self.outputs)
+        all_f32(&out)
+    }
+
+    /// With `on`, [`Self::predict`] also runs the network on the picture mirrored left to right
+    /// and averages the two outputs, the mirrored one mapped back ([`HeadingMap::unmirror`]):
+    /// probabilities for the bins and class heads, the value for regression. Twice the
+    /// inference time.
+    pub fn set_mirror_average(&mut self, on: bool) {
+        self.mirror_average = on;
+    }
+
+    /// Whether [`Self::predict`] averages with the mirrored picture.
+    pub fn mirror_average(&self) -> bool {
+        self.mirror_average
     }
 
     /// [`Self::predict`] on an [`InputTensor`].
@@ -637,6 +677,50 @@ pub(crate) mod tests {
             let mut m = YawModel::load_with(&path, RuntimeMode::Fast, rw).unwrap();
             let got = m.predict(&x).unwrap().y_raw;
             assert!((got - want).abs() <= 1e-5, "{rw:?}: {got} vs {want}");
+        }
+    }
+
+    /// With the mirror average, the network is exactly symmetric: a picture and its mirror get
+    /// headings mirrored about 90° and the same confidence; the raw outputs are the average of
+    /// the two passes, the mirrored one mapped back. For the default model (bins) and the
+    /// untrained TrailNet (regression).
+    #[test]
+    fn the_mirror_average_is_symmetric_and_averages_the_two_passes() {
+        let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for name in ["yaw.onnx", "yaw-untrained.onnx"] {
+            let mut m = YawModel::load(&models.join(name)).unwrap();
+            let [_, c, h, w] = m.input_shape();
+            let x: Vec<f32> = (0..c * h * w)
+                .map(|i| {
+                    ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * (1.0 + (i % w) as f32 / w as f32)
+                })
+                .collect();
+            let xm: Vec<f32> = x.chunks(w).flat_map(|r| r.iter().rev().copied()).collect();
+            let plain = m.predict(&x).unwrap();
+            let plain_out = m.last_outputs().to_vec();
+            m.predict(&xm).unwrap();
+            let mut mirrored_out = m.last_outputs().to_vec();
+            m.heading_map().unmirror(&mut mirrored_out);
+            assert!(!m.mirror_average());
+            m.set_mirror_average(true);
+            assert!(m.mirror_average());
+            let a = m.predict(&x).unwrap();
+            let out = m.last_outputs().to_vec();
+            let b = m.predict(&xm).unwrap();
+            assert!(
+                (a.degrees + b.degrees - 180.0).abs() < 1e-4,
+                "{name}: {a:?} {b:?}"
+            );
+            match (a.confidence, b.confidence) {
+                (Some(ca), Some(cb)) => assert!((ca - cb).abs() < 1e-5, "{name}: {ca} {cb}"),
+                (None, None) => {}
+                other => panic!("{name}: {other:?}"),
+            }
+            for ((o, p), q) in out.iter().zip(&plain_out).zip(&mirrored_out) {
+                assert!((o - 0.5 * (p + q)).abs() < 1e-6, "{name}: {o} {p} {q}");
+            }
+            // The plain network is not exactly symmetric on this picture (else the test is empty).
+            assert!((plain.degrees - a.degrees).abs() > 1e-6, "{name}");
         }
     }
 
