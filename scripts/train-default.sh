@@ -11,7 +11,8 @@
 #   scripts/train-default.sh [OUT_DIR] [TUNNELS] [EPOCHS] [DAGGER_ROUNDS] [DAGGER_WORLDS] [STOP_AFTER]
 #
 # Defaults: runs/default, 150 nominal tunnels (+ 60 under mixed conditions, ROOMS rooms (env,
-# default 180: E5 in docs/EXPERIMENTS.md), HALLS halls (env, default 60; seeds from 1000)),
+# default 180: E5 in docs/EXPERIMENTS.md; seeds 1000-1539, then from 3000 for more than 540, clear
+# of the DAgger worlds 2000-2499; at most 2540), HALLS halls (env, default 60; seeds from 1000)),
 # labels whose visible target lies at most RANGE cm along the route (env, default 75: E12),
 # the learning rate's SCHEDULE (env, exponential or cosine; see `tello-yaw train --help`), the
 # network's ARCH (env, a preset name or an Arch JSON file; default small-bins-full-frame),
@@ -59,7 +60,12 @@ record() { # family first count conditions(nominal|cycle) dir
 }
 record tunnel 1000 "$tunnels" nominal "$views/tunnel"
 record tunnel 1200 60 cycle "$views/tunnel-mixed"
-record rooms 1000 "$rooms" nominal "$views/rooms"
+if [ "$rooms" -gt 2540 ]; then
+  echo "ROOMS=$rooms: at most 2540 (seeds 1000-1539 and 3000-4999; 5000 up are for development and checks)" >&2
+  exit 2
+fi
+record rooms 1000 $((rooms < 540 ? rooms : 540)) nominal "$views/rooms"
+[ "$rooms" -gt 540 ] && record rooms 3000 $((rooms - 540)) nominal "$views/rooms"
 record hall 1000 "$halls" nominal "$views/hall"
 data=(--data "$views/tunnel" --data "$views/tunnel-mixed" --data "$views/rooms" --data "$views/hall")
 
