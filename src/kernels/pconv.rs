@@ -11,8 +11,8 @@
 //! Paths: the scalar reference; AVX2 + FMA with blocks of 16 channels (2 vectors) x 6 points (12 accumulators);
 //! AVX-512F with blocks of 32 channels (2 vectors) x 8 points (16 accumulators); a layer with
 //! few weights (the first) loops over its channel blocks inside each block of points, the
-//! others the other way round. Each input
-//! value is broadcast once per block for all its channels. Every path sums an output's terms in
+//! others the other way round. Each input value is broadcast once per block for all its
+//! channels. Every path sums an output's terms in
 //! the same order with one fused multiply-add each, starting from 0, then adds the bias, then
 //! applies the activation: the paths agree bit for bit. The vector paths leave out the terms that
 //! multiply the zero padding (see `group_points`), which add nothing to a sum that starts at +0.
@@ -601,18 +601,16 @@ impl PointConv {
         for (b, p) in self.block_order(self.o / CB2, self.blocks2.len()) {
             let (first, count, class) = self.blocks2[p];
             let wb = self.packed2.as_ptr().wrapping_add(b * k * CB2);
-            {
-                let blk = (b, first, class);
-                // SAFETY: the function's contract; `first + count <= n` (`group_points`).
-                unsafe {
-                    match count {
-                        6 => self.avx2_block::<6>(x, y, wb, blk),
-                        5 => self.avx2_block::<5>(x, y, wb, blk),
-                        4 => self.avx2_block::<4>(x, y, wb, blk),
-                        3 => self.avx2_block::<3>(x, y, wb, blk),
-                        2 => self.avx2_block::<2>(x, y, wb, blk),
-                        _ => self.avx2_block::<1>(x, y, wb, blk),
-                    }
+            let blk = (b, first, class);
+            // SAFETY: the function's contract; `first + count <= n` (`group_points`).
+            unsafe {
+                match count {
+                    6 => self.avx2_block::<6>(x, y, wb, blk),
+                    5 => self.avx2_block::<5>(x, y, wb, blk),
+                    4 => self.avx2_block::<4>(x, y, wb, blk),
+                    3 => self.avx2_block::<3>(x, y, wb, blk),
+                    2 => self.avx2_block::<2>(x, y, wb, blk),
+                    _ => self.avx2_block::<1>(x, y, wb, blk),
                 }
             }
         }
@@ -716,20 +714,18 @@ impl PointConv {
         for (b, p) in self.block_order(self.o / CB5, self.blocks5.len()) {
             let (first, count, class) = self.blocks5[p];
             let wb = self.packed5.as_ptr().wrapping_add(b * k * CB5);
-            {
-                let blk = (b, first, class);
-                // SAFETY: the function's contract; `first + count <= n` (`group_points`).
-                unsafe {
-                    match count {
-                        8 => self.avx512_block::<8>(x, y, wb, blk),
-                        7 => self.avx512_block::<7>(x, y, wb, blk),
-                        6 => self.avx512_block::<6>(x, y, wb, blk),
-                        5 => self.avx512_block::<5>(x, y, wb, blk),
-                        4 => self.avx512_block::<4>(x, y, wb, blk),
-                        3 => self.avx512_block::<3>(x, y, wb, blk),
-                        2 => self.avx512_block::<2>(x, y, wb, blk),
-                        _ => self.avx512_block::<1>(x, y, wb, blk),
-                    }
+            let blk = (b, first, class);
+            // SAFETY: the function's contract; `first + count <= n` (`group_points`).
+            unsafe {
+                match count {
+                    8 => self.avx512_block::<8>(x, y, wb, blk),
+                    7 => self.avx512_block::<7>(x, y, wb, blk),
+                    6 => self.avx512_block::<6>(x, y, wb, blk),
+                    5 => self.avx512_block::<5>(x, y, wb, blk),
+                    4 => self.avx512_block::<4>(x, y, wb, blk),
+                    3 => self.avx512_block::<3>(x, y, wb, blk),
+                    2 => self.avx512_block::<2>(x, y, wb, blk),
+                    _ => self.avx512_block::<1>(x, y, wb, blk),
                 }
             }
         }
